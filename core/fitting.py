@@ -1,0 +1,27 @@
+"""What the runner hands a detector's fit, besides the episodes themselves."""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from regime.core.interfaces import Backbone, DomainInfo
+
+
+@dataclass
+class FitContext:
+    """seed: the cell's seed (torch init, shuffling); training: the matrix's `training`
+    section (paper Sec. "Training objective" defaults); backbone: the frozen feature
+    extractor to sit on (None for detectors that are not learned); cache_dir: where
+    checkpoints live (keyed by content); train_domain: the domain the episodes come from
+    (differs from the evaluation domain in cross-domain cells); progress(stage, done, total)
+    reports long work to the runner's progress bars."""
+
+    seed: int
+    training: dict[str, Any]
+    backbone: Backbone | None
+    cache_dir: Path
+    train_domain: DomainInfo
+    progress: Callable[[str, int, int], None] = field(default=lambda stage, done, total: None)

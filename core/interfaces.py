@@ -1,0 +1,288 @@
+"""The interfaces every plugin implements. Core knows these shapes and nothing of any domain.
+
+Causality convention (one for every domain and detector): at control step t the environment
+returns o_t and the partner action a^c_{t-1} that produced it. A detector's step(t) sees only
+o_1..o_t and a^c_0..a^c_{t-1}, and predicts a^c_t (the action the partner takes next). Its
+prediction error at t+1 is therefore e_{t+1} = ||â^c_t - a^c_t||, computable without look-ahead.
+The partner switches type at t_s: a^c_{t_s} is the first action of the new type, first visible
+to a detector at step t_s + 1.
+"""
+
+from __future__ import annotations
+
+from abc import ABC, abstractmethod
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field
+from typing import Any, ClassVar, Literal
+
+import numpy as np
+from pydantic import BaseModel, ConfigDict
+
+
+class PluginConfig(BaseModel):
+    """Base for every plugin's options: unknown keys are an error, not a silent typo."""
+
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+
+class EmptyConfig(PluginConfig):
+    """For plugins without options."""
+
+
+# --------------------------------------------------------------------------- episodes
+
+
+@dataclass(frozen=True)
+class Schedule:
+    """Which partner type acts when. segments[i] = (type, first step of that type).
+
+    segments[0] starts at 0. `scored` indexes the segment whose start is the change a
+    detector is scored on (for a single switch: 1). `switch_time` is that start, t_s.
+    """
+
+    segments: tuple[tuple[str, int], ...]
+    scored: int = 1
+
+    @property
+    def switch_time(self) -> int:
+        return self.segments[self.scored][1]
+
+    @property
+    def change_times(self) -> tuple[int, ...]:
+        return tuple(start for _, start in self.segments[1:])
+
+    @property
+    def transition(self) -> str:
+        """'before->after' of the scored change, e.g. 'helper->blocker'."""
+        return f"{self.segments[self.scored - 1][0]}->{self.segments[self.scored][0]}"
+
+    def type_at(self, t: int) -> str:
+        current = self.segments[0][0]
+        for name, start in self.segments:
+            if start <= t:
+                current = name
+        return current
+
+    def to_json(self) -> list[list[Any]]:
+        return [[name, start] for name, start in self.segments]
+
+
+@dataclass(frozen=True)
+class DomainInfo:
+    """What a detector may know about a domain before it sees any episode."""
+
+    name: str
+    obs_dim: int
+    action_kind: Literal["continuous", "discrete"]
+    action_dim: int  # vector length (continuous) or number of actions (discrete)
+    partner_types: tuple[str, ...]
+    strategies: tuple[str, ...]  # ego strategies an adapter may weight
+    strategy_of_type: Mapping[str, str]  # the strategy that suits each partner type
+    control_dt: float  # seconds per control step
+
+    def type_index(self, partner_type: str) -> int:
+        return self.partner_types.index(partner_type)
+
+
+@dataclass(frozen=True)
+class EpisodeContext:
+    """Handed to a detector's reset: nothing that reveals the partner's type or switch."""
+
+    domain: DomainInfo
+    horizon: int
+    seed: int
+
+
+@dataclass(frozen=True)
+class Truth:
+    """Ground truth at a step. Only detectors with `privileged = True` ever receive it."""
+
+    partner_type: str
+    switch_time: int
+    t: int
+
+
+@dataclass
+class StepRecord:
+    """What one control step produced. `signals` carries the domain's safety/task values
+    (e.g. ee_distance, collision, close_range, reward) that metrics read by name."""
+
+    t: int
+    obs: np.ndarray
+    partner_action: np.ndarray | int | None  # a^c_{t-1}; None at t = 0
+    partner_type: str  # ground truth at t (never shown to unprivileged detectors)
+    signals: dict[str, float] = field(default_factory=dict)
+
+
+@dataclass
+class DetectorOutput:
+    """One streaming step's belief: s_t, p(theta_t), predicted a^c_t, and analysis internals."""
+
+    switch_prob: float
+    type_probs: np.ndarray  # over DomainInfo.partner_types
+    action_pred: np.ndarray | None = None  # continuous: vector; discrete: probabilities
+    embedding: np.ndarray | None = None  # representation for separability analysis
+    internals: dict[str, Any] = field(default_factory=dict)
+
+
+# --------------------------------------------------------------------------- plugins
+
+
+class PartnerPolicy(ABC):
+    """One behavioural type of the collaborating agent in one domain.
+
+    A domain asks its partner policies for actions; `view` is whatever domain-specific state
+    the domain passes (documented by the domain). Randomness comes only from `rng`.
+    """
+
+    name: ClassVar[str]
+    domain: ClassVar[str]
+    Config: ClassVar[type[PluginConfig]] = EmptyConfig
+
+    def __init__(self, config: PluginConfig | None = None) -> None:
+        self.config = config or self.Config()
+
+    def reset(self, rng: np.random.Generator) -> None:
+        self.rng = rng
+
+    @abstractmethod
+    def act(self, view: Any) -> Any:
+        """The partner's action given the domain's view of the world."""
+
+
+class Environment(ABC):
+    """A domain: an ego, a partner that follows a Schedule of types, and safety signals.
+
+    The runner calls reset(seed, schedule) then step(strategy) `horizon` times. `strategy`
+    is the adapter's weighting over `info.strategies` (weights sum to 1); the domain's ego
+    controller blends accordingly.
+    """
+
+    name: ClassVar[str]
+    Config: ClassVar[type[PluginConfig]] = EmptyConfig
+    info: DomainInfo
+
+    def __init__(self, config: PluginConfig | None, partners: Mapping[str, PartnerPolicy]):
+        self.config = config or self.Config()
+        self.partners = dict(partners)
+
+    @abstractmethod
+    def reset(self, seed: int, schedule: Schedule, horizon: int) -> StepRecord:
+        """Start an episode; returns the record for t = 0."""
+
+    @abstractmethod
+    def step(self, strategy: Mapping[str, float]) -> StepRecord:
+        """Advance one control step under the ego strategy; returns the record for t + 1."""
+
+    def schedule(
+        self,
+        rng: np.random.Generator,
+        index: int,
+        horizon: int,
+        switch_window: tuple[int, int],
+        transitions: Sequence[tuple[str, str]],
+        protocol: str,
+    ) -> Schedule:
+        """One switch at t_s ~ U[window], transitions balanced over episode indices."""
+        before, after = transitions[index % len(transitions)]
+        t_s = int(rng.integers(switch_window[0], switch_window[1] + 1))
+        return Schedule(segments=((before, 0), (after, t_s)), scored=1)
+
+    def close(self) -> None:
+        """Release simulator resources."""
+
+
+class Backbone(ABC):
+    """A frozen feature extractor o_t -> z_t that learned detectors sit on (the paper's VLA).
+
+    `fit` trains it once (e.g. behaviour cloning of the ego) and it stays frozen after.
+    """
+
+    name: ClassVar[str]
+    Config: ClassVar[type[PluginConfig]] = EmptyConfig
+    out_dim: int
+
+    def __init__(self, config: PluginConfig | None, domain: DomainInfo) -> None:
+        self.config = config or self.Config()
+        self.domain = domain
+
+    @abstractmethod
+    def module(self) -> Any:
+        """A frozen torch.nn.Module mapping (..., obs_dim) -> (..., out_dim)."""
+
+
+class Detector(ABC):
+    """Streams a belief about the partner: reset per episode, step per control step.
+
+    `fit` sees training and validation episodes (from disjoint seeds); unprivileged
+    detectors never receive Truth at step time. Learned detectors implement fit through
+    regime.core.training, the one training loop.
+    """
+
+    name: ClassVar[str]
+    Config: ClassVar[type[PluginConfig]] = EmptyConfig
+    privileged: ClassVar[bool] = False  # receives Truth at step time (Oracle, Ctx-Cond.)
+    learned: ClassVar[bool] = False  # trains through regime.core.training on a Backbone
+    calibrated: ClassVar[bool] = True  # alarm threshold chosen on validation episodes
+    # steps after reset before an alarm counts (a detector needs some history)
+    warmup: int = 0
+
+    def __init__(self, config: PluginConfig | None, domain: DomainInfo) -> None:
+        self.config = config or self.Config()
+        self.domain = domain
+
+    def fit(self, data: Any, fit: Any) -> None:
+        """Learn from episodes. `data` is a regime.core.dataset.Splits; `fit` a FitContext."""
+
+    @abstractmethod
+    def reset(self, context: EpisodeContext) -> None:
+        """Forget the previous episode."""
+
+    @abstractmethod
+    def step(
+        self, obs: np.ndarray, partner_action: np.ndarray | int | None, truth: Truth | None = None
+    ) -> DetectorOutput:
+        """Belief after seeing o_t and a^c_{t-1}. `truth` is None unless privileged."""
+
+    def parameter_count(self) -> int:
+        return 0
+
+
+class Adapter(ABC):
+    """Turns a detector's belief into the ego's strategy, every step.
+
+    The adapter starts from the strategy that suits the initial partner type (the ego has
+    adapted to its partner before the episode; see docs/fidelity.md) and revises it when the
+    detector's alarm fires.
+    """
+
+    name: ClassVar[str]
+    Config: ClassVar[type[PluginConfig]] = EmptyConfig
+
+    def __init__(self, config: PluginConfig | None, domain: DomainInfo) -> None:
+        self.config = config or self.Config()
+        self.domain = domain
+
+    @abstractmethod
+    def reset(self, initial_type: str) -> dict[str, float]:
+        """Start of an episode, knowing the partner's type before any switch."""
+
+    @abstractmethod
+    def step(self, belief: DetectorOutput, alarm: bool) -> dict[str, float]:
+        """The strategy for the next step given this step's belief and alarm."""
+
+
+class Metric(ABC):
+    """A measured quantity: per-episode values at run time, per-cell aggregates at query time.
+
+    `episode` reads one finished episode (its StepRecords, alarms and schedule) and returns
+    named floats that the store keeps; `aggregate` is optional for metrics whose cell value
+    is not the mean of the per-episode value.
+    """
+
+    name: ClassVar[str]
+    domains: ClassVar[tuple[str, ...] | None] = None  # None: applies to every domain
+
+    @abstractmethod
+    def episode(self, episode: Any) -> dict[str, float]:
+        """Per-episode values; `episode` is a regime.core.episode.EpisodeTrace."""

@@ -1,0 +1,8 @@
+"""The belief adapter: a detector's belief -> the ego's strategy weights."""
+
+from regime import hookimpl
+
+
+@hookimpl
+def regime_register_adapters(register):
+    register("belief", "regime.plugins.adapters.belief:BeliefAdapter")
