@@ -1,2 +1,284 @@
-def main():
-    pass
+"""The `regime` command line: run matrices, query tables and figures, list plugins, benchmark.
+
+User mistakes (a bad matrix, an unknown table, a missing database) print one line per
+problem on stderr and exit with code 2; they never show a traceback.
+"""
+
+from __future__ import annotations
+
+import json
+import sys
+from enum import StrEnum
+from pathlib import Path
+from typing import Annotated, Any
+
+import typer
+from rich.console import Console
+from rich.progress import (
+    BarColumn,
+    MofNCompleteColumn,
+    Progress,
+    TextColumn,
+    TimeElapsedColumn,
+    TimeRemainingColumn,
+)
+from rich.table import Table as RichTable
+
+app = typer.Typer(
+    help="Detect a collaborating agent's regime switches and measure what detection does "
+    "to safety.",
+    no_args_is_help=True,
+    pretty_exceptions_enable=False,
+    add_completion=False,
+)
+bench_app = typer.Typer(help="Benchmarks that print their figures.", no_args_is_help=True)
+app.add_typer(bench_app, name="bench")
+
+out = Console()
+err = Console(stderr=True)
+
+
+class UserError(Exception):
+    """A problem the user can fix; each line is printed as is."""
+
+
+def fail(lines: list[str] | str, code: int = 2) -> None:
+    for line in [lines] if isinstance(lines, str) else lines:
+        err.print(line, markup=False, highlight=False, soft_wrap=True)
+    raise typer.Exit(code)
+
+
+def _registry():
+    from regime.core.registry import load_registry
+
+    return load_registry()
+
+
+def _progress() -> Progress:
+    return Progress(
+        TextColumn("[bold]{task.description}"),
+        BarColumn(),
+        MofNCompleteColumn(),
+        TimeElapsedColumn(),
+        TextColumn("eta"),
+        TimeRemainingColumn(),
+        console=err,
+        transient=False,
+    )
+
+
+@app.command()
+def run(
+    matrix: Annotated[Path, typer.Argument(help="Experiment matrix (YAML).")],
+    db: Annotated[Path | None, typer.Option(help="Results db (default: the matrix's).")] = None,
+    workers: Annotated[int, typer.Option(min=1, help="Worker processes.")] = 1,
+    table: Annotated[str | None, typer.Option(help="Print this table when done.")] = None,
+) -> None:
+    """Run every cell of MATRIX (skipping stored work) and store the results."""
+    from regime.core.matrix import MatrixError
+    from regime.core.registry import PluginError
+    from regime.core.runner import run_matrix
+    from regime.core.store import StoreError
+
+    registry = _registry()
+    try:
+        with _progress() as progress:
+            summary = run_matrix(matrix, db, workers, registry, progress, " ".join(sys.argv))
+    except MatrixError as exc:
+        fail(exc.problems)
+    except (PluginError, StoreError) as exc:
+        fail(f"{matrix}: {exc}")
+    out.print(
+        f"run {summary.run_id}: {summary.cells} cells, {summary.episodes_run} episodes run, "
+        f"{summary.episodes_skipped} already stored -> {summary.db}"
+    )
+    if table:
+        _print_table(summary.db, table, summary.matrix.tolerances[0], False, "rich",
+                     summary.matrix.name)
+
+
+@app.command()
+def validate(matrix: Annotated[Path, typer.Argument(help="Experiment matrix (YAML).")]) -> None:
+    """Check MATRIX and the plugins it names without running anything."""
+    from regime.core.matrix import MatrixError, expand, load_matrix
+
+    registry = _registry()
+    try:
+        spec = load_matrix(matrix, registry)
+        cells = expand(spec, registry)
+    except MatrixError as exc:
+        fail(exc.problems)
+    episodes = sum(c.episodes for c in cells)
+    out.print(f"{matrix}: ok, {len(cells)} cells, {episodes} test episodes")
+
+
+class Format(StrEnum):
+    rich = "rich"
+    markdown = "markdown"
+    csv = "csv"
+    latex = "latex"
+    json = "json"
+
+
+def _print_table(db: Path, name: str, tolerance: int, ci: bool, fmt: str, matrix: str | None):
+    from regime.core import tables
+    from regime.core.registry import PluginError
+    from regime.core.store import Store, StoreError
+
+    registry = _registry()
+    try:
+        builder = registry.get("table", name)
+    except PluginError as exc:
+        fail(f"--table: {exc}")
+    try:
+        store = Store.open(db, create=False)
+        result = builder(store.db, tolerance=tolerance, ci=ci, matrix=matrix)
+    except StoreError as exc:
+        fail(str(exc))
+    except tables.EmptyResult as exc:
+        fail(f"{db}: {exc}")
+    if fmt == "rich":
+        out.print(tables.render_rich(result))
+    else:
+        print(tables.render(result, fmt))
+
+
+@app.command()
+def table(
+    db: Annotated[Path, typer.Option(help="Results database.")] = Path("results.db"),
+    tolerance: Annotated[int, typer.Option(min=0, help="Hard-detection window +-K steps.")] = 3,
+    table: Annotated[str, typer.Option("--table", help="Table name.")] = "perseed",
+    format: Annotated[Format, typer.Option("--format", help="Output format.")] = Format.rich,
+    latex: Annotated[bool, typer.Option("--latex", help="Same as --format latex.")] = False,
+    ci: Annotated[bool, typer.Option(help="Show bootstrap 95% confidence intervals.")] = False,
+    matrix: Annotated[str | None, typer.Option(help="Only this matrix's cells.")] = None,
+) -> None:
+    """Query stored results into one of the paper's tables (recomputed at any tolerance)."""
+    _print_table(db, table, tolerance, ci, "latex" if latex else format.value, matrix)
+
+
+@app.command()
+def plot(
+    name: Annotated[str, typer.Argument(help="Figure name (see `regime plugins`).")],
+    out_dir: Annotated[Path, typer.Option("--out", help="Output folder.")] = Path("figures"),
+    db: Annotated[Path, typer.Option(help="Results database.")] = Path("results.db"),
+    tolerance: Annotated[int, typer.Option(min=0)] = 3,
+) -> None:
+    """Draw one of the paper's figures from stored results (PNG and PDF)."""
+    from regime.core import tables
+    from regime.core.registry import PluginError
+    from regime.core.store import Store, StoreError
+
+    try:
+        builder = _registry().get("plot", name)
+    except PluginError as exc:
+        fail(f"plot: {exc}")
+    try:
+        store = Store.open(db, create=False)
+        out_dir.mkdir(parents=True, exist_ok=True)
+        paths = builder(store.db, out_dir, tolerance=tolerance)
+    except StoreError as exc:
+        fail(str(exc))
+    except tables.EmptyResult as exc:
+        fail(f"{db}: {exc}")
+    for path in paths:
+        out.print(str(path))
+
+
+@app.command()
+def plugins(
+    as_json: Annotated[bool, typer.Option("--json", help="Print JSON.")] = False,
+) -> None:
+    """List every plugin component by kind and name, with its provider and status."""
+    rows = _registry().rows()
+    if as_json:
+        print(json.dumps(rows, indent=2))
+        return
+    grid = RichTable(title="regime plugins")
+    for column in ("kind", "name", "provider", "plugin", "status"):
+        grid.add_column(column)
+    for row in rows:
+        status = row["status"]
+        style = "green" if status == "ok" else "red"
+        grid.add_row(row["kind"], row["name"], row["provider"], row["plugin"],
+                     f"[{style}]{status}[/{style}]")
+    out.print(grid)
+
+
+def _print_figures(rows: list[dict[str, Any]], fmt: str, title: str) -> None:
+    if fmt == "json":
+        print(json.dumps(rows, indent=2))
+        return
+    grid = RichTable(title=title)
+    columns = list(dict.fromkeys(k for r in rows for k in r))
+    for column in columns:
+        grid.add_column(column)
+    for row in rows:
+        grid.add_row(*[f"{row.get(c):.4g}" if isinstance(row.get(c), float) else str(row.get(c))
+                       for c in columns])
+    out.print(grid)
+
+
+@bench_app.command("env")
+def bench_env(
+    domain: Annotated[str, typer.Option(help="Domain plugin name.")] = "maniskill",
+    steps: Annotated[int, typer.Option(min=10)] = 400,
+    format: Annotated[str, typer.Option("--format")] = "rich",
+) -> None:
+    """Episode-loop steps/s against the raw simulator, side by side."""
+    from regime.core.registry import PluginError
+
+    try:
+        cls = _registry().get("domain", domain)
+    except PluginError as exc:
+        fail(f"--domain: {exc}")
+    if not hasattr(cls, "bench"):
+        fail(f"--domain: domain {domain!r} has no benchmark")
+    figures = cls.bench(steps=steps)
+    _print_figures([{"domain": domain, **figures}], format, f"bench env: {domain}")
+
+
+@bench_app.command("latency")
+def bench_latency(
+    detectors: Annotated[list[str] | None, typer.Option("--detector", help="Repeatable.")] = None,
+    domain: Annotated[str, typer.Option(help="Domain whose shapes to use.")] = "maniskill",
+    steps: Annotated[int, typer.Option(min=10)] = 500,
+    format: Annotated[str, typer.Option("--format")] = "rich",
+    db: Annotated[Path | None, typer.Option(help="Also store the figures here.")] = None,
+) -> None:
+    """Per-step latency (mean, P99) at batch 1 for each detector: the inference table."""
+    from regime.core import bench
+    from regime.core.store import Store
+
+    registry = _registry()
+    names = detectors or sorted(registry.names("detector"))
+    rows = bench.latency(registry, names, domain, steps)
+    if db is not None:
+        import socket
+
+        Store.open(db).write_benchmarks(
+            {"kind": "latency", "name": r["detector"], "host": socket.gethostname(),
+             "params": r.get("params"), "mean_ms": r.get("mean_ms"), "p99_ms": r.get("p99_ms"),
+             "mode": r.get("mode"), "figures": json.dumps(r)}
+            for r in rows
+        )
+    _print_figures(rows, format, "bench latency")
+
+
+@bench_app.command("train")
+def bench_train(
+    format: Annotated[str, typer.Option("--format")] = "rich",
+) -> None:
+    """Training throughput (windows/s): chunked scan against a naive per-step loop."""
+    from regime.core import bench
+
+    rows = bench.train_throughput(_registry())
+    _print_figures(rows if isinstance(rows, list) else [rows], format, "bench train")
+
+
+def main() -> None:
+    app()
+
+
+if __name__ == "__main__":
+    main()
