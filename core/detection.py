@@ -1,0 +1,148 @@
+"""The one definition of detection: every metric, table, plot and calibration reads these.
+
+Inputs are what the store keeps per episode (alarm onsets, the scored change t_s, every change
+time, the detector's warm-up, the horizon), so any tolerance k is recomputed without rerunning.
+Paper Sec. "Metrics": a hard detection is an alarm within +-k steps of the true t_s; the
+paper reports k = 5 (conventional) and k = 3 (operationally realistic). See docs/metrics.md.
+
+Rules (one each):
+- An alarm counts only at or after the warm-up (earlier alarms are not alarms).
+- The detection of the scored change, t_det, is the first counted alarm at or after t_s - k.
+  Counted alarms before t_s - k are false alarms, except those within +-k of another true
+  change of the schedule (they detect that change instead).
+- Hard detection at +-k: t_det exists and t_det <= t_s + k. A false alarm does not by itself
+  make a miss: the onset rule re-arms after s_t falls back, and an ego that re-adapts on a
+  later alarm inside the window has still caught the switch in time. False alarms are
+  counted and reported on their own.
+- Latency: t_det - t_s (it may be as low as -k). Without a detection the episode is censored
+  at the horizon: latency = horizon - t_s, a lower bound on the true latency.
+- Open-loop switch F1: counted alarms are matched one-to-one to true changes within +-k
+  (a maximum matching); no change is added at t = 0, so an empty prediction scores 0.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import numpy as np
+
+
+def counted_alarms(alarms: Sequence[int], warmup: int = 0) -> list[int]:
+    """Alarm onsets at or after the warm-up, sorted."""
+    return sorted(int(a) for a in alarms if a >= warmup)
+
+
+def detection_time(
+    alarms: Sequence[int], switch_time: int, tolerance: int, warmup: int = 0
+) -> int | None:
+    """t_det: the first counted alarm at or after t_s - k; None when there is none."""
+    for a in counted_alarms(alarms, warmup):
+        if a >= switch_time - tolerance:
+            return a
+    return None
+
+
+def false_alarms(
+    alarms: Sequence[int],
+    switch_time: int,
+    tolerance: int,
+    warmup: int = 0,
+    change_times: Sequence[int] = (),
+) -> list[int]:
+    """Counted alarms before t_s - k that are not within +-k of another true change."""
+    others = [c for c in change_times if c != switch_time]
+    return [
+        a
+        for a in counted_alarms(alarms, warmup)
+        if a < switch_time - tolerance and all(abs(a - c) > tolerance for c in others)
+    ]
+
+
+@dataclass(frozen=True)
+class Detection:
+    """How one episode's alarms score against its scored change at tolerance k."""
+
+    t_det: int | None
+    detected: bool  # hard detection at +-k
+    latency: float  # t_det - t_s, censored at horizon - t_s without a detection
+    censored: bool  # no detection at all: latency is a lower bound
+    false_alarms: int
+
+
+def score_episode(
+    alarms: Sequence[int],
+    switch_time: int,
+    horizon: int,
+    tolerance: int,
+    warmup: int = 0,
+    change_times: Sequence[int] = (),
+) -> Detection:
+    t_det = detection_time(alarms, switch_time, tolerance, warmup)
+    detected = t_det is not None and t_det <= switch_time + tolerance
+    censored = t_det is None
+    latency = float(horizon - switch_time) if censored else float(t_det - switch_time)
+    n_false = len(false_alarms(alarms, switch_time, tolerance, warmup, change_times))
+    return Detection(t_det, detected, latency, censored, n_false)
+
+
+@dataclass(frozen=True)
+class SwitchCounts:
+    """True positives, false positives, false negatives of matched alarms vs changes."""
+
+    tp: int = 0
+    fp: int = 0
+    fn: int = 0
+
+    def __add__(self, other: SwitchCounts) -> SwitchCounts:
+        return SwitchCounts(self.tp + other.tp, self.fp + other.fp, self.fn + other.fn)
+
+    @property
+    def precision(self) -> float:
+        return self.tp / (self.tp + self.fp) if self.tp + self.fp else float("nan")
+
+    @property
+    def recall(self) -> float:
+        return self.tp / (self.tp + self.fn) if self.tp + self.fn else float("nan")
+
+    @property
+    def f1(self) -> float:
+        """2TP / (2TP + FP + FN); NaN when there is neither a change nor an alarm."""
+        denom = 2 * self.tp + self.fp + self.fn
+        return 2 * self.tp / denom if denom else float("nan")
+
+
+def match_switches(
+    alarms: Sequence[int], change_times: Sequence[int], tolerance: int, warmup: int = 0
+) -> SwitchCounts:
+    """One-to-one maximum matching of counted alarms to true changes within +-k.
+
+    Every change's window [c - k, c + k] has the same width, so scanning changes in time
+    order and giving each the earliest unmatched alarm in its window is a maximum matching
+    (an exchange argument: a later alarm is never more useful to an earlier change).
+    """
+    found = counted_alarms(alarms, warmup)
+    used = [False] * len(found)
+    tp = 0
+    for c in sorted(change_times):
+        for i, a in enumerate(found):
+            if not used[i] and c - tolerance <= a <= c + tolerance:
+                used[i] = True
+                tp += 1
+                break
+    return SwitchCounts(tp=tp, fp=len(found) - tp, fn=len(change_times) - tp)
+
+
+def switch_f1(
+    episodes: Sequence[tuple[Sequence[int], Sequence[int], int]], tolerance: int
+) -> float:
+    """Micro-averaged F1 over episodes given as (alarms, change_times, warmup)."""
+    total = SwitchCounts()
+    for alarms, changes, warmup in episodes:
+        total = total + match_switches(alarms, changes, tolerance, warmup)
+    return total.f1
+
+
+def hard_detection_rate(detections: Sequence[Detection]) -> float:
+    """Fraction of episodes hard-detected (NaN for none)."""
+    return float(np.mean([d.detected for d in detections])) if detections else float("nan")
