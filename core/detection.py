@@ -134,13 +134,27 @@ def match_switches(
 
 
 def switch_f1(
-    episodes: Sequence[tuple[Sequence[int], Sequence[int], int]], tolerance: int
-) -> float:
-    """Micro-averaged F1 over episodes given as (alarms, change_times, warmup)."""
+    alarms: Sequence[Sequence[int]],
+    change_times: Sequence[Sequence[int]],
+    tolerance: int,
+    warmup: int | Sequence[int] = 0,
+) -> dict[str, float]:
+    """Micro-averaged switch F1 over episodes (alarms[i] against change_times[i]).
+
+    Returns f1, precision, recall and the pooled tp / fp / fn counts.
+    """
+    warmups = [warmup] * len(alarms) if isinstance(warmup, int) else list(warmup)
     total = SwitchCounts()
-    for alarms, changes, warmup in episodes:
-        total = total + match_switches(alarms, changes, tolerance, warmup)
-    return total.f1
+    for found, changes, w in zip(alarms, change_times, warmups, strict=True):
+        total = total + match_switches(found, changes, tolerance, w)
+    return {
+        "f1": total.f1,
+        "precision": total.precision,
+        "recall": total.recall,
+        "tp": float(total.tp),
+        "fp": float(total.fp),
+        "fn": float(total.fn),
+    }
 
 
 def hard_detection_rate(detections: Sequence[Detection]) -> float:
