@@ -1,0 +1,156 @@
+"""Statistics every table shares: seeded stratified bootstrap CIs, reliability, separability.
+
+Spread across seeds uses the population standard deviation (ddof = 0, `SEED_DDOF`): the paper
+does not say which; docs/metrics.md records the choice.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+from itertools import combinations
+
+import numpy as np
+
+SEED_DDOF = 0
+BOOTSTRAP_RESAMPLES = 2000
+BOOTSTRAP_SEED = 0
+
+
+@dataclass(frozen=True)
+class Interval:
+    low: float
+    high: float
+
+
+def stratified_bootstrap(
+    values: Sequence[float],
+    strata: Sequence[object],
+    statistic: Callable[[np.ndarray, np.ndarray], float] | None = None,
+    confidence: float = 0.95,
+    n_resamples: int = BOOTSTRAP_RESAMPLES,
+    seed: int = BOOTSTRAP_SEED,
+) -> Interval:
+    """Percentile CI of `statistic(values, strata)` resampling episodes within each stratum.
+
+    Strata are seeds (rliable-style: each seed keeps its episode count, so a resample never
+    turns a five-seed result into a four-seed one). The default statistic is the mean.
+    Reproducible: the generator is seeded and the strata are visited in sorted order.
+    """
+    x = np.asarray(values, dtype=float)
+    s = np.asarray(strata)
+    if x.size == 0:
+        return Interval(float("nan"), float("nan"))
+    stat = statistic or (lambda v, _s: float(np.mean(v)))
+    groups = [np.flatnonzero(s == key) for key in sorted(set(s.tolist()))]
+    gen = np.random.default_rng(seed)
+    out = np.empty(n_resamples)
+    for b in range(n_resamples):
+        idx = np.concatenate([g[gen.integers(0, len(g), len(g))] for g in groups])
+        out[b] = stat(x[idx], s[idx])
+    alpha = (1 - confidence) / 2
+    low, high = np.nanquantile(out, [alpha, 1 - alpha])
+    return Interval(float(low), float(high))
+
+
+def seed_means(values: Sequence[float], strata: Sequence[object]) -> dict[object, float]:
+    """The mean of `values` per stratum (seed), in sorted stratum order."""
+    x = np.asarray(values, dtype=float)
+    s = np.asarray(strata)
+    return {key: float(np.mean(x[s == key])) for key in sorted(set(s.tolist()))}
+
+
+def reliability(rates: Sequence[float]) -> float:
+    """R = min_c D_c / max_c D_c (paper eq. "reliability"); NaN when every D_c is 0."""
+    r = np.asarray(rates, dtype=float)
+    if r.size == 0 or np.max(r) == 0:
+        return float("nan")
+    return float(np.min(r) / np.max(r))
+
+
+def spread(rates: Sequence[float]) -> float:
+    return float(np.std(np.asarray(rates, dtype=float), ddof=SEED_DDOF))
+
+
+def coefficient_of_variation(rates: Sequence[float]) -> float:
+    """sigma / mu across seeds; 0 for identical non-zero seeds, NaN when the mean is 0."""
+    r = np.asarray(rates, dtype=float)
+    mean = float(np.mean(r)) if r.size else 0.0
+    return spread(r) / mean if mean else float("nan")
+
+
+def detection_floor(rates: Sequence[float]) -> float:
+    """mu - sigma across seeds (the paper's Overcooked "floor")."""
+    r = np.asarray(rates, dtype=float)
+    return float(np.mean(r)) - spread(r)
+
+
+# ----------------------------------------------------------------------------- separability
+
+
+def gaussian_fit(x: np.ndarray, ridge: float = 1e-6) -> tuple[np.ndarray, np.ndarray]:
+    """Mean and covariance (ddof 1) with a ridge that keeps the covariance invertible."""
+    x = np.asarray(x, dtype=float)
+    mean = x.mean(axis=0)
+    cov = np.atleast_2d(np.cov(x, rowvar=False)) if len(x) > 1 else np.zeros((x.shape[1],) * 2)
+    return mean, cov + ridge * np.eye(x.shape[1])
+
+
+def bhattacharyya(
+    mean1: np.ndarray, cov1: np.ndarray, mean2: np.ndarray, cov2: np.ndarray
+) -> float:
+    """Bhattacharyya distance between two Gaussians.
+
+    D_B = 1/8 (mu1-mu2)^T S^-1 (mu1-mu2) + 1/2 ln(det S / sqrt(det S1 det S2)), S = (S1+S2)/2.
+    """
+    cov = (cov1 + cov2) / 2
+    diff = np.asarray(mean1) - np.asarray(mean2)
+    term1 = float(diff @ np.linalg.solve(cov, diff)) / 8
+    _, logdet = np.linalg.slogdet(cov)
+    _, logdet1 = np.linalg.slogdet(cov1)
+    _, logdet2 = np.linalg.slogdet(cov2)
+    return term1 + 0.5 * (logdet - 0.5 * (logdet1 + logdet2))
+
+
+@dataclass(frozen=True)
+class Separability:
+    min_distance: float
+    mean_distance: float
+    hardest_pair: tuple[str, str]
+    silhouette: float
+    pairs: dict[tuple[str, str], float]
+
+
+def separability(
+    embeddings: np.ndarray,
+    labels: Sequence[str],
+    ridge: float = 1e-6,
+    max_silhouette_points: int = 2000,
+    seed: int = BOOTSTRAP_SEED,
+) -> Separability:
+    """Pairwise Bhattacharyya distances of per-type Gaussian fits, and the silhouette score.
+
+    The hardest pair is the pair of types at minimum distance. Silhouette (scikit-learn,
+    Euclidean) runs on a seeded subsample of at most `max_silhouette_points` points.
+    """
+    from sklearn.metrics import silhouette_score
+
+    x = np.asarray(embeddings, dtype=float)
+    y = np.asarray(labels)
+    types = sorted(set(y.tolist()))
+    if len(types) < 2:
+        raise ValueError("separability needs embeddings of at least two types")
+    fits = {k: gaussian_fit(x[y == k], ridge) for k in types}
+    pairs = {(a, b): bhattacharyya(*fits[a], *fits[b]) for a, b in combinations(types, 2)}
+    hardest = min(pairs, key=pairs.get)
+    if len(x) > max_silhouette_points:
+        keep = np.random.default_rng(seed).choice(len(x), max_silhouette_points, replace=False)
+        x, y = x[keep], y[keep]
+    sil = float(silhouette_score(x, y)) if len(set(y.tolist())) > 1 else float("nan")
+    return Separability(
+        min_distance=pairs[hardest],
+        mean_distance=float(np.mean(list(pairs.values()))),
+        hardest_pair=hardest,
+        silhouette=sil,
+        pairs=pairs,
+    )
