@@ -11,6 +11,7 @@ from typing import Any
 
 import numpy as np
 from regime.core.dataset import EpisodeSet
+from regime.core.detection import switch_f1
 from regime.core.episode import alarm_onsets
 from regime.core.interfaces import Detector, EpisodeContext, Truth
 
@@ -39,14 +40,15 @@ def choose_threshold(
     candidates: int = 200,
 ) -> dict[str, Any]:
     """The F1-maximising threshold over candidate quantiles of the observed scores."""
-    from regime.core.detection import switch_f1
-
     values = np.unique(np.quantile(scores[:, warmup:], np.linspace(0, 1, candidates)))
     best: dict[str, Any] = {"threshold": float(values[-1]) + 1e-9, "f1": -1.0}
     for threshold in values[::-1]:
-        alarms = [alarm_onsets(s, float(threshold), warmup) for s in scores]
-        f1 = switch_f1(alarms, change_times, tolerance)["f1"]
-        if f1 > best["f1"]:
+        episodes = [
+            (alarm_onsets(s, float(threshold), warmup), changes, warmup)
+            for s, changes in zip(scores, change_times, strict=True)
+        ]
+        f1 = switch_f1(episodes, tolerance)
+        if np.isfinite(f1) and f1 > best["f1"]:
             best = {"threshold": float(threshold), "f1": float(f1)}
     best["tolerance"] = tolerance
     return best

@@ -1,0 +1,50 @@
+"""Shared fixtures: a private cache per test session and fake plugin distributions."""
+
+from __future__ import annotations
+
+import importlib.metadata as md
+import os
+import sys
+import textwrap
+from pathlib import Path
+
+import pytest
+
+# Hermetic cache (datasets, checkpoints, planner caches) shared by one test session.
+if "REGIME_CACHE" not in os.environ or os.environ.get("REGIME_TEST_KEEP_CACHE") != "1":
+    import tempfile
+
+    os.environ["REGIME_CACHE"] = tempfile.mkdtemp(prefix="regime-test-cache-")
+
+REPO = Path(__file__).resolve().parent.parent
+
+
+def make_distribution(
+    root: Path, dist: str, modules: dict[str, str], entry_points: dict[str, str]
+) -> list[md.EntryPoint]:
+    """Write an installed-looking distribution under root and return its regime entry points."""
+    root.mkdir(parents=True, exist_ok=True)
+    for module, source in modules.items():
+        (root / f"{module}.py").write_text(textwrap.dedent(source))
+    info = root / f"{dist.replace('-', '_')}-1.0.dist-info"
+    info.mkdir(exist_ok=True)
+    (info / "METADATA").write_text(f"Metadata-Version: 2.1\nName: {dist}\nVersion: 1.0\n")
+    lines = "\n".join(f"{name} = {target}" for name, target in entry_points.items())
+    (info / "entry_points.txt").write_text(f"[regime]\n{lines}\n")
+    if str(root) not in sys.path:
+        sys.path.insert(0, str(root))
+    (found,) = [d for d in md.distributions(path=[str(root)]) if d.metadata["Name"] == dist]
+    return [ep for ep in found.entry_points if ep.group == "regime"]
+
+
+@pytest.fixture
+def fake_dist(tmp_path):
+    made: list[str] = []
+
+    def factory(dist, modules, entry_points):
+        made.extend(modules)
+        return make_distribution(tmp_path / dist, dist, modules, entry_points)
+
+    yield factory
+    for module in made:
+        sys.modules.pop(module, None)
