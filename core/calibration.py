@@ -43,11 +43,8 @@ def choose_threshold(
     values = np.unique(np.quantile(scores[:, warmup:], np.linspace(0, 1, candidates)))
     best: dict[str, Any] = {"threshold": float(values[-1]) + 1e-9, "f1": -1.0}
     for threshold in values[::-1]:
-        episodes = [
-            (alarm_onsets(s, float(threshold), warmup), changes, warmup)
-            for s, changes in zip(scores, change_times, strict=True)
-        ]
-        f1 = switch_f1(episodes, tolerance)
+        alarms = [alarm_onsets(s, float(threshold), warmup) for s in scores]
+        f1 = switch_f1(alarms, change_times, tolerance, warmup)["f1"]
         if np.isfinite(f1) and f1 > best["f1"]:
             best = {"threshold": float(threshold), "f1": float(f1)}
     best["tolerance"] = tolerance
