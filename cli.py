@@ -125,16 +125,16 @@ def _print_table(db: Path, name: str, tolerance: int, ci: bool, fmt: str, matrix
     from regime.core.registry import PluginError
     from regime.core.store import Store, StoreError
 
-    registry = _registry()
     try:
-        builder = registry.get("table", name)
+        store = Store.open(db, create=False)
+    except StoreError as exc:
+        fail(str(exc))
+    try:
+        builder = _registry().get("table", name)
     except PluginError as exc:
         fail(f"--table: {exc}")
     try:
-        store = Store.open(db, create=False)
         result = builder(store.db, tolerance=tolerance, ci=ci, matrix=matrix)
-    except StoreError as exc:
-        fail(str(exc))
     except tables.EmptyResult as exc:
         fail(f"{db}: {exc}")
     if fmt == "rich":
