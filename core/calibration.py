@@ -10,6 +10,7 @@ from __future__ import annotations
 from typing import Any
 
 import numpy as np
+
 from regime.core.dataset import EpisodeSet
 from regime.core.detection import switch_f1
 from regime.core.episode import alarm_onsets

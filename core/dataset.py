@@ -13,6 +13,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+
 from regime.core.episode import EpisodeTrace, run_episode
 from regime.core.interfaces import DomainInfo, Environment, Schedule
 from regime.core.matrix import content_hash

@@ -13,6 +13,7 @@ from collections.abc import Mapping
 from dataclasses import dataclass, field
 
 import numpy as np
+
 from regime.core.interfaces import (
     Adapter,
     Detector,

@@ -16,6 +16,7 @@ from dataclasses import dataclass, field
 from typing import Any
 
 import pluggy
+
 from regime.core import hookspecs
 
 ENTRY_POINT_GROUP = "regime"

@@ -2,9 +2,10 @@
 
 import json
 
+from typer.testing import CliRunner
+
 from regime.cli import app
 from regime.core.store import Store
-from typer.testing import CliRunner
 
 runner = CliRunner()
 

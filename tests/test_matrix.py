@@ -3,6 +3,7 @@
 import textwrap
 
 import pytest
+
 from regime.core.matrix import MatrixError, expand, load_matrix
 from regime.core.registry import load_registry
 

@@ -3,6 +3,7 @@
 import importlib.metadata as md
 
 import pytest
+
 from regime.core.registry import PluginError, get_plugin_manager, load_registry
 
 

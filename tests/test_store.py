@@ -4,6 +4,7 @@ import sqlite3
 
 import pytest
 import sqlite_utils
+
 from regime.core.store import MIGRATIONS, Store, StoreError
 
 EXPECTED = {

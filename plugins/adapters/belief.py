@@ -12,6 +12,7 @@ from typing import Literal
 
 import numpy as np
 from pydantic import Field
+
 from regime import Adapter, DetectorOutput
 from regime.core.interfaces import PluginConfig
 
