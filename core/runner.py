@@ -14,6 +14,7 @@ import platform
 import socket
 import subprocess
 import sys
+import threading
 import time
 from collections.abc import Callable, Iterable
 from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
@@ -40,10 +41,12 @@ DEFAULT_THRESHOLD = 0.5  # for detectors that are not calibrated (Oracle, No-Det
 _registry: Registry | None = None
 _envs: dict[str, Any] = {}
 _cells: dict[str, dict[str, Any]] = {}
+_report: Callable[[tuple], None] | None = None  # (cell label, stage, done, total) -> parent
 
 
-def _init_worker() -> None:
-    global _registry
+def _init_worker(report: Callable[[tuple], None] | None = None) -> None:
+    global _registry, _report
+    _report = report
     try:
         import torch
 
@@ -82,7 +85,17 @@ def dataset_task(domain: dict[str, Any], seed: int, split: str, n: int) -> str:
     return generate(_env(domain), domain, seed, split, n).key
 
 
-def _fitted_detector(cell: Cell) -> tuple[Any, dict[str, Any]]:
+def _fit_progress(cell: Cell) -> Callable[[str, int, int], None]:
+    label = f"{cell.detector_label} s{cell.seed}"
+
+    def progress(stage: str, done: int, total: int) -> None:
+        if _report is not None:
+            _report((label, stage, done, total))
+
+    return progress
+
+
+def _fitted_detector(cell: Cell, report: bool = False) -> tuple[Any, dict[str, Any]]:
     """The cell's detector, fitted (checkpoints come from the cache after the first fit)."""
     reg = _reg()
     spec = cell.spec
@@ -101,6 +114,8 @@ def _fitted_detector(cell: Cell) -> tuple[Any, dict[str, Any]]:
             cache_dir=cache_dir() / "checkpoints",
             train_domain=splits.train.domain,
         )
+        if report:
+            context.progress = _fit_progress(cell)
         context.cache_dir.mkdir(parents=True, exist_ok=True)
         started = time.perf_counter()
         detector.fit(splits, context)
@@ -111,7 +126,7 @@ def _fitted_detector(cell: Cell) -> tuple[Any, dict[str, Any]]:
 
 def prepare_task(cell: Cell) -> dict[str, Any]:
     """Fit and calibrate a cell's detector; returns the cell fields to store."""
-    detector, info = _fitted_detector(cell)
+    detector, info = _fitted_detector(cell, report=True)
     threshold = DEFAULT_THRESHOLD
     if type(detector).calibrated:
         splits = _splits(cell.spec, cell.seed)
@@ -265,17 +280,50 @@ def provenance(matrix_path: Path, matrix: Matrix, command: str) -> dict[str, Any
     }
 
 
+class _QueueReport:
+    """Picklable sender of worker progress to the parent."""
+
+    def __init__(self, queue: Any) -> None:
+        self.queue = queue
+
+    def __call__(self, item: tuple) -> None:
+        self.queue.put(item)
+
+
 class _Executor:
     """A spawn-based process pool, or the calling process itself for one worker."""
 
-    def __init__(self, workers: int):
+    def __init__(self, workers: int, on_report: Callable[[tuple], None] | None = None):
         self.pool = None
+        self.manager = None
+        self.drain: threading.Thread | None = None
         if workers > 1:
+            context = get_context("spawn")
+            report = None
+            if on_report is not None:
+                self.manager = context.Manager()
+                queue = self.manager.Queue()
+                report = _QueueReport(queue)
+                self.drain = threading.Thread(
+                    target=self._drain, args=(queue, on_report), daemon=True
+                )
+                self.drain.start()
             self.pool = ProcessPoolExecutor(
-                workers, mp_context=get_context("spawn"), initializer=_init_worker
+                workers, mp_context=context, initializer=_init_worker, initargs=(report,)
             )
         else:
-            _reg()
+            _init_worker(on_report)
+
+    @staticmethod
+    def _drain(queue: Any, on_report: Callable[[tuple], None]) -> None:
+        while True:
+            try:
+                item = queue.get()
+            except (EOFError, OSError):
+                return
+            if item is None:
+                return
+            on_report(item)
 
     def map(self, fn: Callable, jobs: Iterable[tuple], on_done: Callable[[tuple, Any], None]):
         """Run fn(*job) for each job, calling on_done(job, result) in the parent as each ends."""
@@ -293,6 +341,10 @@ class _Executor:
     def close(self, cancel: bool = False) -> None:
         if self.pool is not None:
             self.pool.shutdown(wait=not cancel, cancel_futures=cancel)
+            self.pool = None
+        if self.manager is not None:
+            self.manager.shutdown()
+            self.manager = None
 
 
 def run_matrix(
@@ -338,7 +390,18 @@ def run_matrix(
         if progress is not None and task_id is not None:
             progress.advance(task_id, n)
 
-    executor = _Executor(workers)
+    fit_tasks: dict[tuple[str, str], Any] = {}
+
+    def on_report(item: tuple) -> None:
+        label, stage, done, total = item
+        if progress is None:
+            return
+        key = (label, stage)
+        if key not in fit_tasks:
+            fit_tasks[key] = progress.add_task(f"  {label}: {stage}", total=total)
+        progress.update(fit_tasks[key], completed=done, total=total)
+
+    executor = _Executor(workers, on_report)
     status = "failed"
     ran = skipped = 0
     try:
