@@ -1,0 +1,321 @@
+"""The paper's figures from the store: build(db, out_dir, tolerance) -> [PNG, PDF paths].
+
+Episode-level figures (heatmap, crt, teaser) read every stored episode; time-resolved ones
+(adaptation, dynamics) read the per-step traces the runner keeps for the first episodes of
+each cell, aligned on each episode's t_s.
+"""
+
+from __future__ import annotations
+
+import json
+import re
+import warnings
+from collections.abc import Iterable
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import sqlite_utils
+
+from regime.core.tables import EmptyResult
+
+from . import query as q
+from .episode_metrics import COLLISION_M, entries
+
+# Internals keys read by the dynamics figure (UA-ToM's; paper Sec. "Internal dynamics").
+BELIEF_UPDATE_KEYS = ("belief_update", "b_update")  # ||b_t - b_{t-1}||
+DELTA_KEYS = ("delta", "Delta")  # the SSM discretisation step Delta_t
+BELIEF_KEYS = ("belief", "b")  # the belief state b_t itself
+WINDOW = (-20, 40)  # steps around t_s shown in the time-resolved figures
+SETTLED = (20, 40)  # steps after t_s whose mean belief change is "settled" (normalises to 1)
+RATE_SMOOTHING = 5  # moving-average width (steps) of the instantaneous collision rate
+
+
+def _pyplot():
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    return plt
+
+
+def _slug(text: str) -> str:
+    return re.sub(r"[^A-Za-z0-9]+", "-", text).strip("-").lower() or "all"
+
+
+def _save(fig: Any, out_dir: Path, stem: str) -> list[Path]:
+    out_dir = Path(out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    paths = []
+    for ext in ("png", "pdf"):
+        path = out_dir / f"{stem}.{ext}"
+        fig.savefig(path, dpi=150, bbox_inches="tight")
+        paths.append(path)
+    _pyplot().close(fig)
+    return paths
+
+
+def _stem(name: str, condition: str, several: bool) -> str:
+    return f"{name}-{_slug(condition)}" if several else name
+
+
+# ----------------------------------------------------------------------------- heatmap
+
+
+def heatmap(db: sqlite_utils.Database, out_dir: Path, tolerance: int = 3) -> list[Path]:
+    """Hard detection (%) per method x transition at +-k, rows sorted by mean."""
+    plt = _pyplot()
+    conditions = q.group(q.load_cells(db), lambda c: c.condition)
+    paths: list[Path] = []
+    for condition, cells in conditions.items():
+        methods = {m: cs for m, cs in q.ordered_methods(cells).items()
+                   if cs[0].detector != q.NO_DETECT}
+        if not methods:
+            continue
+        transitions = sorted({e.transition for c in cells for e in c.episodes})
+        grid = np.full((len(methods), len(transitions)), np.nan)
+        for i, mcells in enumerate(methods.values()):
+            for j, tr in enumerate(transitions):
+                hits = [e.detection(tolerance).detected
+                        for c in mcells for e in c.episodes if e.transition == tr]
+                if hits:
+                    grid[i, j] = 100 * np.mean(hits)
+        order = np.argsort(-np.nanmean(grid, axis=1), kind="stable")
+        grid = grid[order]
+        names = [list(methods)[i] for i in order]
+        fig, ax = plt.subplots(figsize=(1.0 + 0.75 * len(transitions), 0.9 + 0.45 * len(names)))
+        image = ax.imshow(grid, cmap="RdYlBu", vmin=0, vmax=100, aspect="auto")
+        for (i, j), v in np.ndenumerate(grid):
+            if np.isfinite(v):
+                ax.text(j, i, f"{v:.0f}", ha="center", va="center", fontsize=7)
+        ax.set_xticks(range(len(transitions)),
+                      [t.replace("->", "→") for t in transitions], rotation=45, ha="right")
+        ax.set_yticks(range(len(names)), names)
+        ax.set_title(f"Hard detection (%) at ±{tolerance}: {condition}")
+        fig.colorbar(image, ax=ax, label="%")
+        paths += _save(fig, out_dir, _stem("heatmap", condition, len(conditions) > 1))
+    if not paths:
+        raise EmptyResult("no detector episodes stored")
+    return paths
+
+
+# ----------------------------------------------------------------------------- crt / teaser
+
+
+def _bars(ax: Any, labels: list[str], stats_: list[Any], color: Any = None) -> None:
+    means = [s.mean for s in stats_]
+    err = np.array([[s.mean - s.low, s.high - s.mean] for s in stats_]).T
+    ax.bar(range(len(labels)), means, yerr=err, capsize=3, color=color)
+    ax.set_xticks(range(len(labels)), labels, rotation=30, ha="right")
+
+
+def crt(db: sqlite_utils.Database, out_dir: Path, tolerance: int = 3) -> list[Path]:
+    """Close-range time per method with 95% bootstrap CIs (stratified by seed)."""
+    plt = _pyplot()
+    cells = q.load_cells(db)
+    conditions = {k: v for k, v in q.group(cells, lambda c: c.condition).items()
+                  if q.has_metric(v, "crt")}
+    if not conditions:
+        raise EmptyResult("no close-range time stored (a domain with ee_distance)")
+    paths: list[Path] = []
+    for condition, ccells in conditions.items():
+        methods = {m: q.metric_stat(cs, "crt", ci=True)
+                   for m, cs in q.ordered_methods(ccells).items()}
+        methods = {m: s for m, s in methods.items() if s is not None}
+        fig, ax = plt.subplots(figsize=(1.5 + 0.6 * len(methods), 3.2))
+        _bars(ax, list(methods), list(methods.values()), color="tab:orange")
+        ax.set_ylabel("close-range time (steps < 0.15 m)")
+        ax.set_title(f"Close-range time, 95% CI: {condition}")
+        paths += _save(fig, out_dir, _stem("crt", condition, len(conditions) > 1))
+    return paths
+
+
+def teaser(db: sqlite_utils.Database, out_dir: Path, tolerance: int = 3) -> list[Path]:
+    """Post-switch collisions without detection and with each detector (95% CIs)."""
+    plt = _pyplot()
+    name = "post_switch_collisions"
+    cells = q.load_cells(db)
+    conditions = {k: v for k, v in q.group(cells, lambda c: c.condition).items()
+                  if q.has_metric(v, name)}
+    if not conditions:
+        raise EmptyResult("no post-switch collision metrics stored")
+    paths: list[Path] = []
+    for condition, ccells in conditions.items():
+        methods = q.ordered_methods(ccells)
+        stats_ = {m: q.metric_stat(cs, name, ci=True) for m, cs in methods.items()}
+        labels = [m for m in methods if stats_[m] is not None]
+        colors = ["tab:red" if methods[m][0].detector == q.NO_DETECT else "tab:blue"
+                  for m in labels]
+        fig, ax = plt.subplots(figsize=(1.5 + 0.6 * len(labels), 3.2))
+        _bars(ax, labels, [stats_[m] for m in labels], color=colors)
+        ax.set_ylabel("post-switch collisions / episode")
+        ax.set_title(f"Collisions without (red) and with detection: {condition}")
+        paths += _save(fig, out_dir, _stem("teaser", condition, len(conditions) > 1))
+    return paths
+
+
+# ----------------------------------------------------------------------------- traces
+
+
+def _traces(db: sqlite_utils.Database, columns: str) -> dict[str, dict[int, list[dict]]]:
+    """Traced steps per cell and episode, in time order."""
+    if "traces" not in db.table_names():
+        return {}
+    out: dict[str, dict[int, list[dict]]] = {}
+    for row in db.query(f"select cell_hash, idx, t, {columns} from traces order by "
+                        "cell_hash, idx, t"):
+        out.setdefault(row["cell_hash"], {}).setdefault(row["idx"], []).append(row)
+    return out
+
+
+def _aligned(series: Iterable[tuple[np.ndarray, int]], window: tuple[int, int]):
+    """Mean over episodes of each series at tau = t - t_s in [window), NaN-aware."""
+    taus = np.arange(*window)
+    stack = []
+    for values, t_s in series:
+        row = np.full(len(taus), np.nan)
+        for i, tau in enumerate(taus):
+            t = t_s + tau
+            if 0 <= t < len(values):
+                row[i] = values[t]
+        stack.append(row)
+    if not stack:
+        return taus, None
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)  # all-NaN columns stay NaN
+        return taus, np.nanmean(np.array(stack), axis=0)
+
+
+def _episode_index(cells: list[q.Cell]) -> dict[tuple[str, int], q.Episode]:
+    return {(c.hash, e.idx): e for c in cells for e in c.episodes}
+
+
+def adaptation(db: sqlite_utils.Database, out_dir: Path, tolerance: int = 3) -> list[Path]:
+    """(A) post-switch collision rate over time since t_s; (B) its cumulative, per method."""
+    plt = _pyplot()
+    cells = q.load_cells(db)
+    episodes = _episode_index(cells)
+    traces = _traces(db, "signals")
+    conditions = q.group(cells, lambda c: c.condition)
+    paths: list[Path] = []
+    for condition, ccells in conditions.items():
+        curves = {}
+        for method, mcells in q.ordered_methods(ccells).items():
+            series = []
+            for c in mcells:
+                for idx, steps in traces.get(c.hash, {}).items():
+                    d = np.array([json.loads(s["signals"] or "{}").get("ee_distance", np.nan)
+                                  for s in steps], dtype=float)
+                    if np.all(np.isnan(d)):
+                        continue
+                    events = np.zeros(len(d))
+                    events[entries(d < COLLISION_M)] = 1.0
+                    series.append((events, episodes[(c.hash, idx)].switch_time))
+            if series:
+                horizon = min(len(v) - t_s for v, t_s in series)
+                taus, rate = _aligned(series, (1, max(horizon, 2)))
+                curves[method] = (taus, rate)
+        if not curves:
+            continue
+        fig, (ax_a, ax_b) = plt.subplots(1, 2, figsize=(9, 3.2))
+        kernel = np.ones(RATE_SMOOTHING) / RATE_SMOOTHING
+        for method, (taus, rate) in curves.items():
+            smooth = np.convolve(np.nan_to_num(rate), kernel, mode="same")
+            ax_a.plot(taus, smooth, label=method)
+            ax_b.plot(taus, np.cumsum(np.nan_to_num(rate)), label=method)
+        ax_a.set(xlabel="steps since t_s", ylabel="collision events / step",
+                 title=f"(A) post-switch collision rate ({RATE_SMOOTHING}-step mean)")
+        ax_b.set(xlabel="steps since t_s", ylabel="cumulative collisions",
+                 title="(B) cumulative post-switch collisions")
+        ax_b.legend(fontsize=7)
+        fig.suptitle(f"Adaptation dynamics: {condition} (traced episodes)")
+        paths += _save(fig, out_dir, _stem("adaptation", condition, len(conditions) > 1))
+    if not paths:
+        raise EmptyResult("no traced episodes with an ee_distance signal")
+    return paths
+
+
+def _scalar(internals: dict[str, Any], keys: tuple[str, ...]) -> float:
+    for key in keys:
+        if key in internals and internals[key] is not None:
+            return float(np.mean(internals[key]))
+    return np.nan
+
+
+def _vector(row: dict[str, Any]) -> np.ndarray | None:
+    internals = json.loads(row["internals"] or "{}")
+    for key in BELIEF_KEYS:
+        if key in internals and internals[key] is not None:
+            return np.asarray(internals[key], dtype=float).ravel()
+    for column in ("embedding", "type_probs"):
+        value = json.loads(row[column] or "null")
+        if value is not None:
+            return np.asarray(value, dtype=float).ravel()
+    return None
+
+
+def belief_change(vectors: list[np.ndarray], t_s: int) -> np.ndarray:
+    """||v_t - v_{t_s-1}|| normalised by its mean over SETTLED steps after t_s.
+
+    The Oracle's one-hot type belief gives a 0 -> 1 step; a value above 1 is an overshoot.
+    """
+    ref = vectors[max(t_s - 1, 0)]
+    change = np.array([np.linalg.norm(v - ref) for v in vectors])
+    settled = change[t_s + SETTLED[0]: t_s + SETTLED[1]]
+    scale = float(np.mean(settled)) if len(settled) else 0.0
+    return change / scale if scale > 0 else np.full(len(change), np.nan)
+
+
+def dynamics(db: sqlite_utils.Database, out_dir: Path, tolerance: int = 3) -> list[Path]:
+    """||b_t - b_{t-1}||, belief change against the Oracle's step, and Delta_t around t_s."""
+    plt = _pyplot()
+    cells = q.load_cells(db)
+    episodes = _episode_index(cells)
+    traces = _traces(db, "internals, embedding, type_probs")
+    conditions = q.group(cells, lambda c: c.condition)
+    paths: list[Path] = []
+    for condition, ccells in conditions.items():
+        panels: dict[str, dict[str, tuple]] = {"update": {}, "change": {}, "delta": {}}
+        for method, mcells in q.ordered_methods(ccells).items():
+            if mcells[0].detector == q.NO_DETECT:
+                continue
+            upd, dlt, chg = [], [], []
+            for c in mcells:
+                for idx, steps in traces.get(c.hash, {}).items():
+                    t_s = episodes[(c.hash, idx)].switch_time
+                    internals = [json.loads(s["internals"] or "{}") for s in steps]
+                    upd.append((np.array([_scalar(i, BELIEF_UPDATE_KEYS) for i in internals]),
+                                t_s))
+                    dlt.append((np.array([_scalar(i, DELTA_KEYS) for i in internals]), t_s))
+                    vectors = [_vector(s) for s in steps]
+                    if all(v is not None for v in vectors) and t_s + SETTLED[1] <= len(vectors):
+                        chg.append((belief_change(vectors, t_s), t_s))
+            for key, series in (("update", upd), ("delta", dlt), ("change", chg)):
+                taus, mean = _aligned(series, WINDOW)
+                if mean is not None and np.isfinite(mean).any():
+                    panels[key][method] = (taus, mean, len(series))
+        shown = [k for k in ("update", "change", "delta") if panels[k]]
+        if not shown:
+            continue
+        fig, axes = plt.subplots(len(shown), 1, figsize=(6, 2.4 * len(shown)), sharex=True)
+        axes = np.atleast_1d(axes)
+        titles = {
+            "update": ("‖b_t − b_{t−1}‖", "log"),
+            "change": ("belief change (settled = 1)", "linear"),
+            "delta": ("Δ_t (SSM step)", "linear"),
+        }
+        for ax, key in zip(axes, shown, strict=True):
+            for method, (taus, mean, n) in panels[key].items():
+                ax.plot(taus, mean, label=f"{method} (n={n})")
+            ylabel, scale = titles[key]
+            ax.set_ylabel(ylabel)
+            ax.set_yscale(scale)
+            ax.axvline(0, color="grey", lw=0.8, ls="--")
+            ax.legend(fontsize=7)
+        axes[-1].set_xlabel("steps since t_s")
+        fig.suptitle(f"Internal dynamics around the switch: {condition}")
+        paths += _save(fig, out_dir, _stem("dynamics", condition, len(conditions) > 1))
+    if not paths:
+        raise EmptyResult("no traced episodes with detector internals or beliefs")
+    return paths

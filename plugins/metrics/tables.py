@@ -1,0 +1,448 @@
+"""The paper's tables, built from the store: build(db, tolerance, ci, matrix) -> Table.
+
+Every detection figure is recomputed from stored alarm times at `tolerance` (core/detection.py);
+every "m ± s" is the mean and sd over seeds of per-seed means (query.summarise). With more
+than one condition (domain label) in the db, rows carry a Domain column.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Sequence
+from typing import Any
+
+import numpy as np
+import sqlite_utils
+
+from regime.core import stats
+from regime.core.tables import Column, EmptyResult, Stat, Table
+
+from . import query as q
+from .query import Cell
+
+CONTROL_BUDGET_MS = 50.0  # paper Sec. "Metrics": a 50 ms control loop
+ABLATED_DETECTOR = "ua-tom"  # the ablation table's rows: every label of this detector
+
+
+def _conditions(cells: Sequence[Cell], need: Callable[[list[Cell]], bool] | None = None):
+    by_condition = q.group(cells, lambda c: c.condition)
+    return {k: v for k, v in by_condition.items() if need is None or need(v)}
+
+
+def _method_rows(
+    conditions: dict[str, list[Cell]],
+    row: Callable[[str, list[Cell]], dict[str, Any]],
+    sort: Callable[[dict[str, Any]], Any] | None = None,
+) -> tuple[list[dict[str, Any]], tuple[int, ...], bool]:
+    """One row per (condition, method), blocks Oracle / detectors / No-Detect per condition."""
+    rows: list[dict[str, Any]] = []
+    blocks: list[tuple[str, int]] = []
+    for condition, cells in conditions.items():
+        entries = []
+        for method, mcells in q.ordered_methods(cells).items():
+            r = {"Domain": condition, "Method": method, **row(method, mcells)}
+            entries.append((q.rank(mcells[0]), r))
+        if sort is not None:
+            entries.sort(key=lambda e: (e[0], sort(e[1])))
+        for block, r in entries:
+            rows.append(r)
+            blocks.append((condition, block))
+    privileged = any(c.privileged and c.detector != q.ORACLE
+                     for cells in conditions.values() for c in cells)
+    return rows, q.block_rules(blocks), privileged
+
+
+def _lead(conditions: dict[str, list[Cell]]) -> list[Column]:
+    cols = [Column("Method", align="l")]
+    if len(conditions) > 1:
+        cols.insert(0, Column("Domain", align="l"))
+    return cols
+
+
+def _notes(privileged: bool, *extra: str) -> list[str]:
+    return [n for n in extra if n] + ([q.PRIVILEGED_NOTE] if privileged else [])
+
+
+def _desc(stat: Stat | None) -> float:
+    return -stat.mean if stat is not None and np.isfinite(stat.mean) else np.inf
+
+
+# ----------------------------------------------------------------------------- perseed
+
+
+def perseed(db: sqlite_utils.Database, tolerance: int = 3, ci: bool = False,
+            matrix: str | None = None) -> Table:
+    """Hard detection rate (%) per seed at +-k, its mean, and R = min/max over seeds."""
+    conditions = _conditions(q.load_cells(db, matrix))
+    seeds = sorted({c.seed for cells in conditions.values() for c in cells})
+
+    def row(_method, cells):
+        rates = q.detection_rates(cells, tolerance)
+        out: dict[str, Any] = {f"S{s}": 100 * rates[s] if s in rates else None for s in seeds}
+        out["Mean"] = q.detection_stat(cells, tolerance, ci)
+        out["Mean"] = Stat(out["Mean"].mean, None, out["Mean"].low, out["Mean"].high)
+        out["R"] = stats.reliability(list(rates.values()))
+        return out
+
+    rows, rules, privileged = _method_rows(conditions, row, sort=lambda r: _desc(r["Mean"]))
+    cols = _lead(conditions) + [Column(f"S{s}", digits=1) for s in seeds]
+    cols += [Column("Mean", digits=1), Column("R", digits=2)]
+    return Table(
+        title=f"Hard detection rate (%) per seed at ±{tolerance}",
+        columns=cols,
+        rows=rows,
+        rules=rules,
+        label="tab:perseed",
+        caption=f"Hard detection rate (%) per seed at ±{tolerance} step tolerance. "
+        "R = min/max over seeds.",
+        notes=_notes(privileged, "CI: 95% bootstrap over episodes, stratified by seed." if ci
+                     else ""),
+    )
+
+
+# ----------------------------------------------------------------------------- benefit
+
+
+def benefit(db: sqlite_utils.Database, tolerance: int = 3, ci: bool = False,
+            matrix: str | None = None) -> Table:
+    """Post-switch collisions without detection vs the mean across detection methods."""
+    name = "post_switch_collisions"
+    conditions = _conditions(q.load_cells(db, matrix), lambda cs: q.has_metric(cs, name))
+    if not conditions:
+        raise EmptyResult("no post-switch collision metrics stored (a domain with ee_distance)")
+    rows = []
+    for condition, cells in conditions.items():
+        lead = {"Domain": condition} if len(conditions) > 1 else {}
+        off = [c for c in cells if c.detector == q.NO_DETECT]
+        on = [c for c in cells if c.detector != q.NO_DETECT]
+        without = q.metric_stat(off, name, ci) if off else None
+        # one stratum per (method, seed): each method weighs equally in the mean across methods
+        v, s = [], []
+        for c in on:
+            for e in c.episodes:
+                if name in e.metrics:
+                    v.append(e.metrics[name])
+                    s.append(f"{c.method}/{c.seed}")
+        with_det = None
+        if v:
+            per_cell = stats.seed_means(v, s)
+            per_seed: dict[int, list[float]] = {}
+            for key, m in per_cell.items():
+                per_seed.setdefault(int(str(key).rsplit("/", 1)[1]), []).append(m)
+            seed_values = [float(np.mean(m)) for _, m in sorted(per_seed.items())]
+            with_det = Stat(float(np.mean(list(per_cell.values()))), stats.spread(seed_values))
+            if ci:
+                interval = stats.stratified_bootstrap(
+                    v, s, lambda x, st: float(np.mean(list(stats.seed_means(x, st).values())))
+                )
+                with_det = Stat(with_det.mean, with_det.sd, interval.low, interval.high)
+        n_methods = len({c.method for c in on})
+        rows.append({**lead, "Condition": "No detection", "Post-Switch Collisions": without})
+        rows.append({**lead, "Condition": f"Detection (mean across {n_methods} methods)",
+                     "Post-Switch Collisions": with_det})
+        reduction = None
+        if without is not None and with_det is not None and without.mean:
+            reduction = f"{100 * (1 - with_det.mean / without.mean):.0f}%"
+        rows.append({**lead, "Condition": "Reduction", "Post-Switch Collisions": reduction})
+    cols = ([Column("Domain", align="l")] if len(conditions) > 1 else [])
+    cols += [Column("Condition", align="l"), Column("Post-Switch Collisions", align="c")]
+    rules = tuple(i for i in range(2, len(rows), 3)) + tuple(range(3, len(rows), 3))
+    return Table(
+        title="Effect of regime-switch detection on post-switch collisions (lower is better)",
+        columns=cols,
+        rows=rows,
+        rules=tuple(sorted(set(rules))),
+        label="tab:benefit",
+        notes=["± : sd across seeds of per-seed means."],
+    )
+
+
+# ----------------------------------------------------------------------------- full
+
+
+def full(db: sqlite_utils.Database, tolerance: int = 3, ci: bool = False,
+         matrix: str | None = None) -> Table:
+    """Latency (mean, median, P75, over detected), false alarms, collisions per method."""
+    conditions = _conditions(q.load_cells(db, matrix))
+
+    def row(_method, cells):
+        lat_v, lat_s = q.per_episode(cells, lambda e: e.detection(tolerance).latency)
+        det_v, det_s = q.per_episode(
+            cells,
+            lambda e: None if e.detection(tolerance).censored else e.detection(tolerance).latency,
+        )
+        fa_v, fa_s = q.per_episode(cells, lambda e: float(e.detection(tolerance).false_alarms))
+        return {
+            "Latency": q.summarise(lat_v, lat_s, ci),
+            "Median": float(np.median(lat_v)) if len(lat_v) else None,
+            "P75": float(np.percentile(lat_v, 75)) if len(lat_v) else None,
+            "Lat. (detected)": q.summarise(det_v, det_s, ci),
+            "FA/ep": q.summarise(fa_v, fa_s, ci, sd=False),
+            "Post-Sw. Coll.": q.metric_stat(cells, "post_switch_collisions", ci),
+            "Total Coll.": q.metric_stat(cells, "total_collisions", ci),
+        }
+
+    rows, rules, privileged = _method_rows(conditions, row)
+    cols = _lead(conditions) + [
+        Column("Latency", header="Latency ↓", digits=1, align="c"),
+        Column("Median", digits=1),
+        Column("P75", digits=1),
+        Column("Lat. (detected)", digits=1, align="c"),
+        Column("FA/ep", digits=2),
+        Column("Post-Sw. Coll.", header="Post-Sw. Coll. ↓", align="c"),
+        Column("Total Coll.", header="Total Coll. ↓", align="c"),
+    ]
+    return Table(
+        title=f"Closed-loop performance (latency at ±{tolerance})",
+        columns=cols,
+        rows=rows,
+        rules=rules,
+        label="tab:full",
+        notes=_notes(
+            privileged,
+            "Latency = t_det - t_s; an episode without detection is censored at the horizon "
+            "(horizon - t_s). Median and P75 over all episodes; 'detected' excludes censored "
+            "ones. FA/ep = false alarms per episode.",
+        ),
+    )
+
+
+# ----------------------------------------------------------------------------- adaptation
+
+
+def adaptation(db: sqlite_utils.Database, tolerance: int = 3, ci: bool = False,
+               matrix: str | None = None) -> Table:
+    """Detection %, post-switch collisions, close-range time and total collisions."""
+    conditions = _conditions(q.load_cells(db, matrix), lambda cs: q.has_metric(cs, "crt"))
+    if not conditions:
+        raise EmptyResult("no close-range time stored (a domain with ee_distance)")
+
+    def row(_method, cells):
+        return {
+            "Det%": q.detection_stat(cells, tolerance, ci),
+            "Post-Coll.": q.metric_stat(cells, "post_switch_collisions", ci),
+            "CRT": q.metric_stat(cells, "crt", ci),
+            "Total Coll.": q.metric_stat(cells, "total_collisions", ci),
+        }
+
+    rows, rules, privileged = _method_rows(conditions, row)
+    cols = _lead(conditions) + [
+        Column("Det%", header="Det% ↑", digits=1, align="c"),
+        Column("Post-Coll.", header="Post-Coll. ↓", digits=1, align="c"),
+        Column("CRT", header="CRT ↓", digits=1, align="c"),
+        Column("Total Coll.", header="Total Coll. ↓", digits=1, align="c"),
+    ]
+    return Table(
+        title=f"Adaptation quality (detection at ±{tolerance})",
+        columns=cols,
+        rows=rows,
+        rules=rules,
+        label="tab:adaptation",
+        notes=_notes(privileged, "CRT = close-range time (post-switch steps at < 0.15 m)."),
+    )
+
+
+# ----------------------------------------------------------------------------- overcooked
+
+
+def _overcooked_conditions(db, matrix) -> dict[str, list[Cell]]:
+    cells = [c for c in q.load_cells(db, matrix) if c.domain == "overcooked"]
+    if not cells:
+        raise EmptyResult("no Overcooked episodes stored")
+    return q.group(cells, lambda c: f"{c.condition} {c.protocol}".strip())
+
+
+def overcooked(db: sqlite_utils.Database, tolerance: int = 3, ci: bool = False,
+               matrix: str | None = None) -> Table:
+    """Detection floor (mu - sigma, %) and CV across seeds per layout x protocol variant."""
+    conditions = _overcooked_conditions(db, matrix)
+    methods: dict[str, dict[str, list[Cell]]] = {}
+    for condition, cells in conditions.items():
+        for method, mcells in q.ordered_methods(cells).items():
+            methods.setdefault(method, {})[condition] = mcells
+    rows = []
+    for method, per in methods.items():
+        row: dict[str, Any] = {"Method": method}
+        for condition in conditions:
+            rates = list(q.detection_rates(per.get(condition, []), tolerance).values())
+            row[f"{condition} floor"] = 100 * stats.detection_floor(rates) if rates else None
+            row[f"{condition} CV"] = stats.coefficient_of_variation(rates) if rates else None
+        rows.append(row)
+    rows.sort(key=lambda r: -np.nanmean([v for k, v in r.items() if k.endswith("floor")
+                                        and v is not None] or [np.nan]))
+    cols = [Column("Method", align="l")]
+    for condition in conditions:
+        cols += [Column(f"{condition} floor", header=f"{condition} Fl.", digits=0),
+                 Column(f"{condition} CV", header=f"{condition} CV", digits=3)]
+    return Table(
+        title=f"Detection reliability across Overcooked layouts and variants (±{tolerance})",
+        columns=cols,
+        rows=rows,
+        label="tab:overcooked",
+        notes=["Floor = mean - sd of the per-seed detection rate (%); CV = sd / mean across "
+               "seeds."],
+    )
+
+
+def cooking(db: sqlite_utils.Database, tolerance: int = 3, ci: bool = False,
+            matrix: str | None = None) -> Table:
+    """Overcooked: detection and soups delivered before / after the change per condition."""
+    conditions = _overcooked_conditions(db, matrix)
+
+    def row(_method, cells):
+        return {
+            "Det%": q.detection_stat(cells, tolerance, ci),
+            "Soups before": q.metric_stat(cells, "soups_before", ci),
+            "Soups after": q.metric_stat(cells, "soups_after", ci),
+            "Reward": q.metric_stat(cells, "reward_total", ci),
+        }
+
+    rows, rules, privileged = _method_rows(conditions, row)
+    cols = [Column("Domain", header="Layout / variant", align="l"), Column("Method", align="l"),
+            Column("Det%", digits=1, align="c"), Column("Soups before", digits=2, align="c"),
+            Column("Soups after", digits=2, align="c"), Column("Reward", digits=1, align="c")]
+    return Table(
+        title=f"Overcooked: detection (±{tolerance}) and soups delivered around the change",
+        columns=cols,
+        rows=rows,
+        rules=rules,
+        label="tab:cooking",
+        notes=_notes(privileged, "Before: t <= t_s; after: t > t_s (t_s = the scored change)."),
+    )
+
+
+# ----------------------------------------------------------------------------- separability
+
+MIN_TYPES = 2  # separability needs embeddings of at least two partner types
+
+
+def separability(db: sqlite_utils.Database, tolerance: int = 3, ci: bool = False,
+                 matrix: str | None = None) -> Table:
+    """Bhattacharyya distances of per-type Gaussian fits of embeddings, and silhouette."""
+    cells = {c.hash: c for c in q.load_cells(db, matrix)}
+    data: dict[tuple[str, str], tuple[list, list]] = {}
+    for row in db.query(
+        "select cell_hash, t, partner_type, embedding from traces "
+        "where embedding is not null and embedding != 'null' order by cell_hash, idx, t"
+    ):
+        cell = cells.get(row["cell_hash"])
+        if cell is None or row["t"] < cell.episodes[0].warmup:
+            continue
+        xs, ys = data.setdefault((cell.condition, cell.method), ([], []))
+        xs.append(np.asarray(q._loads(row["embedding"], []), dtype=float).ravel())
+        ys.append(row["partner_type"])
+    results = []
+    for (condition, method), (xs, ys) in data.items():
+        if len(set(ys)) < MIN_TYPES or len({len(x) for x in xs}) != 1:
+            continue
+        sep = stats.separability(np.stack(xs), ys)
+        results.append({
+            "Domain": condition,
+            "Method": method,
+            "Min Dist.": sep.min_distance,
+            "Mean Dist.": sep.mean_distance,
+            "Silhouette": sep.silhouette,
+            "Hardest Pair": "–".join(sep.hardest_pair),
+            "Points": len(xs),
+        })
+    if not results:
+        raise EmptyResult("no traced embeddings of two or more partner types")
+    results.sort(key=lambda r: (r["Domain"], -r["Mean Dist."]))
+    several = len({r["Domain"] for r in results}) > 1
+    cols = [Column("Domain", align="l")] if several else []
+    cols += [Column("Method", header="Model", align="l"), Column("Min Dist.", digits=1),
+             Column("Mean Dist.", digits=1), Column("Silhouette", digits=2),
+             Column("Hardest Pair", align="l"), Column("Points", digits=0)]
+    return Table(
+        title="Representation analysis: type separability of embeddings",
+        columns=cols,
+        rows=results,
+        label="tab:separability",
+        notes=["Bhattacharyya distance between per-type Gaussian fits of traced embeddings "
+               "(steps at or after warm-up, labelled by the true type); hardest pair = the "
+               "closest types; silhouette from scikit-learn."],
+    )
+
+
+# ----------------------------------------------------------------------------- ablation
+
+
+def ablation(db: sqlite_utils.Database, tolerance: int = 3, ci: bool = False,
+             matrix: str | None = None) -> Table:
+    """Open-loop switch F1 and latency of each UA-ToM configuration, Δ to the full model."""
+    cells = [c for c in q.load_cells(db, matrix) if c.detector == ABLATED_DETECTOR]
+    if not cells:
+        raise EmptyResult(f"no {ABLATED_DETECTOR} episodes stored")
+    conditions = q.group(cells, lambda c: c.condition)
+    labels = list(q.group(cells, lambda c: c.detector_label))
+    reference = ABLATED_DETECTOR if ABLATED_DETECTOR in labels else labels[0]
+    table: dict[str, dict[str, Any]] = {label: {"Configuration": label} for label in labels}
+    for condition, ccells in conditions.items():
+        by_label = q.group(ccells, lambda c: c.detector_label)
+        for label, lcells in by_label.items():
+            lat_v, lat_s = q.per_episode(lcells, lambda e: e.detection(tolerance).latency)
+            table[label][f"{condition} F1"] = q.f1_stat(lcells, tolerance)
+            table[label][f"{condition} Lat."] = q.summarise(lat_v, lat_s, ci)
+        ref = table[reference]
+        for label in by_label:
+            f1, ref_f1 = table[label].get(f"{condition} F1"), ref.get(f"{condition} F1")
+            lat, ref_lat = table[label].get(f"{condition} Lat."), ref.get(f"{condition} Lat.")
+            if label == reference:
+                table[label][f"{condition} ΔF1"] = table[label][f"{condition} ΔLat."] = "—"
+                continue
+            if f1 is not None and ref_f1 is not None and ref_f1.mean:
+                table[label][f"{condition} ΔF1"] = f"{100 * (f1.mean / ref_f1.mean - 1):+.0f}%"
+            if lat is not None and ref_lat is not None:
+                table[label][f"{condition} ΔLat."] = f"{lat.mean - ref_lat.mean:+.1f}"
+    rows = [table[reference]] + [table[label] for label in labels if label != reference]
+    cols = [Column("Configuration", align="l")]
+    for condition in conditions:
+        cols += [
+            Column(f"{condition} F1", header=f"{condition} F1", digits=3, align="c"),
+            Column(f"{condition} ΔF1", header="Δ", align="r"),
+            Column(f"{condition} Lat.", header=f"{condition} Lat.", digits=1, align="c"),
+            Column(f"{condition} ΔLat.", header="Δ", align="r"),
+        ]
+    return Table(
+        title=f"Ablation of {ABLATED_DETECTOR}: switch F1 and latency at ±{tolerance}",
+        columns=cols,
+        rows=rows,
+        rules=(1,) if len(rows) > 1 else (),
+        label="tab:ablation",
+        notes=[f"Reference: {reference!r}. F1: alarms matched one-to-one to true changes "
+               f"within ±{tolerance}, pooled per seed, mean ± sd over seeds."],
+    )
+
+
+# ----------------------------------------------------------------------------- inference
+
+
+def inference(db: sqlite_utils.Database, tolerance: int = 3, ci: bool = False,
+              matrix: str | None = None) -> Table:
+    """Per-step latency of each detector from the latest stored latency benchmark."""
+    if "benchmarks" not in db.table_names():
+        raise EmptyResult("no benchmarks stored (run `regime bench latency`)")
+    latest: dict[tuple[str, str], dict[str, Any]] = {}
+    for row in db.query("select * from benchmarks where kind = 'latency' order by id"):
+        latest[(row["name"], row["mode"] or "")] = row
+    if not latest:
+        raise EmptyResult("no latency benchmark stored (run `regime bench latency`)")
+    rows = []
+    for (name, mode), row in sorted(latest.items(), key=lambda kv: kv[1]["mean_ms"] or np.inf):
+        mean = row["mean_ms"]
+        rows.append({
+            "Method": name,
+            "Mode": mode,
+            "Params": row["params"],
+            "Mean (ms)": mean,
+            "P99 (ms)": row["p99_ms"],
+            "Budget": f"{100 * mean / CONTROL_BUDGET_MS:.1f}%" if mean is not None else None,
+            "Host": row["host"] or "",
+        })
+    return Table(
+        title=f"Inference latency per step (budget: {CONTROL_BUDGET_MS:.0f} ms control step)",
+        columns=[Column("Method", align="l"), Column("Mode", align="l"), Column("Params"),
+                 Column("Mean (ms)", digits=2), Column("P99 (ms)", digits=2),
+                 Column("Budget"), Column("Host", align="l")],
+        rows=rows,
+        label="tab:inference",
+    )
