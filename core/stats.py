@@ -69,7 +69,11 @@ def reliability(rates: Sequence[float]) -> float:
 
 
 def spread(rates: Sequence[float]) -> float:
-    return float(np.std(np.asarray(rates, dtype=float), ddof=SEED_DDOF))
+    """Standard deviation across seeds; exactly 0 when every seed agrees."""
+    r = np.asarray(rates, dtype=float)
+    if r.size == 0 or np.all(r == r[0]):
+        return 0.0
+    return float(np.std(r, ddof=SEED_DDOF))
 
 
 def coefficient_of_variation(rates: Sequence[float]) -> float:
