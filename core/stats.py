@@ -9,6 +9,7 @@ from __future__ import annotations
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from itertools import combinations
+from typing import Literal
 
 import numpy as np
 
@@ -26,28 +27,36 @@ class Interval:
 def stratified_bootstrap(
     values: Sequence[float],
     strata: Sequence[object],
-    statistic: Callable[[np.ndarray, np.ndarray], float] | None = None,
+    statistic: Literal["mean", "mean_of_means"] | Callable[[np.ndarray, np.ndarray], float]
+    = "mean",
     confidence: float = 0.95,
     n_resamples: int = BOOTSTRAP_RESAMPLES,
     seed: int = BOOTSTRAP_SEED,
 ) -> Interval:
-    """Percentile CI of `statistic(values, strata)` resampling episodes within each stratum.
+    """Percentile CI of a statistic, resampling episodes with replacement within each stratum.
 
     Strata are seeds (rliable-style: each seed keeps its episode count, so a resample never
-    turns a five-seed result into a four-seed one). The default statistic is the mean.
-    Reproducible: the generator is seeded and the strata are visited in sorted order.
+    turns a five-seed result into a four-seed one). "mean" is the pooled mean, "mean_of_means"
+    the mean over strata of each stratum's mean (both vectorised); a callable gets
+    (values, strata) of each resample. Reproducible: the generator is seeded and strata are
+    visited in sorted order.
     """
     x = np.asarray(values, dtype=float)
     s = np.asarray(strata)
     if x.size == 0:
         return Interval(float("nan"), float("nan"))
-    stat = statistic or (lambda v, _s: float(np.mean(v)))
     groups = [np.flatnonzero(s == key) for key in sorted(set(s.tolist()))]
     gen = np.random.default_rng(seed)
-    out = np.empty(n_resamples)
-    for b in range(n_resamples):
-        idx = np.concatenate([g[gen.integers(0, len(g), len(g))] for g in groups])
-        out[b] = stat(x[idx], s[idx])
+    draws = [g[gen.integers(0, len(g), (n_resamples, len(g)))] for g in groups]
+    if statistic == "mean":
+        out = np.concatenate([x[d] for d in draws], axis=1).mean(axis=1)
+    elif statistic == "mean_of_means":
+        out = np.stack([x[d].mean(axis=1) for d in draws], axis=1).mean(axis=1)
+    else:
+        out = np.empty(n_resamples)
+        for b in range(n_resamples):
+            idx = np.concatenate([d[b] for d in draws])
+            out[b] = statistic(x[idx], s[idx])
     alpha = (1 - confidence) / 2
     low, high = np.nanquantile(out, [alpha, 1 - alpha])
     return Interval(float(low), float(high))

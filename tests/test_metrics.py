@@ -258,3 +258,19 @@ def test_metric_configs_forbid_unknown_options(cls):
     with pytest.raises(ValueError):
         cls.Config(unknown=1)
     assert cls().config == cls.Config()  # the runner constructs metrics without arguments
+
+
+def test_vectorised_bootstrap_statistics_match_the_generic_path():
+    gen = np.random.default_rng(4)
+    values = gen.normal(size=30)
+    strata = np.repeat([0, 1, 2], [5, 10, 15])
+
+    def mean_of_means(v, s):
+        return float(np.mean([v[s == k].mean() for k in np.unique(s)]))
+
+    fast = stats.stratified_bootstrap(values, strata, "mean_of_means", n_resamples=200)
+    slow = stats.stratified_bootstrap(values, strata, mean_of_means, n_resamples=200)
+    assert fast.low == pytest.approx(slow.low) and fast.high == pytest.approx(slow.high)
+    pooled = stats.stratified_bootstrap(values, strata, "mean", n_resamples=200)
+    generic = stats.stratified_bootstrap(values, strata, lambda v, s: v.mean(), n_resamples=200)
+    assert pooled.low == pytest.approx(generic.low)

@@ -183,10 +183,6 @@ def per_episode(
     return np.array(xs, dtype=float), np.array(ss)
 
 
-def _mean_of_seed_means(v: np.ndarray, s: np.ndarray) -> float:
-    return float(np.mean(list(stats.seed_means(v, s).values())))
-
-
 def summarise(
     values: np.ndarray, seeds: np.ndarray, ci: bool, scale: float = 1.0, sd: bool = True
 ) -> Stat | None:
@@ -199,7 +195,7 @@ def summarise(
         sd=stats.spread(means) * scale if sd else None,
     )
     if ci:
-        interval = stats.stratified_bootstrap(values, seeds, _mean_of_seed_means)
+        interval = stats.stratified_bootstrap(values, seeds, "mean_of_means")
         out = Stat(out.mean, out.sd, interval.low * scale, interval.high * scale)
     return out
 

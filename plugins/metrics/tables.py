@@ -131,9 +131,7 @@ def benefit(db: sqlite_utils.Database, tolerance: int = 3, ci: bool = False,
             seed_values = [float(np.mean(m)) for _, m in sorted(per_seed.items())]
             with_det = Stat(float(np.mean(list(per_cell.values()))), stats.spread(seed_values))
             if ci:
-                interval = stats.stratified_bootstrap(
-                    v, s, lambda x, st: float(np.mean(list(stats.seed_means(x, st).values())))
-                )
+                interval = stats.stratified_bootstrap(v, s, "mean_of_means")
                 with_det = Stat(with_det.mean, with_det.sd, interval.low, interval.high)
         n_methods = len({c.method for c in on})
         rows.append({**lead, "Condition": "No detection", "Post-Switch Collisions": without})

@@ -1,0 +1,280 @@
+"""Every table from a small hand-made store, in every format, with known values."""
+
+from __future__ import annotations
+
+import csv
+import io
+import json
+
+import numpy as np
+import pytest
+
+from regime.core import tables as T
+from regime.core.registry import load_registry
+from regime.core.store import Store, to_json
+
+HORIZON = 50
+T_S = 20
+
+# alarms per (detector label, seed): four episodes each, t_s = 20, horizon 50
+ALARMS = {
+    ("oracle", 0): [[21]] * 4,
+    ("oracle", 1): [[21]] * 4,
+    # +-3: 2/4, +-5: 3/4
+    ("ua-tom", 0): [[22], [23], [25], []],
+    # +-3: 3/4 (10 is a false alarm, 22 still detects), +-5: 4/4
+    ("ua-tom", 1): [[21], [10, 22], [24], [23]],
+    ("gru", 0): [[26], [26], [], []],  # +-3: 0, +-5: 0
+    ("gru", 1): [[24], [27], [], [30]],  # +-3: 0, +-5: 1/4
+    ("no-detect", 0): [[]] * 4,
+    ("no-detect", 1): [[]] * 4,
+    ("ua-tom -ssm", 0): [[24], [], [], [22]],
+    ("ua-tom -ssm", 1): [[21], [], [40], []],
+}
+DETECTOR_OF = {"ua-tom -ssm": "ua-tom"}
+POST_COLLISIONS = {"oracle": 1.0, "ua-tom": 1.0, "gru": 2.0, "no-detect": 3.0,
+                   "ua-tom -ssm": 2.0}
+TRANSITIONS = ["helper->blocker", "blocker->helper"]
+
+
+def make_store(extra_domain: bool = False) -> Store:
+    store = Store.memory()
+    db = store.db
+    run = store.start_run(matrix="toy", command="test")
+    domains = [("maniskill", "maniskill", "single-switch")]
+    if extra_domain:
+        domains += [("overcooked", "cramped", "v1"), ("overcooked", "cramped", "v2")]
+    for domain, label, protocol in domains:
+        for (det_label, seed), episodes in ALARMS.items():
+            detector = DETECTOR_OF.get(det_label, det_label)
+            cell = f"{label}-{protocol}-{det_label}-{seed}"
+            spec = {"domain": {"name": domain, "label": label, "horizon": HORIZON,
+                               "protocol": protocol},
+                    "detector": {"name": detector, "label": det_label, "params": {}}}
+            store.upsert_cell({
+                "hash": cell, "matrix": "toy", "domain": domain, "domain_label": label,
+                "detector": detector, "detector_label": det_label, "seed": seed,
+                "episodes": 4, "spec": to_json(spec), "threshold": 0.5, "warmup": 0,
+                "params": 1000, "privileged": int(detector == "oracle"), "status": "done",
+                "run_id": run,
+            })
+            for idx, alarms in enumerate(episodes):
+                before, after = TRANSITIONS[idx % 2].split("->")
+                episode = {
+                    "cell_hash": cell, "idx": idx, "run_id": run, "seed": 100 + idx,
+                    "transition": TRANSITIONS[idx % 2], "before_type": before,
+                    "after_type": after, "switch_time": T_S, "change_times": to_json([T_S]),
+                    "schedule": to_json([[before, 0], [after, T_S]]), "horizon": HORIZON,
+                    "warmup": 0, "threshold": 0.5, "alarms": to_json(alarms), "wall_s": 0.1,
+                }
+                metrics = {}
+                if domain == "maniskill":
+                    post = POST_COLLISIONS[det_label] + (idx % 2)
+                    metrics = {"post_switch_collisions": post, "total_collisions": post + 1,
+                               "crt": 2 * post}
+                else:
+                    metrics = {"soups_before": 1.0, "soups_after": float(idx % 3)}
+                store.write_episode(episode, metrics, _traces(cell, idx, after, detector, seed)
+                                    if idx < 2 else [])
+    store.write_benchmarks([
+        {"kind": "latency", "name": "ua-tom", "host": "h", "params": 992_000, "mean_ms": 0.4,
+         "p99_ms": 0.9, "mode": "stream", "figures": "{}"},
+        {"kind": "latency", "name": "gru", "host": "h", "params": 119_000, "mean_ms": 0.1,
+         "p99_ms": 0.3, "mode": "stream", "figures": "{}"},
+    ])
+    assert db["episodes"].count == len(domains) * 40
+    return store
+
+
+def _traces(cell, idx, after, detector, seed):
+    """Embeddings separated by type, a distance dip after t_s, UA-ToM-like internals."""
+    gen = np.random.default_rng(seed * 10 + idx)
+    before = "blocker" if after == "helper" else "helper"
+    centre = {"helper": 0.0, "blocker": 3.0}
+    rows = []
+    for t in range(HORIZON):
+        ptype = before if t < T_S else after
+        after_switch = t > T_S
+        rows.append({
+            "cell_hash": cell, "idx": idx, "t": t, "partner_type": ptype,
+            "switch_prob": 0.0, "alarm": 0,
+            "type_probs": to_json([1.0, 0.0] if (t <= T_S) else [0.0, 1.0]),
+            "action_pred": "null", "partner_action": "null", "strategy": "{}",
+            "signals": to_json({"ee_distance": 0.05 if after_switch and t % 7 == 0 else 0.3}),
+            "internals": to_json({"belief_update": 1e-3 if t == T_S + 1 else 1e-4,
+                                  "delta": 0.78} if detector == "ua-tom" else {}),
+            "embedding": to_json(gen.normal(centre[ptype], 0.5, size=3))
+            if detector != "no-detect" else "null",
+        })
+    return rows
+
+
+@pytest.fixture(scope="module")
+def db():
+    return make_store().db
+
+
+@pytest.fixture(scope="module")
+def registry():
+    return load_registry()
+
+
+def build(registry, name, db, **kw):
+    return registry.get("table", name)(db, **kw)
+
+
+def rows_by(table, key="Method"):
+    return {r[key]: r for r in table.rows}
+
+
+def test_perseed_known_rates_and_reliability(registry, db):
+    t3 = rows_by(build(registry, "perseed", db, tolerance=3))
+    assert t3["ua-tom"]["S0"] == pytest.approx(50.0)
+    assert t3["ua-tom"]["S1"] == pytest.approx(75.0)
+    assert t3["ua-tom"]["Mean"].mean == pytest.approx(62.5)
+    assert t3["ua-tom"]["R"] == pytest.approx(50 / 75)
+    assert t3["oracle"]["R"] == 1.0  # zero-variance seeds
+    assert np.isnan(t3["gru"]["R"])  # 0 / 0
+    t5 = rows_by(build(registry, "perseed", db, tolerance=5))
+    assert t5["ua-tom"]["Mean"].mean == pytest.approx(87.5)
+    assert t5["gru"]["S1"] == pytest.approx(25.0)
+
+
+def test_perseed_rows_sorted_with_controls_in_their_blocks(registry, db):
+    table = build(registry, "perseed", db)
+    methods = [r["Method"] for r in table.rows]
+    assert methods[0] == "oracle" and methods[-1] == "no-detect"
+    middle = [r["Mean"].mean for r in table.rows[1:-1]]
+    assert middle == sorted(middle, reverse=True)
+    assert table.rules == (1, len(methods) - 1)
+
+
+def test_tolerance_changes_rendered_output_without_rerunning(registry, db):
+    a = T.render(build(registry, "perseed", db, tolerance=3), "csv")
+    b = T.render(build(registry, "perseed", db, tolerance=5), "csv")
+    assert a != b
+
+
+def test_benefit_reduction(registry, db):
+    table = build(registry, "benefit", db)
+    rows = rows_by(table, "Condition")
+    assert rows["No detection"]["Post-Switch Collisions"].mean == pytest.approx(3.5)
+    det = next(r for k, r in rows.items() if k.startswith("Detection"))
+    # mean over 4 methods of (base + 0.5): oracle 1, ua-tom 1, gru 2, ua-tom -ssm 2
+    assert det["Post-Switch Collisions"].mean == pytest.approx(2.0)
+    assert rows["Reduction"]["Post-Switch Collisions"] == "43%"
+
+
+def test_full_latency_censoring_and_false_alarms(registry, db):
+    rows = rows_by(build(registry, "full", db, tolerance=3))
+    assert rows["oracle"]["Latency"].mean == pytest.approx(1.0)
+    assert rows["oracle"]["Latency"].sd == 0.0
+    # ua-tom seed 0: 2, 3, 5, censored 30 -> 10; seed 1: 1, 2, 4, 3 -> 2.5
+    assert rows["ua-tom"]["Latency"].mean == pytest.approx((10 + 2.5) / 2)
+    assert rows["ua-tom"]["Lat. (detected)"].mean == pytest.approx((10 / 3 + 2.5) / 2)
+    assert rows["ua-tom"]["FA/ep"].mean == pytest.approx((0 + 0.25) / 2)
+    assert rows["no-detect"]["Latency"].mean == pytest.approx(HORIZON - T_S)
+    assert rows["no-detect"]["Lat. (detected)"] is None
+
+
+def test_adaptation_and_ci_bounds(registry, db):
+    rows = rows_by(build(registry, "adaptation", db, tolerance=3, ci=True))
+    crt = rows["gru"]["CRT"]
+    assert crt.mean == pytest.approx(5.0)
+    assert crt.low <= crt.mean <= crt.high
+    again = rows_by(build(registry, "adaptation", db, tolerance=3, ci=True))
+    assert again["gru"]["CRT"] == crt  # seeded bootstrap: reproducible
+
+
+def test_separability_from_traced_embeddings(registry, db):
+    rows = rows_by(build(registry, "separability", db))
+    assert "no-detect" not in rows  # no embeddings
+    sep = rows["ua-tom"]
+    assert sep["Hardest Pair"] == "blocker–helper"
+    assert sep["Min Dist."] == sep["Mean Dist."] > 1.0  # two types: one pair
+    assert 0.5 < sep["Silhouette"] <= 1
+
+
+def test_ablation_reference_and_deltas(registry, db):
+    table = build(registry, "ablation", db, tolerance=3)
+    assert [r["Configuration"] for r in table.rows] == ["ua-tom", "ua-tom -ssm"]
+    full, ablated = table.rows
+    # ua-tom: seed 0 tp 2 fp 1 fn 2 -> 4/7; seed 1 tp 3 fp 2 fn 1 -> 6/9
+    assert full["maniskill F1"].mean == pytest.approx((4 / 7 + 6 / 9) / 2)
+    assert ablated["maniskill ΔF1"].endswith("%") and ablated["maniskill ΔF1"].startswith("-")
+
+
+def test_inference_from_benchmarks(registry, db):
+    table = build(registry, "inference", db)
+    assert [r["Method"] for r in table.rows] == ["gru", "ua-tom"]
+    assert table.rows[1]["Budget"] == "0.8%"
+
+
+def test_overcooked_floor_and_cv_per_layout_and_variant(registry):
+    db = make_store(extra_domain=True).db
+    table = build(registry, "overcooked", db, tolerance=3)
+    rows = rows_by(table)
+    assert {"cramped v1 floor", "cramped v2 CV"} <= set(table.column_names())
+    assert rows["ua-tom"]["cramped v1 floor"] == pytest.approx(62.5 - 12.5)
+    assert rows["ua-tom"]["cramped v1 CV"] == pytest.approx(12.5 / 62.5)
+    assert rows["oracle"]["cramped v2 CV"] == 0.0
+    cooking = build(registry, "cooking", db)
+    assert cooking.rows[0]["Soups before"].mean == 1.0
+    # with two domain labels, per-method tables carry a Domain column
+    assert build(registry, "perseed", db).columns[0].name == "Domain"
+
+
+@pytest.mark.parametrize("name", ["perseed", "benefit", "full", "adaptation", "separability",
+                                  "ablation", "inference"])
+@pytest.mark.parametrize("fmt", list(T.RENDERERS))
+def test_every_table_renders_in_every_format(registry, db, name, fmt):
+    table = build(registry, name, db, tolerance=3, ci=(name == "adaptation"))
+    text = T.render(table, fmt)
+    assert text.strip()
+    if fmt == "json":
+        rows = json.loads(text)
+        assert len(rows) == len(table.rows)
+        assert all(list(r) == table.column_names() for r in rows)
+    if fmt == "csv":
+        parsed = list(csv.reader(io.StringIO(text)))
+        assert len(parsed) == len(table.rows) + 1
+        assert set(table.column_names()) <= set(parsed[0])
+    if fmt == "latex":
+        assert text.startswith("\\begin{table}") and text.rstrip().endswith("\\end{table}")
+        for rule in ("\\toprule", "\\midrule", "\\bottomrule"):
+            assert rule in text
+        body = text.split("\\midrule", 1)[1]
+        assert "±" not in text and "†" not in text  # unicode turned into LaTeX
+        assert body.count("\\\\") >= len(table.rows)
+
+
+def test_latex_escapes_and_stat_format():
+    table = T.Table("A_b & 50%", [T.Column("Method", align="l"), T.Column("v", digits=1)],
+                    [{"Method": "x_y†", "v": T.Stat(1.25, 0.5, 1.0, 2.0)}])
+    text = T.render_latex(table)
+    assert r"A\_b \& 50\%" in text
+    assert r"x\_y$^\dagger$ & $1.2 \pm 0.5$ {\scriptsize [1.0, 2.0]} \\" in text
+
+
+def test_json_stat_objects_and_missing_values():
+    table = T.Table("t", [T.Column("a"), T.Column("b")],
+                    [{"a": T.Stat(1.0, 0.1, 0.5, 1.5), "b": float("nan")}])
+    assert json.loads(T.render_json(table)) == [
+        {"a": {"mean": 1.0, "sd": 0.1, "ci": [0.5, 1.5]}, "b": None}
+    ]
+    with pytest.raises(ValueError):
+        T.render(table, "html")
+
+
+def test_empty_db_raises_empty_result(registry):
+    db = Store.memory().db
+    for name in ("perseed", "benefit", "full", "adaptation", "overcooked", "separability",
+                 "ablation", "inference"):
+        with pytest.raises(T.EmptyResult):
+            build(registry, name, db)
+
+
+def test_matrix_filter(registry, db):
+    with pytest.raises(T.EmptyResult, match="other"):
+        build(registry, "perseed", db, matrix="other")
+    assert build(registry, "perseed", db, matrix="toy").rows
