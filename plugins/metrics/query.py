@@ -123,16 +123,25 @@ def load_cells(db: sqlite_utils.Database, matrix: str | None = None) -> list[Cel
             )
         )
     out = [c for c in cells.values() if c.episodes]
-    horizons: dict[str, set[int]] = {}
+    variants: dict[str, set[tuple[int, str]]] = {}
     for c in out:
-        horizons.setdefault(c.domain_label, set()).add(c.horizon)
+        variants.setdefault(c.domain_label, set()).add((c.horizon, c.protocol))
     for c in out:
-        several = len(horizons[c.domain_label]) > 1
-        c.condition = f"{c.domain_label} (H={c.horizon})" if several else c.domain_label
+        c.condition = condition_name(c, variants[c.domain_label])
     if not out:
         scope = f" for matrix {matrix!r}" if matrix else ""
         raise EmptyResult(f"no stored episodes{scope}")
     return out
+
+
+def condition_name(cell: Cell, variants: set[tuple[int, str]]) -> str:
+    """The domain label, plus the horizon and protocol where the label alone is ambiguous."""
+    parts = [cell.domain_label]
+    if len({h for h, _ in variants}) > 1:
+        parts.append(f"H={cell.horizon}")
+    if len({p for _, p in variants}) > 1:
+        parts.append(cell.protocol)
+    return " ".join(parts)
 
 
 # ----------------------------------------------------------------------------- grouping

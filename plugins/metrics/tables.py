@@ -246,7 +246,11 @@ def _overcooked_conditions(db, matrix) -> dict[str, list[Cell]]:
     cells = [c for c in q.load_cells(db, matrix) if c.domain == "overcooked"]
     if not cells:
         raise EmptyResult("no Overcooked episodes stored")
-    return q.group(cells, lambda c: f"{c.condition} {c.protocol}".strip())
+
+    def layout_variant(c: Cell) -> str:
+        return c.condition if c.condition.endswith(c.protocol) else f"{c.condition} {c.protocol}"
+
+    return q.group(cells, layout_variant)
 
 
 def overcooked(db: sqlite_utils.Database, tolerance: int = 3, ci: bool = False,
