@@ -1,0 +1,183 @@
+"""The four partner types (paper Sec. "Experimental Setup"), scripted on world-frame views.
+
+Each draws its own style at reset (speed, offsets, noise) from the rng the domain passes, and
+adds per-step action noise, so one frame does not reveal the type. A policy starts from
+whatever state the previous segment left (the domain resets it at its segment's start), so a
+mid-episode switch is a change of commands, never of the simulator state.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from regime import PartnerPolicy
+
+from .view import CLOSED, OPEN, PartnerView, to_action, toward
+
+
+class _Scripted(PartnerPolicy):
+    domain = "maniskill"
+    noise = 0.05  # per-step action noise (action units; 0.05 = 5 mm of commanded motion)
+
+    def reset(self, rng: np.random.Generator) -> None:
+        super().reset(rng)
+        self.speed = float(rng.uniform(0.035, 0.06))
+        self.offset = rng.normal(0.0, 0.02, size=3)
+
+    def _action(self, move: np.ndarray, gripper: float) -> np.ndarray:
+        action = to_action(move, gripper)
+        action[:3] = np.clip(action[:3] + self.rng.normal(0.0, self.noise, 3), -1.0, 1.0)
+        return action
+
+    def _home(self, view: PartnerView) -> np.ndarray:
+        return view.partner_home + self.offset
+
+
+class _Fetcher(_Scripted):
+    """Shared stage machine of Helper and Competitor: go to the cube, grasp, carry it to a
+    drop point, release, go home and rest; `_drop` and `_wants_cube` differ by type."""
+
+    def reset(self, rng: np.random.Generator) -> None:
+        super().reset(rng)
+        self.stage = "approach"
+        self.counter = 0
+        self.rest = 0
+
+    def _drop(self, view: PartnerView) -> np.ndarray:
+        raise NotImplementedError
+
+    def _wants_cube(self, view: PartnerView) -> bool:
+        raise NotImplementedError
+
+    def _go(self, stage: str) -> None:
+        self.stage, self.counter = stage, 0
+
+    def _fetch(self, view: PartnerView, speed: float) -> tuple[np.ndarray, float]:
+        tcp, cube = view.partner_tcp, view.cube
+        flat = float(np.linalg.norm(tcp[:2] - cube[:2]))
+        self.counter += 1
+        if self.stage == "approach":
+            if flat < 0.015 and abs(tcp[2] - cube[2] - 0.07) < 0.03:
+                self._go("descend")
+            return toward(tcp, cube + [0, 0, 0.07], speed), OPEN
+        if self.stage == "descend":
+            if flat > 0.03:
+                self._go("approach")
+            elif tcp[2] - cube[2] < 0.01 or self.counter > 20:
+                self._go("grasp")
+            return toward(tcp, cube, speed), OPEN
+        if self.stage == "grasp":
+            if self.counter >= 5:
+                self._go("carry")
+            return np.zeros(3), CLOSED
+        if self.stage == "carry":
+            if not view.partner_holding:
+                self._retreat()
+                return np.zeros(3), OPEN
+            drop = self._drop(view)
+            if float(np.linalg.norm(tcp - drop)) < 0.02 or self.counter > 60:
+                self._go("release")
+            return toward(tcp, drop, speed), CLOSED
+        # release: open, then go home (retreat)
+        if self.counter >= 3:
+            self._retreat()
+        return np.zeros(3), OPEN
+
+    rest_range = (10, 30)  # steps spent at home after a retreat
+
+    def _retreat(self) -> None:
+        self._go("home")
+        self.rest = int(self.rng.integers(*self.rest_range))
+
+    def _speed(self, view: PartnerView) -> float:
+        return self.speed
+
+    def act(self, view: PartnerView) -> np.ndarray:
+        go_home = toward(view.partner_tcp, self._home(view), self.speed)
+        if self.stage == "home":
+            self.rest -= 1
+            if self.rest > 0 or not self._wants_cube(view):
+                return self._action(go_home, OPEN)
+            self._go("approach")
+        elif self.stage in ("approach", "descend") and not self._wants_cube(view):
+            self._retreat()
+            return self._action(go_home, OPEN)
+        move, gripper = self._fetch(view, self._speed(view))
+        return self._action(move, gripper)
+
+
+class Helper(_Fetcher):
+    """Yields the workspace and moves the object toward the ego: fetches the cube only while
+    the ego is far from it, hands it over on the ego's side, and keeps away otherwise."""
+
+    name = "helper"
+    keep_away = 0.25
+
+    def _wants_cube(self, view: PartnerView) -> bool:
+        ego_far = float(np.linalg.norm(view.ego_tcp - view.cube)) > self.keep_away
+        partner_clear = float(np.linalg.norm(view.ego_tcp - view.partner_tcp)) > self.keep_away
+        return (
+            not view.ego_holding and ego_far and partner_clear and view.cube[1] > -0.02
+        )
+
+    def _drop(self, view: PartnerView) -> np.ndarray:
+        return np.array([view.cube[0], -0.06 + self.offset[1], 0.05])
+
+    def act(self, view: PartnerView) -> np.ndarray:
+        # yield: when the ego comes close while the helper is not carrying, get out of its way
+        near = float(np.linalg.norm(view.ego_tcp - view.partner_tcp)) < self.keep_away
+        if near and self.stage != "carry":
+            if self.stage != "home":
+                self._retreat()
+            away = view.partner_tcp + [0.0, 0.1, 0.05]
+            return self._action(toward(view.partner_tcp, away, self.speed), OPEN)
+        return super().act(view)
+
+
+class Competitor(_Fetcher):
+    """Races the ego to grasp the cube, carries it to its own side and retreats on success
+    (its own grasp, or the ego's: it backs off while the ego holds the cube)."""
+
+    name = "competitor"
+    rest_range = (10, 30)
+
+    def _wants_cube(self, view: PartnerView) -> bool:
+        return not view.ego_holding
+
+    def _drop(self, view: PartnerView) -> np.ndarray:
+        return np.array([view.cube[0] * 0.5, 0.06 + self.offset[1], 0.05])
+
+    def _speed(self, view: PartnerView) -> float:
+        return self.speed * 1.6  # racing
+
+
+class Blocker(_Scripted):
+    """Interposes between the ego and the ego's current target, at the ego's height."""
+
+    name = "blocker"
+
+    def reset(self, rng: np.random.Generator) -> None:
+        super().reset(rng)
+        self.fraction = float(rng.uniform(0.3, 0.6))
+        self.speed = float(rng.uniform(0.04, 0.065))
+
+    def act(self, view: PartnerView) -> np.ndarray:
+        spot = view.ego_tcp + self.fraction * (view.ego_target - view.ego_tcp) + self.offset
+        spot[0] = np.clip(spot[0], *view.area_x)
+        spot[1] = np.clip(spot[1], view.area_y[0], view.area_y[1])
+        spot[2] = np.clip(spot[2], 0.06, 0.15)
+        return self._action(toward(view.partner_tcp, spot, self.speed), OPEN)
+
+
+class Passive(_Scripted):
+    """Minimal motion: drifts slowly around a rest point near its home."""
+
+    name = "passive"
+    noise = 0.03
+
+    def reset(self, rng: np.random.Generator) -> None:
+        super().reset(rng)
+        self.speed = float(rng.uniform(0.005, 0.015))
+
+    def act(self, view: PartnerView) -> np.ndarray:
+        return self._action(toward(view.partner_tcp, self._home(view), self.speed), OPEN)

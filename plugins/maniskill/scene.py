@@ -1,0 +1,97 @@
+"""The `SharedWorkspace-v1` ManiSkill scene: two facing Panda arms, one cube, a goal region.
+
+Importing this module imports ManiSkill (~3 s) and registers the env with ManiSkill's and
+gymnasium's registries. World frame: origin at the table-top centre, z up. The shared area is
+x in [-0.3, 0.3], y in [-0.2, 0.2] (0.6 m x 0.4 m, domain.AREA_X/AREA_Y); the ego
+arm's base is at y = -0.5 facing +y, the partner's at y = +0.5 facing -y (ENVIRONMENT.md's
+verified layout: both TCPs reach every corner of the area at z = 0.03).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import sapien
+import torch
+from mani_skill.envs.sapien_env import BaseEnv
+from mani_skill.utils.building import actors
+from mani_skill.utils.registration import register_env
+from mani_skill.utils.scene_builder.table import TableSceneBuilder
+from mani_skill.utils.structs.pose import Pose
+from transforms3d.euler import euler2quat
+
+ENV_ID = "SharedWorkspace-v1"
+BASE_Y = 0.5
+# ego base at -y facing +y (yaw +pi/2); partner mirrored
+BASE_YAW = (np.pi / 2, -np.pi / 2)
+# a ready pose that keeps the two TCPs apart (the Panda rest keyframe makes them collide)
+READY_QPOS = np.array([0.0, -0.5, 0.0, -2.6, 0.0, 2.1, np.pi / 4, 0.04, 0.04])
+CUBE_HALF = 0.02
+
+
+@register_env(ENV_ID, max_episode_steps=10_000)
+class SharedWorkspaceScene(BaseEnv):
+    """Scene only: no task reward (reward_mode "none"), no observation (the domain assembles
+    the paper's 48-D vector itself). Cube and goal placement come from `options` so that all
+    randomness is the domain's seeded Generator.
+
+    reset options: {"cube_xy": (x, y), "cube_yaw": float, "goal_xy": (x, y)}.
+    """
+
+    SUPPORTED_ROBOTS = [("panda", "panda")]
+    SUPPORTED_REWARD_MODES = ("none",)
+
+    def __init__(self, *args, robot_uids=("panda", "panda"), **kwargs):
+        super().__init__(*args, robot_uids=robot_uids, **kwargs)
+
+    def _load_agent(self, options: dict):
+        poses = [
+            sapien.Pose(p=[0, sign * BASE_Y, 0], q=euler2quat(0, 0, yaw))
+            for sign, yaw in zip((-1, 1), BASE_YAW, strict=True)
+        ]
+        super()._load_agent(options, poses)
+
+    def _load_scene(self, options: dict):
+        self.table_scene = TableSceneBuilder(env=self)
+        self.table_scene.build()
+        self.cube = actors.build_cube(
+            self.scene,
+            half_size=CUBE_HALF,
+            color=[1, 0, 0, 1],
+            name="cube",
+            initial_pose=sapien.Pose(p=[0, 0, CUBE_HALF]),
+        )
+        self.goal_site = actors.build_cylinder(
+            self.scene,
+            radius=0.05,
+            half_length=0.001,
+            color=[0, 1, 0, 1],
+            name="goal_region",
+            body_type="kinematic",
+            add_collision=False,
+            initial_pose=sapien.Pose(p=[0, 0, 0.001], q=euler2quat(0, np.pi / 2, 0)),
+        )
+        self._hidden_objects.append(self.goal_site)
+
+    def _initialize_episode(self, env_idx: torch.Tensor, options: dict):
+        # MultiAgent.reset(init_qpos) indexes its dict wrongly (ENVIRONMENT.md): reset each arm
+        for agent, sign, yaw in zip(self.agent.agents, (-1, 1), BASE_YAW, strict=True):
+            agent.reset(torch.as_tensor(READY_QPOS[None], dtype=torch.float32))
+            agent.robot.set_pose(sapien.Pose(p=[0, sign * BASE_Y, 0], q=euler2quat(0, 0, yaw)))
+        cx, cy = options.get("cube_xy", (0.0, 0.0))
+        yaw = float(options.get("cube_yaw", 0.0))
+        q = torch.tensor([euler2quat(0, 0, yaw)], dtype=torch.float32)
+        p = torch.tensor([[cx, cy, CUBE_HALF]], dtype=torch.float32)
+        self.cube.set_pose(Pose.create_from_pq(p, q))
+        gx, gy = options.get("goal_xy", (0.0, -0.15))
+        self.goal_site.set_pose(
+            Pose.create_from_pq(
+                torch.tensor([[gx, gy, 0.001]], dtype=torch.float32),
+                torch.tensor([euler2quat(0, np.pi / 2, 0)], dtype=torch.float32),
+            )
+        )
+
+    def evaluate(self):
+        return {}
+
+    def _get_obs_extra(self, info: dict):
+        return {}
