@@ -582,17 +582,36 @@ class LearnedDetector(Detector):
         self.checkpoint = path
         self._finish(fit)
 
-    def save(self, path: Path) -> None:
+    def _bundle(self) -> nn.Module:
         assert self.model is not None
-        save_state(self.model, path)
+        return nn.ModuleDict({"model": self.model, "backbone": self.backbone_module})
+
+    def save(self, path: Path) -> None:
+        """Head and the backbone it reads, as one plain state_dict."""
+        save_state(self._bundle(), path)
 
     def load(self, path: Path) -> None:
-        assert self.model is not None
-        load_state(self.model, path)
+        load_state(self._bundle(), path)
         self.model.eval()
+        self.backbone_module.eval()
 
     def parameter_count(self) -> int:
         return 0 if self.model is None else self.model.parameter_count()
+
+    def forward_episodes(
+        self, obs: np.ndarray, prev: np.ndarray, types: np.ndarray | None = None
+    ) -> HeadOutput:
+        """The full-sequence forward over whole episodes (N, H, ...) from t = 0, inputs encoded
+        as `step` encodes them: streaming outputs equal this (tests), and it scores a
+        validation set in one batch. `types` is read only by privileged models."""
+        assert self.model is not None
+        first = np.zeros(obs.shape[:2], dtype=bool)
+        first[:, 0] = True
+        with torch.inference_mode():
+            z = encode_backbone(self.backbone_module, obs)
+            p = self.model.io.encode_prev(prev, first)
+            ts = torch.from_numpy(types) if (types is not None and self.model.privileged) else None
+            return self.model(z, p, ts)
 
     # -- streaming
     def reset(self, context: EpisodeContext) -> None:

@@ -1,0 +1,88 @@
+"""The sequence baselines as detectors. Sizes default to the paper's parameter counts
+(Table "Inference"), counted on the head without the frozen backbone; see
+docs/fidelity/detectors.md for where the paper's layer sizes and counts disagree."""
+
+from __future__ import annotations
+
+from pydantic import Field
+
+from regime import DomainInfo
+from regime.core.training import DomainIO, LearnedConfig, LearnedDetector, SequenceModel
+from regime.plugins.sequence.models import ContextGRUHead, GRUHead, MambaHead, TransformerHead
+
+
+class GRUConfig(LearnedConfig):
+    # paper: 2 layers, 128 hidden, 119K params; 2 x 128 alone has >= 149K, so the hidden size
+    # is set to meet the parameter count (docs/fidelity/detectors.md)
+    hidden: int = Field(default=100, ge=1)
+    layers: int = Field(default=2, ge=1)
+    d_act: int = Field(default=16, ge=1)
+
+
+class GRUDetector(LearnedDetector):
+    name = "gru"
+    Config = GRUConfig
+
+    def build_model(self, domain: DomainInfo, d_z: int) -> SequenceModel:
+        c = self.config
+        io = DomainIO(domain, c.d_act, c.hidden, c.hidden)
+        return GRUHead(io, d_z, c.hidden, c.layers)
+
+
+class TransformerConfig(LearnedConfig):
+    d_model: int = Field(default=64, ge=4)  # paper: 64-d
+    layers: int = Field(default=4, ge=1)  # paper: 4 layers
+    heads: int = Field(default=4, ge=1)  # paper: 4 heads
+    ff: int = Field(default=816, ge=1)  # feed-forward width chosen for the paper's 496K
+    attn_window: int | None = Field(default=None, ge=1)  # None: training.window (T = 50)
+    d_act: int = Field(default=16, ge=1)
+
+
+class TransformerDetector(LearnedDetector):
+    name = "transformer"
+    Config = TransformerConfig
+
+    def build_model(self, domain: DomainInfo, d_z: int) -> SequenceModel:
+        c = self.config
+        io = DomainIO(domain, c.d_act, c.d_model, c.d_model)
+        window = c.attn_window or self.T
+        return TransformerHead(io, d_z, c.d_model, c.layers, c.heads, c.ff, window)
+
+
+class MambaDetectorConfig(LearnedConfig):
+    d_model: int = Field(default=128, ge=4)  # sized for the paper's 261K
+    layers: int = Field(default=2, ge=1)
+    d_state: int = Field(default=24, ge=1)
+    expand: int = Field(default=2, ge=1)
+    d_conv: int = Field(default=4, ge=1)
+    d_act: int = Field(default=16, ge=1)
+
+
+class MambaDetector(LearnedDetector):
+    name = "mamba"
+    Config = MambaDetectorConfig
+
+    def build_model(self, domain: DomainInfo, d_z: int) -> SequenceModel:
+        c = self.config
+        io = DomainIO(domain, c.d_act, c.d_model, c.d_model)
+        return MambaHead(io, d_z, c.d_model, c.layers, c.d_state, c.expand, c.d_conv)
+
+
+class ContextConfig(LearnedConfig):
+    hidden: int = Field(default=153, ge=1)  # sized for the paper's 259K
+    layers: int = Field(default=2, ge=1)
+    d_type: int = Field(default=16, ge=1)
+    d_act: int = Field(default=16, ge=1)
+
+
+class ContextConditioned(LearnedDetector):
+    """Privileged control: a GRU that is also given the ground-truth type at every step."""
+
+    name = "context-conditioned"
+    Config = ContextConfig
+    privileged = True
+
+    def build_model(self, domain: DomainInfo, d_z: int) -> SequenceModel:
+        c = self.config
+        io = DomainIO(domain, c.d_act, c.hidden, c.hidden)
+        return ContextGRUHead(io, d_z, c.hidden, c.layers, c.d_type)

@@ -1,0 +1,180 @@
+"""Sequence heads on backbone features: x_t = [z_t; embed(a^c_{t-1})] -> core -> outputs.
+
+Every head reads the action, type and switch outputs off the same hidden h_t. Each has a
+full-sequence forward (training, window mode) and an O(1)-per-step (ring buffer for the
+Transformer) streaming step that reproduces the forward exactly.
+"""
+
+from __future__ import annotations
+
+import math
+
+import torch
+import torch.nn.functional as F
+from mambapy.mamba import Mamba, MambaConfig
+from torch import Tensor, nn
+
+from regime.core.training import DomainIO, HeadOutput, SequenceModel
+
+
+class _Heads(SequenceModel):
+    """Input embedding and the three outputs, shared by the sequence baselines."""
+
+    def __init__(self, io: DomainIO, d_z: int, d_in: int, d_h: int) -> None:
+        super().__init__(io)
+        self.d_z = d_z
+        self.switch = nn.Linear(d_h, 1)
+        self.d_in = d_in
+
+    def inputs(self, z: Tensor, prev: Tensor) -> Tensor:
+        return torch.cat([z, self.io.embed_action(prev)], dim=-1)
+
+    def outputs(self, h: Tensor) -> HeadOutput:
+        return HeadOutput(
+            action=self.io.action(h),
+            type_logits=self.io.types(h),
+            switch_logits=self.switch(h).squeeze(-1),
+            embedding=h,
+        )
+
+
+class GRUHead(_Heads):
+    """Stacked GRU (paper: two layers)."""
+
+    def __init__(self, io: DomainIO, d_z: int, hidden: int, layers: int, d_extra: int = 0):
+        super().__init__(io, d_z, d_z + io.d_act + d_extra, hidden)
+        self.gru = nn.GRU(self.d_in, hidden, layers, batch_first=True)
+        self.hidden, self.layers = hidden, layers
+
+    def forward(self, z: Tensor, prev: Tensor, types: Tensor | None = None) -> HeadOutput:
+        h, _ = self.gru(self.inputs(z, prev))
+        return self.outputs(h)
+
+    def init_state(self) -> Tensor:
+        return torch.zeros(self.layers, 1, self.hidden)
+
+    def step(self, state, z, prev, type_t=None):
+        h, state = self.gru(self.inputs(z, prev)[:, None], state)
+        return self.outputs(h[:, 0]), state
+
+
+class ContextGRUHead(GRUHead):
+    """GRU that also reads the ground-truth type (privileged Context-Conditioned control)."""
+
+    privileged = True
+
+    def __init__(self, io: DomainIO, d_z: int, hidden: int, layers: int, d_type: int):
+        super().__init__(io, d_z, hidden, layers, d_extra=d_type)
+        self.type_embed = nn.Embedding(len(io.domain.partner_types), d_type)
+
+    def inputs_with_type(self, z: Tensor, prev: Tensor, types: Tensor) -> Tensor:
+        return torch.cat([self.inputs(z, prev), self.type_embed(types)], dim=-1)
+
+    def forward(self, z: Tensor, prev: Tensor, types: Tensor | None = None) -> HeadOutput:
+        if types is None:
+            raise ValueError("context-conditioned needs the ground-truth types")
+        h, _ = self.gru(self.inputs_with_type(z, prev, types))
+        return self.outputs(h)
+
+    def step(self, state, z, prev, type_t=None):
+        h, state = self.gru(self.inputs_with_type(z, prev, type_t)[:, None], state)
+        return self.outputs(h[:, 0]), state
+
+
+def sinusoid(positions: Tensor, dim: int) -> Tensor:
+    """Fixed sinusoidal position codes (no length limit, nothing to learn)."""
+    freq = torch.exp(torch.arange(0, dim, 2, dtype=torch.float32) * (-math.log(10000.0) / dim))
+    angle = positions.to(torch.float32)[..., None] * freq
+    return torch.cat([angle.sin(), angle.cos()], dim=-1)
+
+
+class _Block(nn.Module):
+    """Pre-LayerNorm Transformer block with attention restricted to the last `window` steps."""
+
+    def __init__(self, d: int, heads: int, ff: int) -> None:
+        super().__init__()
+        self.heads = heads
+        self.ln1, self.ln2 = nn.LayerNorm(d), nn.LayerNorm(d)
+        self.qkv = nn.Linear(d, 3 * d)
+        self.out = nn.Linear(d, d)
+        self.ff = nn.Sequential(nn.Linear(d, ff), nn.GELU(), nn.Linear(ff, d))
+
+    def _split(self, x: Tensor) -> Tensor:  # (B, T, d) -> (B, heads, T, d/heads)
+        b, t, d = x.shape
+        return x.view(b, t, self.heads, d // self.heads).transpose(1, 2)
+
+    def forward(self, x: Tensor, mask: Tensor) -> Tensor:
+        q, k, v = self.qkv(self.ln1(x)).chunk(3, dim=-1)
+        a = F.scaled_dot_product_attention(
+            self._split(q), self._split(k), self._split(v), attn_mask=mask
+        )
+        x = x + self.out(a.transpose(1, 2).reshape(x.shape))
+        return x + self.ff(self.ln2(x))
+
+    def step(self, x: Tensor, keys: Tensor, values: Tensor, slot: int, n: int) -> Tensor:
+        """x (1, d); keys/values (window, d) ring buffers written at `slot`, n valid."""
+        q, k, v = self.qkv(self.ln1(x)).chunk(3, dim=-1)
+        keys[slot], values[slot] = k[0], v[0]
+        kk = self._split(keys[:n][None])
+        vv = self._split(values[:n][None])
+        a = F.scaled_dot_product_attention(self._split(q[:, None]), kk, vv)
+        x = x + self.out(a.transpose(1, 2).reshape(x.shape))
+        return x + self.ff(self.ln2(x))
+
+
+class TransformerHead(_Heads):
+    """Causal Transformer over the last `window` steps (paper: 4 layers, 4 heads, 64-d)."""
+
+    def __init__(self, io: DomainIO, d_z: int, d: int, layers: int, heads: int, ff: int,
+                 window: int) -> None:
+        super().__init__(io, d_z, d_z + io.d_act, d)
+        self.proj = nn.Linear(self.d_in, d)
+        self.blocks = nn.ModuleList([_Block(d, heads, ff) for _ in range(layers)])
+        self.norm = nn.LayerNorm(d)
+        self.d, self.window = d, window
+
+    def forward(self, z: Tensor, prev: Tensor, types: Tensor | None = None) -> HeadOutput:
+        steps = z.shape[1]
+        t = torch.arange(steps)
+        x = self.proj(self.inputs(z, prev)) + sinusoid(t, self.d)
+        lag = t[:, None] - t[None, :]
+        mask = (lag >= 0) & (lag < self.window)
+        for block in self.blocks:
+            x = block(x, mask)
+        return self.outputs(self.norm(x))
+
+    def init_state(self) -> dict:
+        shape = (len(self.blocks), self.window, self.d)
+        return {"t": 0, "keys": torch.zeros(shape), "values": torch.zeros(shape)}
+
+    def step(self, state, z, prev, type_t=None):
+        t = state["t"]
+        x = self.proj(self.inputs(z, prev)) + sinusoid(torch.tensor([t]), self.d)
+        slot, n = t % self.window, min(t + 1, self.window)
+        for i, block in enumerate(self.blocks):
+            x = block.step(x, state["keys"][i], state["values"][i], slot, n)
+        state["t"] = t + 1
+        return self.outputs(self.norm(x)), state
+
+
+class MambaHead(_Heads):
+    """A mambapy selective-SSM stack (parallel scan in training, its step API streaming)."""
+
+    def __init__(self, io: DomainIO, d_z: int, d: int, layers: int, d_state: int,
+                 expand: int, d_conv: int) -> None:
+        super().__init__(io, d_z, d_z + io.d_act, d)
+        self.proj = nn.Linear(self.d_in, d)
+        self.cfg = MambaConfig(d_model=d, n_layers=layers, d_state=d_state,
+                               expand_factor=expand, d_conv=d_conv, pscan=True)
+        self.mamba = Mamba(self.cfg)
+
+    def forward(self, z: Tensor, prev: Tensor, types: Tensor | None = None) -> HeadOutput:
+        return self.outputs(self.mamba(self.proj(self.inputs(z, prev))))
+
+    def init_state(self) -> list:
+        inner = self.cfg.d_inner
+        return [(None, torch.zeros(1, inner, self.cfg.d_conv - 1)) for _ in self.mamba.layers]
+
+    def step(self, state, z, prev, type_t=None):
+        y, state = self.mamba.step(self.proj(self.inputs(z, prev)), state)
+        return self.outputs(y), state

@@ -1,0 +1,239 @@
+"""The UA-ToM head (paper Sec. "UA-ToM Architecture"), one forward for training and window
+mode and an O(1) streaming step (ring buffer for attention) that reproduces it.
+
+Per step, with x_t the projected input [z_t; embed(a^c_{t-1})] (the paper's z_t):
+  Delta_t = softplus(W_D x_t + d)                       selective discretisation
+  b_t     = exp(Delta_t * A) * b_{t-1} + Delta_t * (B x_t)   belief (diagonal A < 0)
+  c_t     = Attn(Q = W_q b_t, K = V = x_{t-W+1..t})      re-anchoring over the last W steps
+  e_t     = ||â^c_{t-1} - a^c_{t-1}||                    evidence, â from [b; c] (causal)
+  sim_t   = cos(b_t, m_theta) for each type prototype m_theta
+  f_t     = [b_t; c_t; psi(e_t); sim_t]
+  h~_t    = MLP(f_t),  g_t = sigmoid(W_g f_t),  h_t = g_t h~_t + (1 - g_t) h_{t-1}
+  outputs: type and switch from h_t; action â^c_t from [b_t; c_t]
+Because g_t and h~_t do not depend on h_{t-1}, both recurrences (b and h) are diagonal
+linear recurrences and train with the log-depth `linear_scan`, not a loop over time.
+Training only: prototypes m_theta <- alpha m + (1 - alpha) mean(b_t | theta_t = theta) per
+batch from the ground-truth types, a prototype cross-entropy on sim / tau, and the
+multi-scale regulariser (an auxiliary readout of h_t predicting causal averages of e over
+k in {1, 5, 20}). In eval mode the prototypes are frozen and types are never read.
+"""
+
+from __future__ import annotations
+
+import torch
+import torch.nn.functional as F
+from torch import Tensor, nn
+
+from regime.core.training import DomainIO, HeadOutput, SequenceModel, linear_scan
+
+SCALES = (1, 5, 20)  # paper Sec. "Prediction-error evidence": k in {1, 5, 20}
+
+
+def causal_means(e: Tensor, k: int) -> Tensor:
+    """Mean of e over the last k steps (fewer at the start), along dim 1."""
+    cs = F.pad(e.cumsum(1), (k, 0))
+    steps = e.shape[1]
+    count = torch.arange(1, steps + 1, dtype=e.dtype).clamp(max=k)
+    return (cs[:, k:] - cs[:, :steps]) / count
+
+
+class UAToMHead(SequenceModel):
+    def __init__(
+        self,
+        io: DomainIO,
+        d_z: int,
+        d: int,
+        heads: int,
+        window: int,
+        d_e: int,
+        alpha: float,
+        tau: float,
+        lambda_proto: float,
+        lambda_ms: float,
+        use_error: bool = True,
+        use_attention: bool = True,
+        use_ssm: bool = True,
+        use_memory: bool = True,
+        use_integration: bool = True,
+        return_attention: bool = False,
+    ) -> None:
+        super().__init__(io)
+        k = len(io.domain.partner_types)
+        self.d, self.heads, self.window, self.k = d, heads, window, k
+        self.alpha, self.tau = alpha, tau
+        self.lambda_proto, self.lambda_ms = lambda_proto, lambda_ms
+        self.use_error, self.use_attention, self.use_ssm = use_error, use_attention, use_ssm
+        self.use_memory, self.use_integration = use_memory, use_integration
+        self.return_attention = return_attention
+        self.proj = nn.Sequential(nn.Linear(d_z + io.d_act, d), nn.GELU(), nn.Linear(d, d))
+        self.x_proj = nn.Linear(d, 4 * d)  # [W_D x + d, B x, K, V] in one matrix product
+        self.A_log = nn.Parameter(torch.log(torch.linspace(0.05, 2.0, d)))
+        with torch.no_grad():  # Delta starts near the paper's converged ~0.78
+            self.x_proj.bias[:d].fill_(0.4)
+        self.q = nn.Linear(d, d)
+        self.attn_out = nn.Linear(d, d)
+        self.err_embed = nn.Linear(1, d_e)
+        f_dim = 2 * d + d_e + k
+        self.fuse = nn.Linear(f_dim, 2 * d)  # [h~ pre-activation, gate pre-activation]
+        self.fuse2 = nn.Linear(d, d)
+        self.switch = nn.Sequential(nn.Linear(d, d // 2), nn.GELU(), nn.Linear(d // 2, 1))
+        self.ms = nn.Linear(d, len(SCALES))
+        self.register_buffer("prototypes", torch.zeros(k, d))
+        self.register_buffer("proto_ready", torch.zeros(k))
+
+    # ---------------------------------------------------------------- pieces
+    def _inputs(self, z: Tensor, prev: Tensor) -> Tensor:
+        return self.proj(torch.cat([z, self.io.embed_action(prev)], dim=-1))
+
+    def _split_x(self, x: Tensor) -> tuple[Tensor, Tensor, Tensor, Tensor]:
+        delta_pre, bx, key, value = self.x_proj(x).chunk(4, dim=-1)
+        return F.softplus(delta_pre), bx, key, value
+
+    def _heads(self, x: Tensor) -> Tensor:  # (..., T, d) -> (..., heads, T, d/heads)
+        shape = x.shape[:-1] + (self.heads, self.d // self.heads)
+        return x.reshape(shape).transpose(-2, -3)
+
+    def _attend(self, b: Tensor, key: Tensor, value: Tensor, mask: Tensor | None):
+        q, kk, vv = self._heads(self.q(b)), self._heads(key), self._heads(value)
+        weights = None
+        if self.return_attention:
+            scores = q @ kk.transpose(-1, -2) / (q.shape[-1] ** 0.5)
+            if mask is not None:
+                scores = scores.masked_fill(~mask, float("-inf"))
+            weights = scores.softmax(-1)
+            c = weights @ vv
+        else:
+            c = F.scaled_dot_product_attention(q, kk, vv, attn_mask=mask)
+        c = c.transpose(-2, -3).reshape(b.shape)
+        return self.attn_out(c), weights
+
+    def _similarity(self, b: Tensor, prototypes: Tensor) -> Tensor:
+        return F.normalize(b, dim=-1) @ F.normalize(prototypes, dim=-1).T
+
+    def _fuse_inputs(self, b, c, e, sim) -> tuple[Tensor, Tensor]:
+        ef = self.err_embed(e.unsqueeze(-1))
+        if not self.use_error:
+            ef = torch.zeros_like(ef)
+        if not self.use_memory:
+            sim = torch.zeros_like(sim)
+        pre_h, pre_g = self.fuse(torch.cat([b, c, ef, sim], dim=-1)).chunk(2, dim=-1)
+        h_tilde = self.fuse2(F.gelu(pre_h))
+        gate = torch.sigmoid(pre_g) if self.use_integration else torch.ones_like(pre_g)
+        return h_tilde, gate
+
+    def _outputs(self, h, action, internals, extra=None) -> HeadOutput:
+        return HeadOutput(
+            action=action,
+            type_logits=self.io.types(h),
+            switch_logits=self.switch(h).squeeze(-1),
+            embedding=h,
+            extra_loss=extra or {},
+            internals=internals,
+        )
+
+    # ---------------------------------------------------------------- full sequence
+    def forward(self, z: Tensor, prev: Tensor, types: Tensor | None = None) -> HeadOutput:
+        x = self._inputs(z, prev)
+        delta, bx, key, value = self._split_x(x)
+        A = -torch.exp(self.A_log)
+        if self.use_ssm:
+            b = linear_scan(torch.exp(delta * A), delta * bx)
+        else:
+            b = bx
+        steps = x.shape[1]
+        if self.use_attention:
+            t = torch.arange(steps)
+            lag = t[:, None] - t[None, :]
+            mask = (lag >= 0) & (lag < self.window)
+            c, weights = self._attend(b, key, value, mask)
+        else:
+            c, weights = torch.zeros_like(b), None
+        action = self.io.action(torch.cat([b, c], dim=-1))
+        pred_prev = F.pad(action, (0, 0, 1, 0))[:, :-1]
+        e = self.io.action_error(pred_prev, prev)
+        prototypes = self.prototypes.clone()
+        sim = self._similarity(b, prototypes)
+        extra: dict[str, Tensor] = {}
+        if self.training and types is not None:
+            self._update_prototypes(b.detach(), types)
+            if self.use_memory and self.lambda_proto > 0 and bool(self.proto_ready.all()):
+                extra["proto"] = self.lambda_proto * F.cross_entropy(
+                    (sim / self.tau).reshape(-1, self.k), types.reshape(-1)
+                )
+        h_tilde, gate = self._fuse_inputs(b, c, e, sim)
+        h = linear_scan(1 - gate, gate * h_tilde)
+        if self.training and self.use_error and self.lambda_ms > 0:
+            target = torch.stack([causal_means(e.detach(), k) for k in SCALES], dim=-1)
+            extra["multiscale"] = self.lambda_ms * F.mse_loss(self.ms(h), target)
+        b_prev = F.pad(b, (0, 0, 1, 0))[:, :-1]
+        internals = {
+            "delta": delta.mean(-1),
+            "belief_update": (b - b_prev).norm(dim=-1),
+            "pred_error": e,
+            "gate": gate.mean(-1),
+            "proto_sim": sim,
+        }
+        if weights is not None:
+            internals["attention"] = weights.mean(1)  # (B, T, T), averaged over heads
+        return self._outputs(h, action, internals, extra)
+
+    @torch.no_grad()
+    def _update_prototypes(self, b: Tensor, types: Tensor) -> None:
+        """EMA of the belief per ground-truth type (training batches only)."""
+        flat_b, flat_t = b.reshape(-1, self.d), types.reshape(-1)
+        for theta in range(self.k):
+            sel = flat_t == theta
+            if not bool(sel.any()):
+                continue
+            mean = flat_b[sel].mean(0)
+            if self.proto_ready[theta] > 0:
+                mean = self.alpha * self.prototypes[theta] + (1 - self.alpha) * mean
+            self.prototypes[theta] = mean
+            self.proto_ready[theta] = 1.0
+
+    # ---------------------------------------------------------------- streaming
+    def init_state(self) -> dict:
+        return {
+            "t": 0,
+            "b": torch.zeros(1, self.d),
+            "h": torch.zeros(1, self.d),
+            "action": torch.zeros(1, self.io.domain.action_dim),
+            "keys": torch.zeros(self.window, self.d),
+            "values": torch.zeros(self.window, self.d),
+            "A": -torch.exp(self.A_log),
+            "protos": F.normalize(self.prototypes, dim=-1).T.contiguous(),
+        }
+
+    def step(self, state, z, prev, type_t=None):
+        t = state["t"]
+        x = self._inputs(z, prev)
+        delta, bx, key, value = self._split_x(x)
+        b_old = state["b"]
+        b = torch.exp(delta * state["A"]) * b_old + delta * bx if self.use_ssm else bx
+        weights = None
+        if self.use_attention:
+            slot, n = t % self.window, min(t + 1, self.window)
+            state["keys"][slot], state["values"][slot] = key[0], value[0]
+            c, weights = self._attend(b[None], state["keys"][None, :n], state["values"][None, :n],
+                                      None)
+            c = c[0]
+        else:
+            c = torch.zeros_like(b)
+        action = self.io.action(torch.cat([b, c], dim=-1))
+        e = self.io.action_error(state["action"], prev) if t > 0 else torch.zeros(1)
+        sim = F.normalize(b, dim=-1) @ state["protos"]
+        h_tilde, gate = self._fuse_inputs(b, c, e, sim)
+        h = gate * h_tilde + (1 - gate) * state["h"]
+        state.update(t=t + 1, b=b, h=h, action=action)
+        internals = {
+            "delta": delta.mean(-1),
+            "belief_update": (b - b_old).norm(dim=-1),
+            "pred_error": e,
+            "gate": gate.mean(-1),
+            "proto_sim": sim,
+        }
+        if weights is not None:
+            full = torch.zeros(1, self.window)
+            full[0, :n] = weights[0, :, 0].mean(0)
+            internals["attention"] = full
+        return self._outputs(h, action, internals), state
