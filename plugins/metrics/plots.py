@@ -218,7 +218,7 @@ def adaptation(db: sqlite_utils.Database, out_dir: Path, tolerance: int = 3) -> 
                 curves[method] = (taus, rate)
         if not curves:
             continue
-        fig, (ax_a, ax_b) = plt.subplots(1, 2, figsize=(9, 3.2))
+        fig, (ax_a, ax_b) = plt.subplots(1, 2, figsize=(9, 3.4), layout="constrained")
         kernel = np.ones(RATE_SMOOTHING) / RATE_SMOOTHING
         for method, (taus, rate) in curves.items():
             smooth = np.convolve(np.nan_to_num(rate), kernel, mode="same")
@@ -256,7 +256,8 @@ def _vector(row: dict[str, Any]) -> np.ndarray | None:
 
 
 def belief_change(vectors: list[np.ndarray], t_s: int) -> np.ndarray:
-    """||v_t - v_{t_s-1}|| normalised by its mean over SETTLED steps after t_s.
+    """||v_t - v_{t_s-1}|| normalised by its mean over SETTLED steps after t_s (clipped to
+    the episode).
 
     The Oracle's one-hot type belief gives a 0 -> 1 step; a value above 1 is an overshoot.
     """
@@ -289,7 +290,7 @@ def dynamics(db: sqlite_utils.Database, out_dir: Path, tolerance: int = 3) -> li
                                 t_s))
                     dlt.append((np.array([_scalar(i, DELTA_KEYS) for i in internals]), t_s))
                     vectors = [_vector(s) for s in steps]
-                    if all(v is not None for v in vectors) and t_s + SETTLED[1] <= len(vectors):
+                    if all(v is not None for v in vectors) and t_s + SETTLED[0] < len(vectors):
                         chg.append((belief_change(vectors, t_s), t_s))
             for key, series in (("update", upd), ("delta", dlt), ("change", chg)):
                 taus, mean = _aligned(series, WINDOW)
@@ -298,7 +299,8 @@ def dynamics(db: sqlite_utils.Database, out_dir: Path, tolerance: int = 3) -> li
         shown = [k for k in ("update", "change", "delta") if panels[k]]
         if not shown:
             continue
-        fig, axes = plt.subplots(len(shown), 1, figsize=(6, 2.4 * len(shown)), sharex=True)
+        fig, axes = plt.subplots(len(shown), 1, figsize=(6, 2.4 * len(shown)), sharex=True,
+                                 layout="constrained")
         axes = np.atleast_1d(axes)
         titles = {
             "update": ("‖b_t − b_{t−1}‖", "log"),
