@@ -249,6 +249,10 @@ def test_type_accuracy_overall_and_post_switch():
     out = TypeAccuracy().episode(_trace([0.3] * 6, t_s=3, types_probs=probs))
     assert out["type_accuracy"] == pytest.approx(5 / 6)
     assert out["type_accuracy_post"] == pytest.approx(1.0)  # t = 4, 5
+    warm = _trace([0.3] * 6, t_s=3, types_probs=probs)
+    for record in warm.records[:2]:
+        record.partner_type = "warmup"  # not a partner type: not scored
+    assert TypeAccuracy().episode(warm)["type_accuracy"] == pytest.approx(3 / 4)
     no_domain = _trace([0.3] * 6, t_s=3, types_probs=probs, with_domain=False)
     assert TypeAccuracy().episode(no_domain) == {}
 

@@ -129,8 +129,12 @@ class TypeAccuracy(_Configured):
         pred = np.array([types[int(np.argmax(o.type_probs))] for o in episode.outputs])
         truth = np.array([r.partner_type for r in episode.records[: len(pred)]])
         correct = pred == truth
-        post = np.arange(len(pred)) > episode.switch_time
+        # steps whose true type is no partner type (e.g. Overcooked's shared warm-up) are skipped
+        typed = np.isin(truth, types)
+        post = typed & (np.arange(len(pred)) > episode.switch_time)
+        if not typed.any():
+            return {}
         return {
-            "type_accuracy": float(correct.mean()),
+            "type_accuracy": float(correct[typed].mean()),
             "type_accuracy_post": float(correct[post].mean()) if post.any() else float("nan"),
         }
