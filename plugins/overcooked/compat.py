@@ -1,0 +1,130 @@
+"""Workarounds for overcooked-ai 1.1.0 (the only release, from 2021); see ENVIRONMENT.md.
+
+Each fault of the package and what this domain does about it:
+
+- Planner caches are pickled into ``site-packages/overcooked_ai_py/data/planners/`` on first
+  use, so a read-only install raises PermissionError at the first ``env.step``.
+  `use_planner_dir` points the package's ``PLANNERS_DIR`` (read as a module global by
+  ``data.planners`` and ``planning.planners``) at a writable cache of ours before any
+  planner is built; `load_layout` keeps one planner per layout per process and guards the
+  on-disk pickle with a file lock so parallel workers compute it once.
+- The ``Overcooked`` gym wrapper is broken: `make_env` wraps ``OvercookedEnv`` directly and
+  hands it the cached planner, so it never recomputes one.
+- ``GreedyHumanModel.action`` draws its unstuck moves from the unseeded global
+  ``np.random``: only its deterministic task choice (``ml_action``) is used, through
+  `greedy_goals`; movement and unsticking are ours, seeded (cook.py).
+- ``Action.sample`` calls ``np.random.choice`` on a ragged list and fails: `sample_action`
+  draws an index from a seeded Generator instead.
+- ``LayoutGenerator`` uses the removed ``np.int``: layouts are loaded by name
+  (``OvercookedGridworld.from_layout_name``), never generated.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import fcntl
+import io
+import threading
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import overcooked_ai_py.data.planners as _data_planners
+import overcooked_ai_py.planning.planners as _planners
+import overcooked_ai_py.static as _static
+from overcooked_ai_py.agents.agent import GreedyHumanModel
+from overcooked_ai_py.mdp.actions import Action
+from overcooked_ai_py.mdp.overcooked_env import OvercookedEnv
+from overcooked_ai_py.mdp.overcooked_mdp import OvercookedGridworld
+from overcooked_ai_py.planning.planners import (
+    NO_COUNTERS_PARAMS,
+    MediumLevelActionManager,
+    MotionPlanner,
+)
+
+from regime.core.dataset import cache_dir
+
+_lock = threading.Lock()
+_layouts: dict[tuple[str, str], Kitchen] = {}
+_planner_dir: Path | None = None
+_greedy_models: dict[tuple[int, int], GreedyHumanModel] = {}
+
+
+def default_planner_dir() -> Path:
+    return cache_dir() / "overcooked-planners"
+
+
+def use_planner_dir(path: str | Path) -> Path:
+    """Make the package read and write its planner pickles under `path`."""
+    global _planner_dir
+    path = Path(path)
+    path.mkdir(parents=True, exist_ok=True)
+    for module in (_static, _data_planners, _planners):
+        module.PLANNERS_DIR = str(path)
+    _planner_dir = path
+    return path
+
+
+def planner_dir() -> Path:
+    """The planner cache in use, set to the default on first call."""
+    return _planner_dir if _planner_dir is not None else use_planner_dir(default_planner_dir())
+
+
+@dataclass(frozen=True)
+class Kitchen:
+    """A layout with its planners. `mlam` is the package's medium-level action manager (task
+    goals, features); `mp` a motion planner that may also target counters, for drops and
+    pickups there (the NO_COUNTERS action manager cannot; one with counters takes minutes)."""
+
+    name: str
+    mdp: OvercookedGridworld
+    mlam: MediumLevelActionManager
+    mp: MotionPlanner
+
+
+def load_layout(name: str) -> Kitchen:
+    """A layout and its planners, computed once per machine and loaded once per process.
+
+    The process cache is keyed by planner folder too, so pointing at a new folder rebuilds.
+    """
+    folder = planner_dir()
+    key = (name, str(folder))
+    with _lock:
+        if key not in _layouts:
+            mdp = OvercookedGridworld.from_layout_name(name)
+            with open(folder / f"{name}.lock", "w") as lock:
+                fcntl.flock(lock, fcntl.LOCK_EX)  # one worker computes, the others then load
+                with contextlib.redirect_stdout(io.StringIO()):  # the package prints progress
+                    mlam = MediumLevelActionManager.from_pickle_or_compute(
+                        mdp, NO_COUNTERS_PARAMS, force_compute=False
+                    )
+                    mp = MotionPlanner.from_pickle_or_compute(
+                        mdp,
+                        mdp.get_counter_locations(),
+                        custom_filename=f"{name}_counters_mp.pkl",
+                    )
+            _layouts[key] = Kitchen(name, mdp, mlam, mp)
+        return _layouts[key]
+
+
+def make_env(kitchen: Kitchen, horizon: int) -> OvercookedEnv:
+    """``OvercookedEnv`` over the layout that uses the cached planners (no gym wrapper)."""
+    env = OvercookedEnv.from_mdp(kitchen.mdp, horizon=horizon, info_level=0)
+    env._mlam = kitchen.mlam
+    env._mp = kitchen.mlam.motion_planner
+    return env
+
+
+def greedy_goals(mlam: MediumLevelActionManager, state, index: int) -> list:
+    """GreedyHumanModel's motion goals for player `index`: its deterministic task choice."""
+    model = _greedy_models.get((id(mlam), index))
+    if model is None:
+        model = GreedyHumanModel(mlam, auto_unstuck=False)
+        model.set_agent_index(index)
+        _greedy_models[(id(mlam), index)] = model
+    return model.ml_action(state)
+
+
+def sample_action(probs: np.ndarray, rng: np.random.Generator):
+    """A seeded ``Action.sample``: one of Action.ALL_ACTIONS drawn with `probs`."""
+    return Action.INDEX_TO_ACTION[int(rng.choice(len(Action.ALL_ACTIONS), p=probs))]

@@ -1,0 +1,222 @@
+"""Kitchen tasks and seeded movement shared by the ego cook and the partner types.
+
+A task maps (kitchen, state, player index) to motion goals: (position, orientation) pairs
+that face a terrain feature or counter, from the package's MediumLevelActionManager. An
+empty list means "nothing to do: wait". `Mover` takes the first action of the cheapest
+precomputed plan to one of the goals, preferring plans whose path avoids the other player,
+and when the other player blocked its last move it steps aside at random from a seeded
+Generator (GreedyHumanModel does this from the unseeded global np.random).
+"""
+
+from __future__ import annotations
+
+from collections import defaultdict
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+from overcooked_ai_py.mdp.actions import Action, Direction
+
+from regime.plugins.overcooked.compat import Kitchen, greedy_goals
+
+
+@dataclass(frozen=True)
+class KitchenView:
+    """What the domain hands a partner policy each step (PartnerPolicy.act's `view`).
+
+    warmup: the shared cooperative warm-up is on (every type then behaves identically).
+    """
+
+    state: Any  # OvercookedState
+    kitchen: Kitchen
+    index: int  # the partner's player index
+    t: int
+    warmup: bool
+
+
+def _valid(k, state, index: int, goals: list) -> list:
+    start = state.players_pos_and_or[index]
+    return [g for g in goals if k.mp.is_valid_motion_start_goal_pair(start, g)]
+
+
+def held(state, index: int) -> str | None:
+    player = state.players[index]
+    return player.get_object().name if player.has_object() else None
+
+
+def _pots(k, state) -> dict:
+    return k.mdp.get_pot_states(state)
+
+
+def _full_pots(pots: dict) -> defaultdict:
+    """Only the pots holding a full recipe (start_cooking_actions also takes partial ones)."""
+    return defaultdict(list, {"3_items": pots["3_items"]})
+
+
+def full_recipe(k, state, index: int) -> list:
+    """The package's greedy cook: onions, cooking, dish, soup, delivery, all by itself."""
+    return greedy_goals(k.mlam, state, index)
+
+
+def _drop(k, state, index: int) -> list:
+    """Put the held object on any empty counter (the Mover picks the nearest)."""
+    empty = k.mdp.get_empty_counter_locations(state)
+    return _valid(k, state, index, k.mlam._get_ml_actions_for_positions(empty))
+
+
+def _carry_on(k, state, index: int, obj: str, pots: dict) -> list:
+    """Use the held object; drop it when it has no use now (a full hand blocks every task)."""
+    if obj == "soup":
+        goals = k.mlam.deliver_soup_actions()
+    elif obj == "dish":
+        goals = k.mlam.pickup_soup_with_dish_actions(pots, only_nearly_ready=True)
+    else:
+        goals = k.mlam.put_onion_in_pot_actions(pots)
+    return _valid(k, state, index, goals) or _drop(k, state, index)
+
+
+def _wait_at(k, state, index: int, goals: list) -> list:
+    """Walk to one of `goals` and stand there (idle, out of the pots' way) without interacting."""
+    goals = _valid(k, state, index, goals)
+    return [] if state.players_pos_and_or[index] in goals else goals
+
+
+def server(k, state, index: int) -> list:
+    """Division of labour: plate and deliver, start full pots, leave the onions to the partner."""
+    pots = _pots(k, state)
+    obj = held(state, index)
+    if obj is not None:
+        return _carry_on(k, state, index, obj, pots)
+    dishes = k.mlam.pickup_dish_actions(k.mdp.get_counter_objects_dict(state))
+    if pots["cooking"] or pots["ready"]:
+        return _valid(k, state, index, dishes)
+    goals = _valid(k, state, index, k.mlam.start_cooking_actions(_full_pots(pots)))
+    return goals or _wait_at(k, state, index, dishes)
+
+
+def feeder(k, state, index: int) -> list:
+    """A dependable teammate: keeps the pots filled and cooking, leaves plating to the ego."""
+    pots = _pots(k, state)
+    obj = held(state, index)
+    if obj is not None:
+        return _carry_on(k, state, index, obj, pots)
+    onions = k.mlam.pickup_onion_actions(k.mdp.get_counter_objects_dict(state))
+    if pots["3_items"]:
+        return _valid(k, state, index, k.mlam.start_cooking_actions(_full_pots(pots)))
+    if k.mlam.put_onion_in_pot_actions(pots):  # a pot takes onions
+        return _valid(k, state, index, onions)
+    return _wait_at(k, state, index, onions)
+
+
+def solo(k, state, index: int, recover: bool = False) -> list:
+    """The whole recipe alone, whatever the partner holds: onions, cooking, a dish as soon as
+    a pot cooks, the soup, delivery. `recover`: first fetch soups left on counters."""
+    pots = _pots(k, state)
+    obj = held(state, index)
+    if obj is not None:
+        return _carry_on(k, state, index, obj, pots)
+    counters = k.mdp.get_counter_objects_dict(state)
+    tasks = []
+    if recover:
+        tasks.append(k.mlam.pickup_counter_soup_actions(counters))
+    if pots["cooking"] or pots["ready"]:
+        tasks.append(k.mlam.pickup_dish_actions(counters))
+    tasks.append(k.mlam.start_cooking_actions(_full_pots(pots)))
+    if k.mlam.put_onion_in_pot_actions(pots):
+        tasks.append(k.mlam.pickup_onion_actions(counters))
+    for goals in tasks:
+        goals = _valid(k, state, index, goals)
+        if goals:
+            return goals
+    return []
+
+
+def guard(k, state, index: int) -> list:
+    """Against a thief: solo, and win back every soup left on a counter first."""
+    return solo(k, state, index, recover=True)
+
+
+def thief(k, state, index: int) -> list:
+    """Sabotage: take each soup as it finishes and dump it on the counter farthest from any
+    serving window. Empty (loiter) when no soup is cooking."""
+    am, pots = k.mlam, _pots(k, state)
+    obj = held(state, index)
+    if obj in ("soup", "onion"):
+        serving = k.mdp.get_serving_locations()
+        empty = k.mdp.get_empty_counter_locations(state)
+        far = sorted(
+            empty,
+            key=lambda c: (-min(abs(c[0] - s[0]) + abs(c[1] - s[1]) for s in serving), c),
+        )
+        for counter in far:
+            goals = _valid(k, state, index, am._get_ml_actions_for_positions([counter]))
+            if goals:
+                return goals
+        return []
+    if not (pots["cooking"] or pots["ready"]):
+        return []
+    if obj is None:
+        goals = am.pickup_dish_actions(k.mdp.get_counter_objects_dict(state))
+    else:  # a dish: go and wait for the soup
+        goals = am.pickup_soup_with_dish_actions(pots, only_nearly_ready=True)
+    return _valid(k, state, index, goals)
+
+
+def random_motion(rng: np.random.Generator, stay_prob: float):
+    """STAY with `stay_prob`, else one of the four moves: aimless, never interacting."""
+    if rng.random() < stay_prob:
+        return Action.STAY
+    return Direction.ALL_DIRECTIONS[int(rng.integers(4))]
+
+
+AVOID_PENALTY = 8  # extra cost of a plan through the other player's cell
+
+
+class Mover:
+    """Walks cheapest plans to motion goals; unsticks with seeded side steps."""
+
+    def __init__(self, kitchen: Kitchen, index: int, rng: np.random.Generator) -> None:
+        self.kitchen = kitchen
+        self.index = index
+        self.rng = rng
+        self.last: tuple[Any, Any] | None = None  # (pos_and_or before, action taken)
+
+    def act(self, state, goals: list, override=None):
+        """The next action toward the cheapest goal (STAY without goals); `override` is an
+        action chosen elsewhere that is only recorded."""
+        me = state.players_pos_and_or[self.index]
+        if override is not None:
+            action = override
+        elif self._blocked(me):
+            action = self._side_step(state)
+        elif not goals:
+            action = Action.STAY
+        else:
+            other = state.players[1 - self.index].position
+            plans = [self.kitchen.mp.get_plan(me, g) for g in goals]
+            costs = [
+                cost + (AVOID_PENALTY if any(p == other for p, _ in path) else 0)
+                for _, path, cost in plans
+            ]
+            action = plans[int(np.argmin(costs))][0][0]  # first of equal-cost goals
+        self.last = (me, action)
+        return action
+
+    def _blocked(self, me) -> bool:
+        return (
+            self.last is not None
+            and self.last[1] in Direction.ALL_DIRECTIONS
+            and self.last[0] == me
+        )
+
+    def _side_step(self, state):
+        pos, orientation = state.players_pos_and_or[self.index]
+        other = state.players[1 - self.index].position
+        moves = []
+        for d in Direction.ALL_DIRECTIONS:
+            new_pos, _ = self.kitchen.mdp._move_if_direction(pos, orientation, d)
+            if new_pos not in (pos, other):
+                moves.append(d)
+        if not moves:
+            return Action.STAY
+        return moves[int(self.rng.integers(len(moves)))]
