@@ -135,7 +135,8 @@ def benefit(db: sqlite_utils.Database, tolerance: int = 3, ci: bool = False,
                 with_det = Stat(with_det.mean, with_det.sd, interval.low, interval.high)
         n_methods = len({c.method for c in on})
         rows.append({**lead, "Condition": "No detection", "Post-Switch Collisions": without})
-        rows.append({**lead, "Condition": f"Detection (mean across {n_methods} methods)",
+        plural = "s" if n_methods != 1 else ""
+        rows.append({**lead, "Condition": f"Detection (mean across {n_methods} method{plural})",
                      "Post-Switch Collisions": with_det})
         reduction = None
         if without is not None and with_det is not None and without.mean:
