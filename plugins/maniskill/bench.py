@@ -1,0 +1,144 @@
+"""Speed of the shared-workspace loop against the raw simulator, and across processes.
+
+`run` measures side by side, alternating rounds in one process: (a) the full episode loop,
+regime.core.episode.run_episode with both scripted agents, 48-D observation assembly, the
+no-detect detector and the belief adapter; (b) raw `TwoRobotPickCube-v1` stepping with random
+actions in the same control mode (pd_ee_delta_pos) with its dense reward off (reward_mode
+"none"). Both step the unwrapped ManiSkill env, so wrappers cost neither side. Then 1 vs 2
+worker processes (spawn), each running the loop, timed from a shared barrier.
+"""
+
+from __future__ import annotations
+
+import multiprocessing as mp
+import statistics
+import time
+from typing import Any
+
+ROUNDS = 3
+WARMUP = 20
+
+
+def _domain_env() -> Any:
+    from regime.plugins.maniskill.domain import SharedWorkspace
+    from regime.plugins.maniskill.partners import Blocker, Competitor, Helper, Passive
+
+    partners = {cls.name: cls() for cls in (Blocker, Competitor, Helper, Passive)}
+    return SharedWorkspace(None, partners)
+
+
+class _Loop:
+    """The full loop: one episode of `steps` control steps per call, a switch at steps / 3."""
+
+    def __init__(self) -> None:
+        from regime.core.factory import make_plugin
+        from regime.core.registry import load_registry
+
+        self.env = _domain_env()
+        registry = load_registry()
+        self.detector = make_plugin("detector", {"name": "no-detect"}, registry, self.env.info)
+        self.adapter = make_plugin("adapter", {"name": "belief"}, registry, self.env.info)
+        self.seconds(WARMUP, seed=0)
+
+    def seconds(self, steps: int, seed: int) -> float:
+        from regime import Schedule
+        from regime.core.episode import run_episode
+
+        schedule = Schedule((("helper", 0), ("blocker", max(1, steps // 3))))
+        start = time.perf_counter()
+        run_episode(self.env, schedule, seed, steps, 0, self.detector, self.adapter)
+        return time.perf_counter() - start
+
+
+class _Raw:
+    """TwoRobotPickCube-v1 with random actions, dense reward off."""
+
+    def __init__(self) -> None:
+        import gymnasium as gym
+        import mani_skill.envs  # noqa: F401  (registers ManiSkill's tasks)
+
+        self.env = gym.make(
+            "TwoRobotPickCube-v1",
+            obs_mode="state",
+            reward_mode="none",
+            control_mode="pd_ee_delta_pos",
+            sim_backend="cpu",
+            render_backend="none",
+        ).unwrapped
+        self.seconds(WARMUP, seed=0)
+
+    def seconds(self, steps: int, seed: int) -> float:
+        self.env.reset(seed=seed)
+        self.env.action_space.seed(seed)
+        actions = [self.env.action_space.sample() for _ in range(steps)]
+        start = time.perf_counter()
+        for action in actions:
+            self.env.step(action)
+        return time.perf_counter() - start
+
+
+def side_by_side(steps: int = 400, rounds: int = ROUNDS) -> dict[str, float]:
+    """Median steps/s of the loop and the raw step over alternating rounds."""
+    import torch
+
+    torch.set_num_threads(1)
+    loop, raw = _Loop(), _Raw()
+    loop_s, raw_s = [], []
+    for r in range(rounds):
+        loop_s.append(loop.seconds(steps, seed=r + 1))
+        raw_s.append(raw.seconds(steps, seed=r + 1))
+    loop.env.close()
+    raw.env.close()
+    loop_sps = steps / statistics.median(loop_s)
+    raw_sps = steps / statistics.median(raw_s)
+    return {
+        "loop_steps_per_s": loop_sps,
+        "raw_steps_per_s": raw_sps,
+        "loop_cost_ratio": raw_sps / loop_sps,  # target <= 1.3
+    }
+
+
+def _worker(steps: int, seed: int, barrier: Any, out: Any) -> None:
+    import torch
+
+    torch.set_num_threads(1)
+    loop = _Loop()
+    barrier.wait()
+    start = time.time()
+    loop.seconds(steps, seed)
+    out.put((start, time.time()))
+    loop.env.close()
+
+
+def processes(steps: int = 400, workers: int = 2) -> float:
+    """Aggregate loop steps/s of `workers` spawned processes started together."""
+    ctx = mp.get_context("spawn")
+    barrier, out = ctx.Barrier(workers), ctx.Queue()
+    procs = [ctx.Process(target=_worker, args=(steps, i + 1, barrier, out)) for i in range(workers)]
+    for p in procs:
+        p.start()
+    spans = [out.get(timeout=600) for _ in procs]
+    for p in procs:
+        p.join()
+    wall = max(end for _, end in spans) - min(start for start, _ in spans)
+    return workers * steps / wall
+
+
+def run(steps: int = 400, with_processes: bool = True) -> dict[str, float]:
+    figures = side_by_side(steps)
+    if with_processes:
+        one = processes(steps, 1)
+        two = processes(steps, 2)
+        figures.update(
+            {
+                "one_process_steps_per_s": one,
+                "two_process_steps_per_s": two,
+                "two_process_speedup": two / one,  # target >= 1.8 on 2 cores
+            }
+        )
+    return figures
+
+
+if __name__ == "__main__":
+    for key, value in run().items():
+        print(f"{key}: {value:.3f}")
