@@ -29,6 +29,16 @@ def _normalised_lik(loglik: np.ndarray) -> np.ndarray:
     return np.exp(loglik - np.max(loglik))
 
 
+def forward_step(
+    alpha: np.ndarray, loglik: np.ndarray, trans: np.ndarray
+) -> tuple[np.ndarray, float]:
+    """One exact step from p(theta_{t-1} | a_0..a_{t-1}): the new posterior and the
+    probability that the type changed at this transition."""
+    joint = alpha[:, None] * trans * _normalised_lik(loglik)[None, :]  # (previous, current)
+    joint /= joint.sum()
+    return joint.sum(axis=0), 1.0 - float(np.trace(joint))
+
+
 def forward(
     loglik: np.ndarray, rho: float, prior: np.ndarray | None = None
 ) -> tuple[np.ndarray, np.ndarray]:
@@ -40,18 +50,13 @@ def forward(
     steps, k = loglik.shape
     trans = transition_matrix(k, rho)
     alpha = np.full(k, 1.0 / k) if prior is None else np.asarray(prior, float)
+    alpha = alpha * _normalised_lik(loglik[0])
     post = np.zeros((steps, k))
     switch = np.zeros(steps)
-    for t in range(steps):
-        lik = _normalised_lik(loglik[t])
-        if t == 0:
-            joint = np.diag(alpha * lik)
-        else:
-            joint = alpha[:, None] * trans * lik[None, :]  # (previous, current)
-        joint /= joint.sum()
-        alpha = joint.sum(axis=0)
+    post[0] = alpha = alpha / alpha.sum()
+    for t in range(1, steps):
+        alpha, switch[t] = forward_step(alpha, loglik[t], trans)
         post[t] = alpha
-        switch[t] = 1.0 - np.trace(joint) if t > 0 else 0.0
     return post, switch
 
 

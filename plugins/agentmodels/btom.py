@@ -1,0 +1,184 @@
+"""BToM (Baker et al. 2017) as a detector: Bayesian inverse planning over the partner's type.
+
+Per-type action models (learned policies, Boltzmann-rational for discrete actions) are
+trained by the shared pipeline; at run time a particle filter of 100 particles (paper Sec.
+"Baselines") inverts them under a sticky type transition (switch probability rho per step).
+
+Step t sees o_t and a^c_{t-1}: it scores a^c_{t-1} under each type's model evaluated at
+step t-1, updates the filter, then evaluates the models at step t for the next prediction.
+s_t is the posterior probability that the type changed at the latest transition,
+P(theta_{t-1} != theta_{t-2} | a^c_0..a^c_{t-1}) (Rao-Blackwellised over the particles'
+proposal). type_probs is the one-step predictive p(theta_t | a^c_0..a^c_{t-1}).
+"""
+
+from __future__ import annotations
+
+from typing import Literal
+
+import numpy as np
+import torch
+from pydantic import Field
+
+from regime import DetectorOutput, DomainInfo, EpisodeContext, Truth
+from regime.core.dataset import Splits
+from regime.core.fitting import FitContext
+from regime.core.seeding import derive_seed
+from regime.core.training import (
+    DomainIO,
+    HeadOutput,
+    LearnedConfig,
+    LearnedDetector,
+    SequenceModel,
+    encode_backbone,
+)
+from regime.plugins.agentmodels.filtering import (
+    TypeParticleFilter,
+    forward,
+    forward_step,
+    transition_matrix,
+)
+from regime.plugins.agentmodels.nets import BToMModels
+
+
+class BToMConfig(LearnedConfig):
+    mode: Literal["stream"] = "stream"  # the models are Markov: a window adds nothing
+    particles: int = Field(default=100, ge=1)  # paper Sec. "Baselines": 100 particles
+    filter: Literal["particle", "exact"] = "particle"  # exact: the K-type forward filter
+    rho: float = Field(default=0.01, gt=0, lt=1)  # per-step switch probability of the prior
+    temperature: float = Field(default=1.0, gt=0)  # Boltzmann temperature on the likelihood
+    ess_fraction: float = Field(default=0.5, gt=0, le=1)  # resample when ESS < fraction * N
+    hidden: int = Field(default=203, ge=1)  # sized for the paper's 232K (Table "Inference")
+    layers: int = Field(default=2, ge=1)
+    d_act: int = Field(default=16, ge=1)
+    use_prev: bool = True  # the models also read a^c_{t-1}
+    min_scale: float = Field(default=1e-3, gt=0)  # floor of the continuous likelihood scale
+
+
+class BToM(LearnedDetector):
+    name = "btom"
+    Config = BToMConfig
+    code_version = 1
+
+    def build_model(self, domain: DomainInfo, d_z: int) -> SequenceModel:
+        c = self.config
+        io = DomainIO(domain, c.d_act, c.hidden, 1)  # no type head: the filter gives types
+        return BToMModels(io, d_z, c.hidden, c.layers, c.use_prev)
+
+    def fit(self, data: Splits, fit: FitContext) -> None:
+        super().fit(data, fit)
+        if not self.model.io.discrete:
+            self._fit_scale(data)
+
+    @torch.inference_mode()
+    def _fit_scale(self, data: Splits) -> None:
+        """Per-type, per-dimension residual scale (the Gaussian's MLE) on training steps."""
+        model = self.model
+        first = np.zeros(data.train.types.shape, dtype=bool)
+        first[:, 0] = True
+        z = encode_backbone(self.backbone_module, data.train.obs)
+        prev = model.io.encode_prev(data.train.previous_actions(), first)
+        per_type = model.per_type(z, prev)  # (N, H, K, A)
+        types = torch.from_numpy(data.train.types)
+        actions = torch.from_numpy(data.train.actions)
+        for k in range(model.n_types):
+            mask = types == k
+            if mask.any():
+                resid = actions[mask] - per_type[..., k, :][mask]
+                scale = resid.pow(2).mean(0).sqrt().clamp_min(self.config.min_scale)
+                model.log_scale[k] = scale.log()
+
+    def reset(self, context: EpisodeContext) -> None:
+        super().reset(context)
+        c = self.config
+        k = len(self.domain.partner_types)
+        self.trans = transition_matrix(k, c.rho)
+        self.filter = TypeParticleFilter(
+            k, c.particles, c.rho, np.random.default_rng(derive_seed(self.name, context.seed)),
+            ess_fraction=c.ess_fraction,
+        )
+        self.alpha: np.ndarray | None = None  # exact filter's posterior
+        self.posterior = np.full(k, 1.0 / k)
+        self.previous: torch.Tensor | None = None  # per-type outputs at t - 1
+
+    def _update(self, loglik: np.ndarray) -> float:
+        if self.config.filter == "particle":
+            self.posterior, change = self.filter.update(loglik)
+            return change
+        if self.alpha is None:
+            post, _ = forward(loglik[None], self.config.rho)
+            self.alpha, change = post[0], 0.0
+        else:
+            self.alpha, change = forward_step(self.alpha, loglik, self.trans)
+        self.posterior = self.alpha
+        return change
+
+    def step(
+        self, obs: np.ndarray, partner_action: np.ndarray | int | None, truth: Truth | None = None
+    ) -> DetectorOutput:
+        model = self.model
+        change = 0.0
+        loglik = np.zeros(model.n_types)
+        with torch.inference_mode():
+            if partner_action is not None and self.previous is not None:
+                if model.io.discrete:
+                    action = torch.tensor(int(partner_action))
+                else:
+                    action = torch.as_tensor(np.asarray(partner_action, dtype=np.float32))
+                loglik = model.loglik(self.previous, action, self.config.temperature).numpy()
+                change = self._update(loglik.astype(np.float64))
+            z = self.backbone_module(torch.from_numpy(np.asarray(obs, dtype=np.float32))[None])
+            self.previous = model.per_type(z, self._prev(partner_action))[0]  # (K, A)
+            predictive = self.posterior @ self.trans if self.t > 0 else self.posterior
+            if model.io.discrete:
+                per_type = (self.previous / self.config.temperature).softmax(-1).numpy()
+            else:
+                per_type = self.previous.numpy()
+        self.t += 1
+        return DetectorOutput(
+            switch_prob=change,
+            type_probs=predictive,
+            action_pred=predictive @ per_type,
+            embedding=np.asarray(self.posterior, dtype=np.float32),
+            internals={"loglik": loglik.tolist(), "change": change},
+        )
+
+    def forward_episodes(
+        self,
+        obs: np.ndarray,
+        prev: np.ndarray,
+        types: np.ndarray | None = None,
+        seeds: np.ndarray | None = None,
+    ) -> HeadOutput:
+        """Whole episodes: every type's model over all steps in one batch, then the filter over
+        each episode's log-likelihoods (seeded as `reset` seeds it; `seeds` default 0).
+        type_logits = log p(theta_t | ...), switch_logits = logit(s_t). Types are never read."""
+        model = self.model
+        first = np.zeros(obs.shape[:2], dtype=bool)
+        first[:, 0] = True
+        with torch.inference_mode():
+            z = encode_backbone(self.backbone_module, obs)
+            per_type = model.per_type(z, model.io.encode_prev(prev, first))  # (N, H, K, A)
+            actions = torch.from_numpy(prev[:, 1:])
+            loglik = model.loglik(per_type[:, :-1], actions, self.config.temperature).double()
+        n, horizon = obs.shape[:2]
+        probs = np.zeros((n, horizon, model.n_types))
+        change = np.zeros((n, horizon))
+        for i in range(n):
+            seed = 0 if seeds is None else int(seeds[i])
+            self.reset(EpisodeContext(self.domain, horizon, seed))
+            probs[i, 0] = self.posterior
+            for t in range(1, horizon):
+                change[i, t] = self._update(loglik[i, t - 1].numpy())
+                probs[i, t] = self.posterior @ self.trans
+        if model.io.discrete:
+            mix = np.einsum("nhk,nhka->nha", probs, (per_type / self.config.temperature)
+                            .softmax(-1).double().numpy())
+            action = torch.from_numpy(np.log(np.clip(mix, 1e-300, None)))
+        else:
+            action = torch.from_numpy(np.einsum("nhk,nhka->nha", probs, per_type.double().numpy()))
+        change = np.clip(change, 1e-15, 1 - 1e-15)
+        return HeadOutput(
+            action=action,
+            type_logits=torch.from_numpy(np.log(np.clip(probs, 1e-300, None))),
+            switch_logits=torch.from_numpy(np.log(change) - np.log1p(-change)),
+        )

@@ -1,0 +1,142 @@
+"""BOCPD (Adams & MacKay 2007) on a GRU's standardised prediction errors (paper Sec.
+"Baselines": Student-t observation model, hazard H = 1/100).
+
+At step t the GRU's prediction of a^c_{t-1} (made at t-1) meets the action itself:
+e_t = ||â^c_{t-1} - a^c_{t-1}|| (probabilities vs one-hot when discrete), transformed and
+standardised with statistics of validation episodes, is the datum of the run-length recursion.
+s_t = P(1 <= r_t <= k): posterior mass on a segment that began within the last k errors.
+(P(r_t = 0) is the constant H, so it is never the signal.) The first k steps carry no
+evidence of a long run, so the detector's warm-up is k + 1.
+"""
+
+from __future__ import annotations
+
+from typing import Literal
+
+import numpy as np
+import torch
+from pydantic import Field
+from torch import Tensor
+
+from regime import DetectorOutput, DomainInfo, EpisodeContext, Truth
+from regime.core.dataset import Splits
+from regime.core.fitting import FitContext
+from regime.core.training import (
+    DomainIO,
+    HeadOutput,
+    LearnedConfig,
+    LearnedDetector,
+    SequenceModel,
+    encode_backbone,
+)
+from regime.plugins.bocpd.nets import GRUPredictor
+from regime.plugins.bocpd.recursion import NormalGamma, RunLengthPosterior
+
+
+class BOCPDConfig(LearnedConfig):
+    mode: Literal["stream"] = "stream"
+    hazard: float = Field(default=0.01, gt=0, lt=1)  # paper Sec. "Baselines": H = 1/100
+    max_run: int = Field(default=300, ge=1)  # truncation of the run-length posterior
+    short_run: int = Field(default=5, ge=1)  # k in s_t = P(1 <= r_t <= k)
+    transform: Literal["log", "none"] = "log"  # of e_t before standardising
+    log_eps: float = Field(default=1e-3, gt=0)  # log(e_t + eps)
+    prior: NormalGamma = NormalGamma()  # on the standardised errors
+    hidden: int = Field(default=145, ge=1)  # sized for the paper's 226K (Table "Inference")
+    layers: int = Field(default=2, ge=1)
+    d_act: int = Field(default=16, ge=1)
+
+
+class BOCPD(LearnedDetector):
+    name = "bocpd"
+    Config = BOCPDConfig
+    code_version = 1
+
+    def __init__(self, config, domain: DomainInfo) -> None:
+        super().__init__(config, domain)
+        self.warmup = max(self.config.warmup, self.config.short_run + 1)
+
+    def build_model(self, domain: DomainInfo, d_z: int) -> SequenceModel:
+        c = self.config
+        io = DomainIO(domain, c.d_act, c.hidden, c.hidden)
+        return GRUPredictor(io, d_z, c.hidden, c.layers)
+
+    # -- errors
+    def _encode(self, obs: np.ndarray, prev: np.ndarray) -> tuple[Tensor, Tensor]:
+        first = np.zeros(obs.shape[:2], dtype=bool)
+        first[:, 0] = True
+        return encode_backbone(self.backbone_module, obs), self.model.io.encode_prev(prev, first)
+
+    def _raw_errors(self, action: Tensor, prev: Tensor) -> np.ndarray:
+        """f(e_t) for t >= 1 from a full forward: (N, H - 1)."""
+        return self._transform(self.model.io.action_error(action[:, :-1], prev[:, 1:]).double())
+
+    def _transform(self, e: Tensor) -> np.ndarray:
+        e = e.numpy()
+        return np.log(e + self.config.log_eps) if self.config.transform == "log" else e
+
+    def _standardise(self, raw: np.ndarray) -> np.ndarray:
+        return (raw - float(self.model.error_mean)) / float(self.model.error_std)
+
+    def fit(self, data: Splits, fit: FitContext) -> None:
+        super().fit(data, fit)
+        with torch.inference_mode():
+            z, prev = self._encode(data.val.obs, data.val.previous_actions())
+            raw = self._raw_errors(self.model(z, prev).action, prev)
+        self.model.error_mean.fill_(float(raw.mean()))
+        self.model.error_std.fill_(max(float(raw.std()), 1e-6))
+
+    # -- streaming
+    def _posterior(self) -> RunLengthPosterior:
+        c = self.config
+        return RunLengthPosterior(c.hazard, c.prior, c.max_run)
+
+    def reset(self, context: EpisodeContext) -> None:
+        super().reset(context)
+        self.runs = self._posterior()
+        self.last_action: Tensor | None = None
+
+    def step(
+        self, obs: np.ndarray, partner_action: np.ndarray | int | None, truth: Truth | None = None
+    ) -> DetectorOutput:
+        model = self.model
+        internals: dict = {}
+        s = 0.0
+        with torch.inference_mode():
+            z = self.backbone_module(torch.from_numpy(np.asarray(obs, dtype=np.float32))[None])
+            prev = self._prev(partner_action)
+            if partner_action is not None and self.last_action is not None:
+                e = model.io.action_error(self.last_action, prev).double()
+                x = float(self._standardise(self._transform(e))[0])
+                self.runs.update(x)
+                s = self.runs.short_run_mass(self.config.short_run)
+                internals = {"error": float(e[0]), "x": x, "map_run": self.runs.map_run()}
+            out, self.state = model.step(self.state, z, prev)
+            self.last_action = out.action
+        self.t += 1
+        discrete = model.io.discrete
+        return DetectorOutput(
+            switch_prob=s,
+            type_probs=out.type_logits[0].softmax(-1).numpy(),
+            action_pred=(out.action[0].softmax(-1) if discrete else out.action[0]).numpy(),
+            embedding=out.embedding[0].numpy(),
+            internals=internals,
+        )
+
+    def forward_episodes(
+        self, obs: np.ndarray, prev: np.ndarray, types: np.ndarray | None = None
+    ) -> HeadOutput:
+        """The GRU over whole episodes, then the recursion over each episode's errors;
+        switch_logits = logit(s_t), so streaming equals this through the sigmoid."""
+        with torch.inference_mode():
+            z, p = self._encode(obs, prev)
+            out = self.model(z, p)
+        x = self._standardise(self._raw_errors(out.action, p))
+        s = np.zeros(obs.shape[:2])
+        for n in range(len(obs)):
+            runs = self._posterior()
+            for t in range(1, obs.shape[1]):
+                runs.update(x[n, t - 1])
+                s[n, t] = runs.short_run_mass(self.config.short_run)
+        s = np.clip(s, 1e-15, 1 - 1e-15)
+        out.switch_logits = torch.from_numpy(np.log(s) - np.log1p(-s))
+        return out
