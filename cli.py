@@ -205,17 +205,27 @@ def plugins(
     out.print(grid)
 
 
-def _print_figures(rows: list[dict[str, Any]], fmt: str, title: str) -> None:
+def _cell(value: Any) -> str:
+    if value is None:
+        return ""
+    if isinstance(value, float):
+        return f"{value:.4g}"
+    text = str(value)
+    return text.splitlines()[0][:60] if text else text
+
+
+def _print_figures(
+    rows: list[dict[str, Any]], fmt: str, title: str, columns: list[str] | None = None
+) -> None:
     if fmt == "json":
         print(json.dumps(rows, indent=2))
         return
     grid = RichTable(title=title)
-    columns = list(dict.fromkeys(k for r in rows for k in r))
+    columns = columns or list(dict.fromkeys(k for r in rows for k in r))
     for column in columns:
-        grid.add_column(column)
+        grid.add_column(column, overflow="fold")
     for row in rows:
-        grid.add_row(*[f"{row.get(c):.4g}" if isinstance(row.get(c), float) else str(row.get(c))
-                       for c in columns])
+        grid.add_row(*[_cell(row.get(c)) for c in columns])
     out.print(grid)
 
 
@@ -262,7 +272,9 @@ def bench_latency(
              "mode": r.get("mode"), "figures": json.dumps(r)}
             for r in rows
         )
-    _print_figures(rows, format, "bench latency")
+    _print_figures(rows, format, f"bench latency ({domain} shapes, batch 1, one thread)",
+                   ["detector", "mode", "params", "mean_ms", "p99_ms", "budget_pct",
+                    "window_speedup", "error"])
 
 
 @bench_app.command("train")
