@@ -278,3 +278,20 @@ def test_matrix_filter(registry, db):
     with pytest.raises(T.EmptyResult, match="other"):
         build(registry, "perseed", db, matrix="other")
     assert build(registry, "perseed", db, matrix="toy").rows
+
+
+def test_ablation_reference_is_the_configuration_with_nothing_switched_off():
+    from regime.plugins.metrics.query import Cell
+    from regime.plugins.metrics.tables import ablation_reference
+
+    def cell(label, params):
+        return Cell(label, "m", "maniskill", "maniskill", "ua-tom", label, 0,
+                    {"detector": {"params": params}}, False, None)
+
+    by_label = {
+        "no SSM": [cell("no SSM", {"selective_ssm": False, "d_model": 32})],
+        "full": [cell("full", {"selective_ssm": True, "d_model": 32})],
+        "no SSM, no memory": [cell("x", {"selective_ssm": False, "contrastive_memory": False})],
+    }
+    assert ablation_reference(by_label) == "full"
+    assert ablation_reference({"ua-tom": [], **by_label}) == "ua-tom"

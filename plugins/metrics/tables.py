@@ -369,6 +369,19 @@ def separability(db: sqlite_utils.Database, tolerance: int = 3, ci: bool = False
 # ----------------------------------------------------------------------------- ablation
 
 
+def ablation_reference(by_label: dict[str, list[Cell]]) -> str:
+    """The full model: the label equal to the detector's name, else the configuration with
+    the fewest components switched off (boolean params set to false), first on ties."""
+    if ABLATED_DETECTOR in by_label:
+        return ABLATED_DETECTOR
+
+    def switched_off(label: str) -> int:
+        params = by_label[label][0].spec.get("detector", {}).get("params", {})
+        return sum(1 for v in params.values() if v is False)
+
+    return min(by_label, key=switched_off)
+
+
 def ablation(db: sqlite_utils.Database, tolerance: int = 3, ci: bool = False,
              matrix: str | None = None) -> Table:
     """Open-loop switch F1 and latency of each UA-ToM configuration, Δ to the full model."""
@@ -376,17 +389,18 @@ def ablation(db: sqlite_utils.Database, tolerance: int = 3, ci: bool = False,
     if not cells:
         raise EmptyResult(f"no {ABLATED_DETECTOR} episodes stored")
     conditions = q.group(cells, lambda c: c.condition)
-    labels = list(q.group(cells, lambda c: c.detector_label))
-    reference = ABLATED_DETECTOR if ABLATED_DETECTOR in labels else labels[0]
+    by_label = q.group(cells, lambda c: c.detector_label)
+    labels = list(by_label)
+    reference = ablation_reference(by_label)
     table: dict[str, dict[str, Any]] = {label: {"Configuration": label} for label in labels}
     for condition, ccells in conditions.items():
-        by_label = q.group(ccells, lambda c: c.detector_label)
-        for label, lcells in by_label.items():
+        in_condition = q.group(ccells, lambda c: c.detector_label)
+        for label, lcells in in_condition.items():
             lat_v, lat_s = q.per_episode(lcells, lambda e: e.detection(tolerance).latency)
             table[label][f"{condition} F1"] = q.f1_stat(lcells, tolerance)
             table[label][f"{condition} Lat."] = q.summarise(lat_v, lat_s, ci)
         ref = table[reference]
-        for label in by_label:
+        for label in in_condition:
             f1, ref_f1 = table[label].get(f"{condition} F1"), ref.get(f"{condition} F1")
             lat, ref_lat = table[label].get(f"{condition} Lat."), ref.get(f"{condition} Lat.")
             if label == reference:
