@@ -29,20 +29,22 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
-import overcooked_ai_py.data.planners as _data_planners
-import overcooked_ai_py.planning.planners as _planners
-import overcooked_ai_py.static as _static
-from overcooked_ai_py.agents.agent import GreedyHumanModel
-from overcooked_ai_py.mdp.actions import Action
-from overcooked_ai_py.mdp.overcooked_env import OvercookedEnv
-from overcooked_ai_py.mdp.overcooked_mdp import OvercookedGridworld
-from overcooked_ai_py.planning.planners import (
-    NO_COUNTERS_PARAMS,
-    MediumLevelActionManager,
-    MotionPlanner,
-)
 
 from regime.core.dataset import cache_dir
+
+with contextlib.redirect_stderr(io.StringIO()):  # the package's gym 0.26 prints a banner
+    import overcooked_ai_py.data.planners as _data_planners
+    import overcooked_ai_py.planning.planners as _planners
+    import overcooked_ai_py.static as _static
+    from overcooked_ai_py.agents.agent import GreedyHumanModel
+    from overcooked_ai_py.mdp.actions import Action
+    from overcooked_ai_py.mdp.overcooked_env import OvercookedEnv
+    from overcooked_ai_py.mdp.overcooked_mdp import OvercookedGridworld
+    from overcooked_ai_py.planning.planners import (
+        NO_COUNTERS_PARAMS,
+        MediumLevelActionManager,
+        MotionPlanner,
+    )
 
 _lock = threading.Lock()
 _layouts: dict[tuple[str, str], Kitchen] = {}
