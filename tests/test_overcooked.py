@@ -1,0 +1,173 @@
+"""The Overcooked domain on the real overcooked-ai 1.1.0 game (few short episodes)."""
+
+from __future__ import annotations
+
+import os
+from itertools import combinations
+
+import numpy as np
+import pytest
+
+from regime import Schedule
+from regime.core.dataset import EpisodeSet
+from regime.core.episode import run_episode
+from regime.core.factory import make_environment, make_plugin
+from regime.core.matrix import expand, load_matrix
+from regime.core.registry import load_registry
+
+PARTNERS = ["erratic", "lazy", "reliable", "saboteur"]
+REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+
+
+@pytest.fixture(scope="module")
+def registry():
+    return load_registry()
+
+
+def make_env(registry, layout="cramped_room", **options):
+    spec = {"name": "overcooked", "partners": PARTNERS, "options": {"layout": layout, **options}}
+    return make_environment(spec, registry)
+
+
+@pytest.fixture(scope="module")
+def env(registry):
+    return make_env(registry)
+
+
+def diverging(partner: str, t_div: int) -> Schedule:
+    return Schedule((("cooperative", 0), (partner, t_div)), scored=1)
+
+
+def play(env, schedule, seed, horizon, strategy=None, detector=None, adapter=None):
+    return run_episode(
+        env, schedule, seed, horizon, fixed_strategy=strategy, detector=detector, adapter=adapter
+    )
+
+
+def test_registered_with_domain_info(registry, env):
+    assert sorted(registry.names("partner", domain="overcooked")) == PARTNERS
+    info = env.info
+    assert (info.obs_dim, info.action_kind, info.action_dim) == (192, "discrete", 6)
+    assert info.partner_types == ("cooperative", *PARTNERS)
+    assert set(info.strategy_of_type) == set(info.partner_types)
+    assert set(info.strategy_of_type.values()) <= set(info.strategies)
+    assert registry.get("domain", "overcooked").protocols == ("v1", "v2")
+
+
+def test_observation_is_both_players_features(env):
+    record = env.reset(0, diverging("lazy", 30), 10)
+    assert record.t == 0 and record.partner_action is None
+    assert record.obs.shape == (192,) and record.obs.dtype == np.float32
+    features = env.kitchen.mdp.featurize_state(env.game.state, env.kitchen.mlam)
+    assert np.array_equal(record.obs, np.concatenate(features).astype(np.float32))
+    for t in range(1, 6):
+        record = env.step({"team": 1.0})
+        assert record.t == t and record.obs.shape == (192,)
+        assert isinstance(record.partner_action, int) and 0 <= record.partner_action < 6
+        assert record.partner_type == "cooperative"
+        assert {"reward", "soups", "ego_soups", "partner_soups", "distance"} <= set(record.signals)
+
+
+def test_types_identical_before_divergence_and_distinct_after(env):
+    t_div, horizon = 32, 90
+    actions = {}
+    for partner in PARTNERS:
+        trace = play(env, diverging(partner, t_div), 5, horizon, {"team": 1.0})
+        actions[partner] = trace.partner_actions()
+        assert [r.partner_type for r in trace.records[:t_div]] == ["cooperative"] * t_div
+        assert trace.records[t_div].partner_type == partner
+    first = actions[PARTNERS[0]]
+    for partner in PARTNERS[1:]:
+        assert np.array_equal(actions[partner][:t_div], first[:t_div]), partner
+    for a, b in combinations(PARTNERS, 2):
+        assert not np.array_equal(actions[a][t_div:], actions[b][t_div:]), (a, b)
+
+
+def test_same_seed_same_episode(registry, env):
+    schedule = diverging("erratic", 35)
+    a = play(env, schedule, 11, 60, {"solo": 1.0})
+    other = make_env(registry)  # a fresh environment replays it exactly
+    b = play(other, schedule, 11, 60, {"solo": 1.0})
+    c = play(env, schedule, 12, 60, {"solo": 1.0})
+    obs = [np.stack([r.obs for r in trace.records]) for trace in (a, b)]
+    assert np.array_equal(*obs)
+    assert np.array_equal(a.partner_actions(), b.partner_actions())
+    assert [r.signals for r in a.records] == [r.signals for r in b.records]
+    assert not np.array_equal(a.partner_actions(), c.partner_actions())
+
+
+def test_schedules_follow_the_protocols(env):
+    transitions = [(a, b) for a in PARTNERS for b in PARTNERS if a != b]
+    rng = np.random.default_rng(0)
+    v1 = [env.schedule(rng, i, 200, (30, 100), transitions, "v1") for i in range(8)]
+    cycle = list(dict.fromkeys(b for _, b in transitions))  # balanced by episode index
+    assert [s.segments[1][0] for s in v1] == cycle + cycle
+    for s in v1:
+        assert s.segments[0] == ("cooperative", 0) and s.scored == 1
+        assert 30 <= s.switch_time <= 50  # paper: t_div ~ U[30, 50]
+    v2 = [env.schedule(rng, i, 200, (80, 120), transitions, "v2") for i in range(12)]
+    assert [s.transition for s in v2] == [f"{a}->{b}" for a, b in transitions]
+    for s in v2:
+        (_, t0), (_, t_div), (_, t_s) = s.segments
+        assert t0 == 0 and 30 <= t_div <= 50 and 80 <= t_s <= 120 and t_s >= t_div + 20
+        assert s.scored == 2 and s.switch_time == t_s
+        assert {name for name, _ in s.segments} <= set(env.info.partner_types)
+    with pytest.raises(ValueError, match="horizon"):
+        env.schedule(rng, 0, 50, (30, 40), transitions, "v2")
+
+
+def test_planner_cache_goes_to_our_folder(tmp_path):
+    """The package's own planner folder is never written: it may be read-only."""
+    import overcooked_ai_py.data.planners as data_planners
+
+    from regime.plugins.overcooked import compat
+
+    package_dir = os.path.dirname(data_planners.__file__)
+    before = sorted(os.listdir(package_dir))
+    previous = compat.planner_dir()
+    try:
+        compat.use_planner_dir(tmp_path)
+        kitchen = compat.load_layout("cramped_room")
+        assert compat.load_layout("cramped_room") is kitchen  # once per process
+        assert {"cramped_room_am.pkl", "cramped_room_counters_mp.pkl"} <= set(
+            os.listdir(tmp_path)
+        )
+        game = compat.make_env(kitchen, horizon=5)
+        game.step(((0, 0), (0, 0)))  # the step that raises PermissionError on a read-only install
+    finally:
+        compat.use_planner_dir(previous)
+    assert sorted(os.listdir(package_dir)) == before
+
+
+def test_oracle_adaptation_changes_the_ego(registry, env):
+    """Against a partner turned lazy the team ego waits for onions that never come; the
+    oracle-adapted ego cooks alone and delivers more."""
+    t_div, horizon = 40, 150
+    schedule = diverging("lazy", t_div)
+    fixed = play(env, schedule, 0, horizon)
+    oracle = make_plugin("detector", {"name": "oracle"}, registry, env.info)
+    adapter = make_plugin("adapter", {"name": "belief"}, registry, env.info)
+    adapted = play(env, schedule, 0, horizon, detector=oracle, adapter=adapter)
+    assert adapted.alarms == [t_div + 1]
+    obs_fixed = np.stack([r.obs for r in fixed.records])
+    obs_adapted = np.stack([r.obs for r in adapted.records])
+    assert np.array_equal(obs_fixed[: t_div + 2], obs_adapted[: t_div + 2])
+    assert not np.array_equal(obs_fixed[t_div + 2 :], obs_adapted[t_div + 2 :])
+    after = slice(t_div + 1, None)
+    assert np.nansum(adapted.signal("soups")[after]) > np.nansum(fixed.signal("soups")[after])
+
+
+def test_episodes_become_a_dataset(env):
+    traces = [play(env, diverging(p, 30), i, 40) for i, p in enumerate(PARTNERS[:2])]
+    data = EpisodeSet.from_traces(env.info, traces)
+    assert data.obs.shape == (2, 40, 192) and data.actions.dtype == np.int64
+    assert data.types[0, 0] == env.info.type_index("cooperative")
+    assert data.types[1, -1] == env.info.type_index(PARTNERS[1])
+
+
+def test_smoke_matrix_validates(registry):
+    matrix = load_matrix(os.path.join(REPO, "experiments", "smoke-overcooked.yaml"), registry)
+    cells = expand(matrix, registry)
+    protocols = {(c.domain_label, c.spec["domain"]["protocol"]) for c in cells}
+    assert {p for _, p in protocols} == {"v1", "v2"}
+    assert {c.detector for c in cells} == {"no-detect", "oracle"}
