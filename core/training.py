@@ -208,6 +208,7 @@ class SequenceModel(nn.Module):
     def __init__(self, io: DomainIO) -> None:
         super().__init__()
         self.io = io
+        self.scan: Callable[..., Tensor] = linear_scan  # linear_scan_loop: naive reference
 
     def forward(self, z: Tensor, prev: Tensor, types: Tensor | None = None) -> HeadOutput:
         raise NotImplementedError

@@ -27,7 +27,7 @@ from regime.core.matrix import content_hash
 from regime.core.seeding import derive_seed
 from regime.core.training import data_key, load_state, optimise, save_state
 
-VERSION = 1  # part of the cache key
+VERSION = 2  # part of the cache key
 
 
 class StateBackboneConfig(PluginConfig):
@@ -44,7 +44,7 @@ class StateEncoder(nn.Module):
         self.register_buffer("mean", torch.zeros(obs_dim))
         self.register_buffer("std", torch.ones(obs_dim))
         self.net = nn.Sequential(
-            nn.Linear(obs_dim, hidden), nn.GELU(), nn.Linear(hidden, out_dim)
+            nn.Linear(obs_dim, hidden), nn.GELU(approximate="tanh"), nn.Linear(hidden, out_dim)
         )
         self.out_dim = out_dim
 

@@ -24,7 +24,7 @@ import torch
 import torch.nn.functional as F
 from torch import Tensor, nn
 
-from regime.core.training import DomainIO, HeadOutput, SequenceModel, linear_scan
+from regime.core.training import DomainIO, HeadOutput, SequenceModel
 
 SCALES = (1, 5, 20)  # paper Sec. "Prediction-error evidence": k in {1, 5, 20}
 
@@ -65,7 +65,9 @@ class UAToMHead(SequenceModel):
         self.use_error, self.use_attention, self.use_ssm = use_error, use_attention, use_ssm
         self.use_memory, self.use_integration = use_memory, use_integration
         self.return_attention = return_attention
-        self.proj = nn.Sequential(nn.Linear(d_z + io.d_act, d), nn.GELU(), nn.Linear(d, d))
+        self.proj = nn.Sequential(
+            nn.Linear(d_z + io.d_act, d), nn.GELU(approximate="tanh"), nn.Linear(d, d)
+        )
         self.x_proj = nn.Linear(d, 4 * d)  # [W_D x + d, B x, K, V] in one matrix product
         self.A_log = nn.Parameter(torch.log(torch.linspace(0.05, 2.0, d)))
         with torch.no_grad():  # Delta starts near the paper's converged ~0.78
@@ -76,7 +78,9 @@ class UAToMHead(SequenceModel):
         f_dim = 2 * d + d_e + k
         self.fuse = nn.Linear(f_dim, 2 * d)  # [h~ pre-activation, gate pre-activation]
         self.fuse2 = nn.Linear(d, d)
-        self.switch = nn.Sequential(nn.Linear(d, d // 2), nn.GELU(), nn.Linear(d // 2, 1))
+        self.switch = nn.Sequential(
+            nn.Linear(d, d // 2), nn.GELU(approximate="tanh"), nn.Linear(d // 2, 1)
+        )
         self.ms = nn.Linear(d, len(SCALES))
         self.register_buffer("prototypes", torch.zeros(k, d))
         self.register_buffer("proto_ready", torch.zeros(k))
@@ -107,6 +111,16 @@ class UAToMHead(SequenceModel):
         c = c.transpose(-2, -3).reshape(b.shape)
         return self.attn_out(c), weights
 
+    def _attend_step(self, b: Tensor, keys: Tensor, values: Tensor) -> tuple[Tensor, Tensor]:
+        """One query over the ring buffer (n, d): small enough that plain products beat SDPA."""
+        dh = self.d // self.heads
+        q = self.q(b).view(self.heads, 1, dh)
+        kk = keys.view(-1, self.heads, dh).transpose(0, 1)  # (heads, n, dh)
+        vv = values.view(-1, self.heads, dh).transpose(0, 1)
+        weights = (q @ kk.transpose(1, 2) * dh**-0.5).softmax(-1)  # (heads, 1, n)
+        c = (weights @ vv).reshape(1, self.d)
+        return self.attn_out(c), weights
+
     def _similarity(self, b: Tensor, prototypes: Tensor) -> Tensor:
         return F.normalize(b, dim=-1) @ F.normalize(prototypes, dim=-1).T
 
@@ -117,7 +131,7 @@ class UAToMHead(SequenceModel):
         if not self.use_memory:
             sim = torch.zeros_like(sim)
         pre_h, pre_g = self.fuse(torch.cat([b, c, ef, sim], dim=-1)).chunk(2, dim=-1)
-        h_tilde = self.fuse2(F.gelu(pre_h))
+        h_tilde = self.fuse2(F.gelu(pre_h, approximate="tanh"))
         gate = torch.sigmoid(pre_g) if self.use_integration else torch.ones_like(pre_g)
         return h_tilde, gate
 
@@ -137,7 +151,7 @@ class UAToMHead(SequenceModel):
         delta, bx, key, value = self._split_x(x)
         A = -torch.exp(self.A_log)
         if self.use_ssm:
-            b = linear_scan(torch.exp(delta * A), delta * bx)
+            b = self.scan(torch.exp(delta * A), delta * bx)
         else:
             b = bx
         steps = x.shape[1]
@@ -161,7 +175,7 @@ class UAToMHead(SequenceModel):
                     (sim / self.tau).reshape(-1, self.k), types.reshape(-1)
                 )
         h_tilde, gate = self._fuse_inputs(b, c, e, sim)
-        h = linear_scan(1 - gate, gate * h_tilde)
+        h = self.scan(1 - gate, gate * h_tilde)
         if self.training and self.use_error and self.lambda_ms > 0:
             target = torch.stack([causal_means(e.detach(), k) for k in SCALES], dim=-1)
             extra["multiscale"] = self.lambda_ms * F.mse_loss(self.ms(h), target)
@@ -214,9 +228,7 @@ class UAToMHead(SequenceModel):
         if self.use_attention:
             slot, n = t % self.window, min(t + 1, self.window)
             state["keys"][slot], state["values"][slot] = key[0], value[0]
-            c, weights = self._attend(b[None], state["keys"][None, :n], state["values"][None, :n],
-                                      None)
-            c = c[0]
+            c, weights = self._attend_step(b, state["keys"][:n], state["values"][:n])
         else:
             c = torch.zeros_like(b)
         action = self.io.action(torch.cat([b, c], dim=-1))
@@ -234,6 +246,6 @@ class UAToMHead(SequenceModel):
         }
         if weights is not None:
             full = torch.zeros(1, self.window)
-            full[0, :n] = weights[0, :, 0].mean(0)
+            full[0, :n] = weights[:, 0].mean(0)
             internals["attention"] = full
         return self._outputs(h, action, internals), state

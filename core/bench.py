@@ -1,0 +1,182 @@
+"""Benchmarks that print figures (never timed tests): per-step detector latency at batch 1,
+and training throughput of the parallel-scan implementation against a per-step loop.
+
+Detectors are built untrained: a learned detector implements `init_untrained(fit)`
+(regime.core.training.LearnedDetector does), others need no fitting to step.
+"""
+
+from __future__ import annotations
+
+import tempfile
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+
+from regime.core.fitting import FitContext
+from regime.core.interfaces import DomainInfo, EpisodeContext, Truth
+from regime.core.registry import Registry
+
+BUDGET_MS = 50.0  # paper Sec. "Metrics": a 50 ms control loop
+
+
+def resolve_info(registry: Registry, domain: str | DomainInfo) -> DomainInfo:
+    """A domain's DomainInfo without starting its simulator."""
+    if isinstance(domain, DomainInfo):
+        return domain
+    cls = registry.get("domain", domain)
+    partners = {p: registry.get("partner", p, domain=domain)()
+                for p in registry.names("partner", domain=domain)}
+    env = cls(None, partners)
+    try:
+        return env.info
+    finally:
+        env.close()
+
+
+def _context(registry: Registry, info: DomainInfo, seed: int, cache: Path,
+             backbone: str) -> FitContext:
+    cls = registry.get("backbone", backbone)
+    return FitContext(seed, {"window": 50}, cls(None, info), cache, info)
+
+
+def build_untrained(registry: Registry, name: str, info: DomainInfo, params: dict[str, Any],
+                    cache: Path, seed: int = 0, backbone: str = "state-mlp"):
+    cls = registry.get("detector", name)
+    det = cls(cls.Config(**params), info)
+    if hasattr(det, "init_untrained"):
+        det.init_untrained(_context(registry, info, seed, cache, backbone))
+    elif cls.learned:
+        raise TypeError(f"{name} is learned but has no init_untrained(fit)")
+    return det
+
+
+def _inputs(info: DomainInfo, steps: int, seed: int):
+    rng = np.random.default_rng(seed)
+    obs = rng.normal(size=(steps, info.obs_dim)).astype(np.float32)
+    if info.action_kind == "discrete":
+        actions: list[Any] = [int(a) for a in rng.integers(0, info.action_dim, steps)]
+    else:
+        actions = list(rng.normal(size=(steps, info.action_dim)).astype(np.float32))
+    return obs, actions
+
+
+def time_steps(det, info: DomainInfo, steps: int, warmup: int, seed: int = 0) -> np.ndarray:
+    """Per-step wall time (ms) of `steps` steps after `warmup` untimed ones, one episode."""
+    total = steps + warmup
+    obs, actions = _inputs(info, total, seed)
+    det.reset(EpisodeContext(info, total, seed))
+    times = np.zeros(steps)
+    for t in range(total):
+        truth = Truth(info.partner_types[0], total, t) if det.privileged else None
+        start = time.perf_counter()
+        det.step(obs[t], None if t == 0 else actions[t - 1], truth)
+        if t >= warmup:
+            times[t - warmup] = (time.perf_counter() - start) * 1e3
+    return times
+
+
+def latency(
+    registry: Registry,
+    detector_names: list[str],
+    domain_info: str | DomainInfo,
+    steps: int = 500,
+    warmup: int = 50,
+    modes: tuple[str, ...] = ("stream", "window"),
+) -> list[dict[str, Any]]:
+    """Mean and P99 per-step latency at batch 1, one thread, for each detector; learned
+    detectors in each of `modes` (window: the paper's re-run over the last T = 50 steps)."""
+    info = resolve_info(registry, domain_info)
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)
+    rows: list[dict[str, Any]] = []
+    try:
+        with tempfile.TemporaryDirectory() as tmp:
+            for name in detector_names:
+                cls = registry.get("detector", name)
+                has_mode = "mode" in cls.Config.model_fields
+                for mode in modes if has_mode else ("stream",):
+                    params = {"mode": mode} if has_mode else {}
+                    try:
+                        det = build_untrained(registry, name, info, params, Path(tmp))
+                        ms = time_steps(det, info, steps, warmup)
+                    except Exception as exc:  # one broken detector must not hide the rest
+                        rows.append({"detector": name, "mode": mode, "error": repr(exc)})
+                        continue
+                    mean = float(ms.mean())
+                    rows.append({
+                        "detector": name,
+                        "mode": mode,
+                        "params": int(det.parameter_count()),
+                        "mean_ms": round(mean, 4),
+                        "p99_ms": round(float(np.percentile(ms, 99)), 4),
+                        "budget_pct": round(100 * mean / BUDGET_MS, 2),
+                        "steps": steps,
+                        "domain": info.name,
+                    })
+    finally:
+        torch.set_num_threads(threads)
+    by_key = {(r["detector"], r["mode"]): r for r in rows if "mean_ms" in r}
+    for (name, mode), row in by_key.items():
+        window = by_key.get((name, "window"))
+        if mode == "stream" and window is not None:
+            row["window_speedup"] = round(window["mean_ms"] / row["mean_ms"], 2)
+    return rows
+
+
+def train_throughput(
+    registry: Registry,
+    detector: str = "ua-tom",
+    domain: str | DomainInfo | None = None,
+    batch: int = 64,
+    window: int = 50,
+    iters: int = 5,
+    seed: int = 0,
+) -> dict[str, Any]:
+    """Training windows/s (forward + backward + Adam step, batch x window) with the model's
+    parallel scan and with the naive per-step loop (`linear_scan_loop`), in the same run."""
+    from regime.core.training import linear_scan, linear_scan_loop, objective
+
+    info = DomainInfo(
+        "bench", 48, "continuous", 4, ("a", "b", "c", "d"), ("s",), {}, 0.05
+    ) if domain is None else resolve_info(registry, domain)
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)
+    try:
+        with tempfile.TemporaryDirectory() as tmp:
+            det = build_untrained(registry, detector, info, {}, Path(tmp), seed)
+        model = det.model
+        gen = torch.Generator().manual_seed(seed)
+        z = torch.randn(batch, window, det.backbone.out_dim, generator=gen)
+        if info.action_kind == "discrete":
+            prev = torch.randint(0, info.action_dim, (batch, window), generator=gen)
+            actions = torch.randint(0, info.action_dim, (batch, window), generator=gen)
+        else:
+            prev = torch.cat([torch.randn(batch, window, info.action_dim, generator=gen),
+                              torch.zeros(batch, window, 1)], -1)
+            actions = torch.randn(batch, window, info.action_dim, generator=gen)
+        types = torch.randint(0, len(info.partner_types), (batch, window), generator=gen)
+        data = {"z": z, "prev": prev, "actions": actions, "types": types,
+                "switch": (torch.rand(batch, window, generator=gen) < 0.05).float()}
+        opt = torch.optim.Adam(model.parameters(), lr=1e-3)
+        model.train()
+        out: dict[str, Any] = {"detector": detector, "batch": batch, "window": window,
+                               "params": int(model.parameter_count())}
+        for label, scan in (("scan", linear_scan), ("loop", linear_scan_loop)):
+            model.scan = scan
+            for i in range(iters + 1):
+                if i == 1:
+                    start = time.perf_counter()
+                loss = objective(model, data, {}, 10.0)[0]
+                opt.zero_grad()
+                loss.backward()
+                opt.step()
+            out[f"{label}_windows_per_s"] = round(batch * iters / (time.perf_counter() - start), 1)
+        model.scan = linear_scan
+        model.eval()
+        out["speedup"] = round(out["scan_windows_per_s"] / out["loop_windows_per_s"], 2)
+        return out
+    finally:
+        torch.set_num_threads(threads)

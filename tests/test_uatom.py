@@ -1,0 +1,172 @@
+"""UA-ToM: every pathway reaches the outputs, prototypes learn only in training and are
+frozen (label-free) at inference, internals, ablations, streaming parity."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+
+from regime import DomainInfo
+from regime.core.fitting import FitContext
+from regime.core.interfaces import EpisodeContext
+from regime.core.registry import load_registry
+from regime.plugins.uatom.model import causal_means
+
+REGISTRY = load_registry()
+INFO = DomainInfo("maniskill-shape", 48, "continuous", 4,
+                  ("helper", "competitor", "blocker", "passive"), ("s",), {}, 0.05)
+DISCRETE = DomainInfo("overcooked-shape", 192, "discrete", 6,
+                      ("cooperative", "erratic", "lazy", "reliable", "saboteur"), ("s",), {}, 0.2)
+SMALL = {"d_model": 32, "heads": 4, "attn_window": 6}
+ABLATIONS = ["prediction_error", "causal_attention", "selective_ssm", "contrastive_memory",
+             "integration_layer"]
+
+
+def build(info=INFO, seed=0, **params):
+    cls = REGISTRY.get("detector", "ua-tom")
+    det = cls(cls.Config(**{**SMALL, **params}), info)
+    backbone = REGISTRY.get("backbone", "state-mlp")(None, info)
+    det.init_untrained(FitContext(seed, {"window": 50}, backbone, None, info))
+    return det
+
+
+def batch(info=INFO, n=3, steps=20, seed=0):
+    gen = torch.Generator().manual_seed(seed)
+    z = torch.randn(n, steps, 64, generator=gen)
+    if info.action_kind == "discrete":
+        prev = torch.randint(0, info.action_dim, (n, steps), generator=gen)
+        prev[:, 0] = info.action_dim
+    else:
+        prev = torch.cat([torch.randn(n, steps, 4, generator=gen), torch.zeros(n, steps, 1)], -1)
+        prev[:, 0] = 0
+        prev[:, 0, -1] = 1
+    types = torch.randint(0, len(info.partner_types), (n, steps), generator=gen)
+    return z, prev, types
+
+
+def with_prototypes(model, seed=0):
+    """Prototypes as after training, so the memory pathway carries signal."""
+    gen = torch.Generator().manual_seed(seed)
+    model.prototypes.copy_(torch.randn(model.prototypes.shape, generator=gen))
+    model.proto_ready.fill_(1)
+    return model
+
+
+def test_causal_means():
+    e = torch.tensor([[1.0, 3.0, 5.0, 7.0]])
+    assert causal_means(e, 2).tolist() == [[1.0, 2.0, 4.0, 6.0]]
+    assert causal_means(e, 20).tolist() == [[1.0, 2.0, 3.0, 4.0]]
+
+
+@pytest.mark.parametrize("flag", ABLATIONS)
+def test_every_pathway_changes_the_outputs(flag):
+    full = with_prototypes(build().model)
+    ablated = build(**{flag: False}).model
+    ablated.load_state_dict(full.state_dict())
+    z, prev, _ = batch()
+    with torch.no_grad():
+        a, b = full(z, prev), ablated(z, prev)
+    assert not torch.allclose(a.switch_logits, b.switch_logits, atol=1e-6)
+    assert not torch.allclose(a.type_logits, b.type_logits, atol=1e-6)
+
+
+def test_every_pathway_gets_gradient_from_switch_and_type_outputs():
+    model = with_prototypes(build().model)
+    model.prototypes.requires_grad_(True)
+    z, prev, _ = batch()
+    out = model(z, prev)
+    (out.switch_logits.sum() + out.type_logits.sum()).backward()
+    d = model.d
+    grads = {
+        "ssm A": model.A_log.grad,
+        "ssm Delta": model.x_proj.weight.grad[:d],
+        "ssm B": model.x_proj.weight.grad[d : 2 * d],
+        "attention": model.q.weight.grad,
+        "prediction error": model.err_embed.weight.grad,
+        "memory": model.prototypes.grad,
+        "gate": model.fuse.weight.grad[d:],
+        "action head (via e_t)": model.io.act_out[INFO.name].weight.grad,
+    }
+    assert all(g is not None and g.abs().sum() > 0 for g in grads.values()), [
+        k for k, g in grads.items() if g is None or g.abs().sum() == 0
+    ]
+
+
+def test_prototypes_update_only_in_training_and_ignore_types_at_inference():
+    model = build().model
+    z, prev, types = batch()
+    model.eval()
+    with torch.no_grad():
+        a = model(z, prev, types)
+        b = model(z, prev, types[torch.randperm(len(types))])
+        c = model(z, prev, None)
+    assert model.proto_ready.sum() == 0
+    assert torch.equal(a.switch_logits, b.switch_logits)
+    assert torch.equal(a.switch_logits, c.switch_logits)
+    model.train()
+    out = model(z, prev, types)
+    assert model.proto_ready.sum() == len(set(types.flatten().tolist()))
+    assert {"proto", "multiscale"} <= set(out.extra_loss)
+
+
+def test_ablated_losses():
+    z, prev, types = batch()
+    model = build(prediction_error=False, contrastive_memory=False).model.train()
+    model(z, prev, types)  # prototypes ready
+    assert model(z, prev, types).extra_loss == {}
+
+
+def test_no_look_ahead_in_the_full_forward():
+    model = with_prototypes(build().model)
+    z, prev, _ = batch()
+    z2, prev2 = z.clone(), prev.clone()
+    z2[:, 11:] += 5
+    prev2[:, 11:, :-1] -= 3
+    with torch.no_grad():
+        a, b = model(z, prev), model(z2, prev2)
+    assert torch.equal(a.switch_logits[:, :11], b.switch_logits[:, :11])
+    assert torch.equal(a.action[:, :11], b.action[:, :11])
+    assert torch.equal(a.internals["pred_error"][:, :11], b.internals["pred_error"][:, :11])
+    assert not torch.equal(a.internals["pred_error"][:, 11:], b.internals["pred_error"][:, 11:])
+
+
+@pytest.mark.parametrize("info", [INFO, DISCRETE], ids=["continuous", "discrete"])
+@pytest.mark.parametrize("flags", [{}, {"return_attention": True}]
+                         + [{f: False} for f in ABLATIONS])
+def test_streaming_equals_full_forward(info, flags):
+    det = build(info, **flags)
+    with_prototypes(det.model)
+    rng = np.random.default_rng(0)
+    steps = 15
+    obs = rng.normal(size=(steps, info.obs_dim)).astype(np.float32)
+    if info.action_kind == "discrete":
+        prev = rng.integers(0, info.action_dim, steps)
+    else:
+        prev = rng.normal(size=(steps, 4)).astype(np.float32)
+    det.reset(EpisodeContext(info, steps, 0))
+    outs = [det.step(obs[t], None if t == 0 else prev[t]) for t in range(steps)]
+    full = det.forward_episodes(obs[None], prev[None])
+    assert np.abs(torch.sigmoid(full.switch_logits[0]).numpy()
+                  - [o.switch_prob for o in outs]).max() < 1e-5
+    for key in ("delta", "belief_update", "pred_error", "gate"):
+        stream = [o.internals[key] for o in outs]
+        assert np.abs(full.internals[key][0].numpy() - stream).max() < 1e-5
+    sims = np.array([o.internals["proto_sim"] for o in outs])
+    assert np.abs(full.internals["proto_sim"][0].numpy() - sims).max() < 1e-5
+    if flags.get("return_attention"):
+        # step t's weights over the ring buffer equal row t of the banded attention matrix
+        t = steps - 1
+        row = full.internals["attention"][0, t, t - 5 : t + 1].numpy()
+        ring = np.array(outs[t].internals["attention"])
+        order = [(s % 6) for s in range(t - 5, t + 1)]
+        assert np.abs(ring[order] - row).max() < 1e-5
+
+
+def test_internals_are_reported_each_step():
+    det = build()
+    det.reset(EpisodeContext(INFO, 3, 0))
+    out = det.step(np.zeros(48, np.float32), None)
+    assert {"delta", "belief_update", "pred_error", "gate", "proto_sim"} <= set(out.internals)
+    assert len(out.internals["proto_sim"]) == 4 and out.internals["pred_error"] == 0.0
+    assert out.embedding.shape == (SMALL["d_model"],)
