@@ -109,6 +109,13 @@ def load_layout(name: str) -> Kitchen:
         return _layouts[key]
 
 
+def forget_layouts() -> None:
+    """Drop the process cache (the next load reads the pickles, as a new worker would)."""
+    with _lock:
+        _layouts.clear()
+        _greedy_models.clear()
+
+
 def make_env(kitchen: Kitchen, horizon: int) -> OvercookedEnv:
     """``OvercookedEnv`` over the layout that uses the cached planners (no gym wrapper)."""
     env = OvercookedEnv.from_mdp(kitchen.mdp, horizon=horizon, info_level=0)
