@@ -208,6 +208,11 @@ class SharedWorkspace(Environment):
     def _record(self, partner_action: np.ndarray | None) -> StepRecord:
         d = float(self._obs[45])
         ego = self.ego
+        # how far the partner stands from the ego's straight path to its current target
+        start, end, partner = self._obs[0:3], ego.target, self._obs[7:10]
+        span = end - start
+        u = float(np.clip((partner - start) @ span / max(span @ span, 1e-12), 0.0, 1.0))
+        path_distance = float(np.linalg.norm(start + u * span - partner))
         return StepRecord(
             t=self.t,
             obs=self._obs.copy(),
@@ -222,6 +227,7 @@ class SharedWorkspace(Environment):
                 "placements": float(ego.placements),
                 "success": float(ego.placements > 0),
                 "ego_holding": float(ego.holding),
+                "partner_path_distance": path_distance,
             },
         )
 

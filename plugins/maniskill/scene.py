@@ -79,14 +79,14 @@ class SharedWorkspaceScene(BaseEnv):
             agent.robot.set_pose(sapien.Pose(p=[0, sign * BASE_Y, 0], q=euler2quat(0, 0, yaw)))
         cx, cy = options.get("cube_xy", (0.0, 0.0))
         yaw = float(options.get("cube_yaw", 0.0))
-        q = torch.tensor([euler2quat(0, 0, yaw)], dtype=torch.float32)
+        q = torch.tensor(np.array([euler2quat(0, 0, yaw)]), dtype=torch.float32)
         p = torch.tensor([[cx, cy, CUBE_HALF]], dtype=torch.float32)
         self.cube.set_pose(Pose.create_from_pq(p, q))
         gx, gy = options.get("goal_xy", (0.0, -0.15))
         self.goal_site.set_pose(
             Pose.create_from_pq(
                 torch.tensor([[gx, gy, 0.001]], dtype=torch.float32),
-                torch.tensor([euler2quat(0, np.pi / 2, 0)], dtype=torch.float32),
+                torch.tensor(np.array([euler2quat(0, np.pi / 2, 0)]), dtype=torch.float32),
             )
         )
 
