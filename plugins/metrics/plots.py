@@ -56,6 +56,12 @@ def _save(fig: Any, out_dir: Path, stem: str) -> list[Path]:
     return paths
 
 
+def _colors(methods: Iterable[str]) -> dict[str, Any]:
+    """One colour per method, the same in every panel of a figure."""
+    cycle = _pyplot().rcParams["axes.prop_cycle"].by_key()["color"]
+    return {m: cycle[i % len(cycle)] for i, m in enumerate(methods)}
+
+
 def _stem(name: str, condition: str, several: bool) -> str:
     return f"{name}-{_slug(condition)}" if several else name
 
@@ -220,10 +226,11 @@ def adaptation(db: sqlite_utils.Database, out_dir: Path, tolerance: int = 3) -> 
             continue
         fig, (ax_a, ax_b) = plt.subplots(1, 2, figsize=(9, 3.4), layout="constrained")
         kernel = np.ones(RATE_SMOOTHING) / RATE_SMOOTHING
+        colors = _colors(curves)
         for method, (taus, rate) in curves.items():
             smooth = np.convolve(np.nan_to_num(rate), kernel, mode="same")
-            ax_a.plot(taus, smooth, label=method)
-            ax_b.plot(taus, np.cumsum(np.nan_to_num(rate)), label=method)
+            ax_a.plot(taus, smooth, label=method, color=colors[method])
+            ax_b.plot(taus, np.cumsum(np.nan_to_num(rate)), label=method, color=colors[method])
         ax_a.set(xlabel="steps since t_s", ylabel="collision events / step",
                  title=f"(A) post-switch collision rate ({RATE_SMOOTHING}-step mean)")
         ax_b.set(xlabel="steps since t_s", ylabel="cumulative collisions",
@@ -307,9 +314,10 @@ def dynamics(db: sqlite_utils.Database, out_dir: Path, tolerance: int = 3) -> li
             "change": ("belief change (settled = 1)", "linear"),
             "delta": ("Δ_t (SSM step)", "linear"),
         }
+        colors = _colors(dict.fromkeys(m for k in shown for m in panels[k]))
         for ax, key in zip(axes, shown, strict=True):
             for method, (taus, mean, n) in panels[key].items():
-                ax.plot(taus, mean, label=f"{method} (n={n})")
+                ax.plot(taus, mean, label=f"{method} (n={n})", color=colors[method])
             ylabel, scale = titles[key]
             ax.set_ylabel(ylabel)
             ax.set_yscale(scale)
