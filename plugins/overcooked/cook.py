@@ -3,9 +3,10 @@
 A task maps (kitchen, state, player index) to motion goals: (position, orientation) pairs
 that face a terrain feature or counter, from the package's MediumLevelActionManager. An
 empty list means "nothing to do: wait". `Mover` takes the first action of the cheapest
-precomputed plan to one of the goals, preferring plans whose path avoids the other player,
-and when the other player blocked its last move it steps aside at random from a seeded
-Generator (GreedyHumanModel does this from the unseeded global np.random).
+precomputed plan to one of the goals, preferring plans whose path avoids the other player;
+when the other player blocked its last move, or comes next to it while it waits, it steps
+aside at random from a seeded Generator (GreedyHumanModel unsticks from the unseeded global
+np.random).
 """
 
 from __future__ import annotations
@@ -189,8 +190,10 @@ class Mover:
             action = override
         elif self._blocked(me):
             action = self._side_step(state)
-        elif not goals:
-            action = Action.STAY
+        elif not goals:  # waiting: make way if the other player is right there
+            other = state.players[1 - self.index].position
+            near = abs(me[0][0] - other[0]) + abs(me[0][1] - other[1]) == 1
+            action = self._side_step(state) if near else Action.STAY
         else:
             other = state.players[1 - self.index].position
             plans = [self.kitchen.mp.get_plan(me, g) for g in goals]
