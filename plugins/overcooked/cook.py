@@ -197,13 +197,34 @@ class Mover:
         else:
             other = state.players[1 - self.index].position
             plans = [self.kitchen.mp.get_plan(me, g) for g in goals]
-            costs = [
-                cost + (AVOID_PENALTY if any(p == other for p, _ in path) else 0)
-                for _, path, cost in plans
-            ]
-            action = plans[int(np.argmin(costs))][0][0]  # first of equal-cost goals
+            through = [any(p == other for p, _ in path) for _, path, _ in plans]
+            costs = [c + AVOID_PENALTY * t for (_, _, c), t in zip(plans, through, strict=True)]
+            best = int(np.argmin(costs))  # first of equal-cost goals
+            action = plans[best][0][0]
+            if through[best]:  # every plan runs into the other player: go round if possible
+                action = self._detour(me[0], other, goals) or action
         self.last = (me, action)
         return action
+
+    def _detour(self, start, other, goals):
+        """First move of the shortest walk to a goal position around the other player's cell
+        (the precomputed plans know one shortest route per goal, which it may block)."""
+        targets = {pos for pos, _ in goals}
+        free = set(self.kitchen.mdp.get_valid_player_positions()) - {other}
+        first = {start: None}
+        frontier = [start]
+        while frontier:
+            nxt = []
+            for pos in frontier:
+                if pos in targets and pos != start:
+                    return first[pos]
+                for d in Direction.ALL_DIRECTIONS:
+                    step = Action.move_in_direction(pos, d)
+                    if step in free and step not in first:
+                        first[step] = first[pos] or d
+                        nxt.append(step)
+            frontier = nxt
+        return None
 
     def _blocked(self, me) -> bool:
         return (
