@@ -130,13 +130,18 @@ def train_throughput(
     registry: Registry,
     detector: str = "ua-tom",
     domain: str | DomainInfo | None = None,
-    batch: int = 64,
-    window: int = 50,
-    iters: int = 5,
+    shapes: tuple[tuple[int, int], ...] = ((64, 50), (16, 200)),
+    iters: int = 3,
     seed: int = 0,
-) -> dict[str, Any]:
-    """Training windows/s (forward + backward + Adam step, batch x window) with the model's
-    parallel scan and with the naive per-step loop (`linear_scan_loop`), in the same run."""
+) -> list[dict[str, Any]]:
+    """Training windows/s (forward + backward + Adam step) with the chunked scan and with the
+    naive per-step loop (`linear_scan_loop`), in the same run, for each (batch, window):
+    T = 50 windows (window mode) and whole 200-step episodes (stream mode)."""
+    return [_throughput(registry, detector, domain, b, w, iters, seed) for b, w in shapes]
+
+
+def _throughput(registry: Registry, detector: str, domain: str | DomainInfo | None,
+                batch: int, window: int, iters: int, seed: int) -> dict[str, Any]:
     from regime.core.training import linear_scan, linear_scan_loop, objective
 
     info = DomainInfo(

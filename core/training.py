@@ -21,8 +21,9 @@ API for detector plugins (LIAM, BToM, BOCPD's GRU, the sequence models, UA-ToM):
   cells): see docs/fidelity/detectors.md.
 - `optimise(...)` is the loop itself (Adam, the paper's settings); `train_model` wraps it with
   the paper's objective L = L_act + lambda_type L_type + lambda_switch L_sw (+ model extras).
-- `linear_scan(a, u, h0)` solves h_t = a_t * h_{t-1} + u_t in log-depth (no Python loop over
-  time); `linear_scan_loop` is the naive reference used by the throughput benchmark.
+- `linear_scan(a, u, h0)` solves h_t = a_t * h_{t-1} + u_t as a chunked scan (O(sqrt T)
+  vectorised steps, no per-step Python loop); `linear_scan_loop` is the naive reference the
+  throughput benchmark compares against.
 - Switch labels: s_t = 1 for t in [t_s + 1, t_s + k] (k = `switch_width`): a^c_{t_s} is the
   first action of the new type and reaches a detector at t_s + 1 (core/interfaces.py).
 - A backbone that can be trained implements `fit(episodes, fit)` and `cache_key`; it is fitted
@@ -67,16 +68,33 @@ TRAINING_VERSION = 1  # bump when this pipeline's behaviour changes (invalidates
 
 
 def linear_scan(a: Tensor, u: Tensor, h0: Tensor | None = None) -> Tensor:
-    """h_t = a_t * h_{t-1} + u_t along dim 1 (Hillis-Steele, log2(T) vectorised steps)."""
-    if h0 is not None:
-        u = torch.cat([u[:, :1] + a[:, :1] * h0.unsqueeze(1), u[:, 1:]], dim=1)
-    steps = u.shape[1]
-    k = 1
-    while k < steps:
-        u = torch.cat([u[:, :k], u[:, k:] + a[:, k:] * u[:, :-k]], dim=1)
-        a = torch.cat([a[:, :k], a[:, k:] * a[:, :-k]], dim=1)
-        k *= 2
-    return u
+    """h_t = a_t * h_{t-1} + u_t along dim 1, as a chunked scan: C = ceil(sqrt(T)) steps
+    inside all chunks at once, then one carry per chunk, so O(sqrt(T)) vectorised steps
+    instead of T, and no division (exact for any a, including a = 0)."""
+    batch, steps = u.shape[:2]
+    size = max(1, math.ceil(math.sqrt(steps)))
+    n = math.ceil(steps / size)
+    pad = n * size - steps
+    if pad:
+        spec = (0, 0) * (u.dim() - 2) + (0, pad)
+        a, u = F.pad(a, spec), F.pad(u, spec)
+    a = a.reshape(batch, n, size, *a.shape[2:])
+    u = u.reshape(batch, n, size, *u.shape[2:])
+    h, p = u[:, :, 0], a[:, :, 0]
+    hs, ps = [h], [p]
+    for c in range(1, size):  # within every chunk in parallel, from a zero state
+        h = a[:, :, c] * h + u[:, :, c]
+        p = p * a[:, :, c]
+        hs.append(h)
+        ps.append(p)
+    local, decay = torch.stack(hs, 2), torch.stack(ps, 2)
+    carry = torch.zeros_like(u[:, 0, 0]) if h0 is None else h0
+    carries = []
+    for k in range(n):  # the state entering each chunk
+        carries.append(carry)
+        carry = local[:, k, -1] + decay[:, k, -1] * carry
+    out = local + decay * torch.stack(carries, 1).unsqueeze(2)
+    return out.reshape(batch, n * size, *out.shape[3:])[:, :steps]
 
 
 def linear_scan_loop(a: Tensor, u: Tensor, h0: Tensor | None = None) -> Tensor:

@@ -11,7 +11,7 @@ Per step, with x_t the projected input [z_t; embed(a^c_{t-1})] (the paper's z_t)
   h~_t    = MLP(f_t),  g_t = sigmoid(W_g f_t),  h_t = g_t h~_t + (1 - g_t) h_{t-1}
   outputs: type and switch from h_t; action â^c_t from [b_t; c_t]
 Because g_t and h~_t do not depend on h_{t-1}, both recurrences (b and h) are diagonal
-linear recurrences and train with the log-depth `linear_scan`, not a loop over time.
+linear recurrences and train with the chunked `linear_scan`, not a loop over time.
 Training only: prototypes m_theta <- alpha m + (1 - alpha) mean(b_t | theta_t = theta) per
 batch from the ground-truth types, a prototype cross-entropy on sim / tau, and the
 multi-scale regulariser (an auxiliary readout of h_t predicting causal averages of e over
