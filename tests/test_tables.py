@@ -71,7 +71,7 @@ def make_store(extra_domain: bool = False) -> Store:
                 if domain == "maniskill":
                     post = POST_COLLISIONS[det_label] + (idx % 2)
                     metrics = {"post_switch_collisions": post, "total_collisions": post + 1,
-                               "crt": 2 * post}
+                               "crt": 2 * post, "type_accuracy_post": 0.5 + 0.5 * (idx % 2)}
                 else:
                     metrics = {"soups_before": 1.0, "soups_after": float(idx % 3)}
                 store.write_episode(episode, metrics, _traces(cell, idx, after, detector, seed)
@@ -175,6 +175,7 @@ def test_full_latency_censoring_and_false_alarms(registry, db):
     assert rows["ua-tom"]["FA/ep"].mean == pytest.approx((0 + 0.25) / 2)
     assert rows["no-detect"]["Latency"].mean == pytest.approx(HORIZON - T_S)
     assert rows["no-detect"]["Lat. (detected)"] is None
+    assert rows["gru"]["Type acc."].mean == pytest.approx(0.75)
 
 
 def test_adaptation_and_ci_bounds(registry, db):

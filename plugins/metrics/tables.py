@@ -178,6 +178,7 @@ def full(db: sqlite_utils.Database, tolerance: int = 3, ci: bool = False,
             "FA/ep": q.summarise(fa_v, fa_s, ci, sd=False),
             "Post-Sw. Coll.": q.metric_stat(cells, "post_switch_collisions", ci),
             "Total Coll.": q.metric_stat(cells, "total_collisions", ci),
+            "Type acc.": q.metric_stat(cells, "type_accuracy_post", ci),
         }
 
     rows, rules, privileged = _method_rows(conditions, row)
@@ -189,6 +190,7 @@ def full(db: sqlite_utils.Database, tolerance: int = 3, ci: bool = False,
         Column("FA/ep", digits=2),
         Column("Post-Sw. Coll.", header="Post-Sw. Coll. ↓", align="c"),
         Column("Total Coll.", header="Total Coll. ↓", align="c"),
+        Column("Type acc.", header="Type acc. ↑", align="c"),
     ]
     return Table(
         title=f"Closed-loop performance (latency at ±{tolerance})",
@@ -200,7 +202,8 @@ def full(db: sqlite_utils.Database, tolerance: int = 3, ci: bool = False,
             privileged,
             "Latency = t_det - t_s; an episode without detection is censored at the horizon "
             "(horizon - t_s). Median and P75 over all episodes; 'detected' excludes censored "
-            "ones. FA/ep = false alarms per episode.",
+            "ones. FA/ep = false alarms per episode. Type acc. = argmax type belief correct "
+            "after t_s.",
         ),
     )
 
