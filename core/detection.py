@@ -143,7 +143,7 @@ def switch_f1(
 
     Returns f1, precision, recall and the pooled tp / fp / fn counts.
     """
-    warmups = [warmup] * len(alarms) if isinstance(warmup, int) else list(warmup)
+    warmups = [int(warmup)] * len(alarms) if np.ndim(warmup) == 0 else list(warmup)
     total = SwitchCounts()
     for found, changes, w in zip(alarms, change_times, warmups, strict=True):
         total = total + match_switches(found, changes, tolerance, w)
