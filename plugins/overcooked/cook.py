@@ -3,10 +3,10 @@
 A task maps (kitchen, state, player index) to motion goals: (position, orientation) pairs
 that face a terrain feature or counter, from the package's MediumLevelActionManager. An
 empty list means "nothing to do: wait". `Mover` takes the first action of the cheapest
-precomputed plan to one of the goals, preferring plans whose path avoids the other player;
-when the other player blocked its last move, or comes next to it while it waits, it steps
-aside at random from a seeded Generator (GreedyHumanModel unsticks from the unseeded global
-np.random).
+precomputed plan to one of the goals, preferring plans whose path avoids the other player,
+and walks round the other player when it stands in the way. When the other player blocked
+its last move, or comes next to it while it waits, it steps aside at random from a seeded
+Generator (GreedyHumanModel unsticks from the unseeded global np.random).
 """
 
 from __future__ import annotations
@@ -92,7 +92,7 @@ def server(k, state, index: int) -> list:
     if pots["cooking"] or pots["ready"]:
         return _valid(k, state, index, dishes)
     goals = _valid(k, state, index, k.mlam.start_cooking_actions(_full_pots(pots)))
-    return goals or _wait_at(k, state, index, dishes)
+    return goals  # else wait where it is (making way, see Mover)
 
 
 def feeder(k, state, index: int) -> list:
@@ -181,6 +181,7 @@ class Mover:
         self.index = index
         self.rng = rng
         self.last: tuple[Any, Any] | None = None  # (pos_and_or before, action taken)
+        self.other_last: Any = None  # the other player's position at the last step
 
     def act(self, state, goals: list, override=None):
         """The next action toward the cheapest goal (STAY without goals); `override` is an
@@ -201,9 +202,11 @@ class Mover:
             costs = [c + AVOID_PENALTY * t for (_, _, c), t in zip(plans, through, strict=True)]
             best = int(np.argmin(costs))  # first of equal-cost goals
             action = plans[best][0][0]
-            if through[best]:  # every plan runs into the other player: go round if possible
+            if through[best] and other == self.other_last:
+                # every plan runs into the other player, who stands still: go round it
                 action = self._detour(me[0], other, goals) or action
         self.last = (me, action)
+        self.other_last = state.players[1 - self.index].position
         return action
 
     def _detour(self, start, other, goals):
