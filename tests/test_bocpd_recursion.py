@@ -9,6 +9,7 @@ from bayesian_changepoint_detection.online_changepoint_detection import (
     constant_hazard,
     online_changepoint_detection,
 )
+
 from regime.plugins.bocpd.recursion import NormalGamma, RunLengthPosterior
 
 

@@ -1,6 +1,7 @@
 """BToM's particle filter against the exact K-type forward (HMM) filter."""
 
 import numpy as np
+
 from regime.plugins.agentmodels.filtering import TypeParticleFilter, forward, systematic_resample
 
 

@@ -47,7 +47,9 @@ class BToMConfig(LearnedConfig):
     rho: float = Field(default=0.01, gt=0, lt=1)  # per-step switch probability of the prior
     temperature: float = Field(default=1.0, gt=0)  # Boltzmann temperature on the likelihood
     ess_fraction: float = Field(default=0.5, gt=0, le=1)  # resample when ESS < fraction * N
-    hidden: int = Field(default=203, ge=1)  # sized for the paper's 232K (Table "Inference")
+    # None: the width whose parameter count is closest to `params` for the domain's K types
+    hidden: int | None = Field(default=None, ge=1)
+    params: int = Field(default=232_000, ge=1)  # paper Table "Inference": BToM 232K
     layers: int = Field(default=2, ge=1)
     d_act: int = Field(default=16, ge=1)
     use_prev: bool = True  # the models also read a^c_{t-1}
@@ -59,10 +61,26 @@ class BToM(LearnedDetector):
     Config = BToMConfig
     code_version = 1
 
+    def _io(self, domain: DomainInfo, hidden: int) -> DomainIO:
+        return DomainIO(domain, self.config.d_act, hidden, 1)  # no type head: the filter types
+
+    def _width(self, domain: DomainInfo, d_z: int) -> int:
+        """The width whose BToMModels.parameter_count() is closest to `params`, counted
+        without building the K models."""
+        c = self.config
+        d_in = d_z + (c.d_act if c.use_prev else 0)
+        io = self._io(domain, 1).parameter_count(domain.name)  # its readout grows by A per unit
+
+        def count(h: int) -> int:
+            per_type = (d_in + 1) * h + (c.layers - 1) * (h + 1) * h
+            return len(domain.partner_types) * per_type + io + (h - 1) * domain.action_dim
+
+        return min(range(1, 2049), key=lambda h: abs(count(h) - c.params))
+
     def build_model(self, domain: DomainInfo, d_z: int) -> SequenceModel:
         c = self.config
-        io = DomainIO(domain, c.d_act, c.hidden, 1)  # no type head: the filter gives types
-        return BToMModels(io, d_z, c.hidden, c.layers, c.use_prev)
+        hidden = c.hidden or self._width(domain, d_z)  # K models: the size depends on K
+        return BToMModels(self._io(domain, hidden), d_z, hidden, c.layers, c.use_prev)
 
     def fit(self, data: Splits, fit: FitContext) -> None:
         super().fit(data, fit)

@@ -1,0 +1,92 @@
+"""BOCPD as a detector: size, and that s_t is the recursion over the GRU's causal errors."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+
+from regime import DomainInfo
+from regime.core.fitting import FitContext
+from regime.core.interfaces import EpisodeContext
+from regime.core.registry import load_registry
+from regime.plugins.bocpd.recursion import NormalGamma, RunLengthPosterior
+
+REGISTRY = load_registry()
+MANISKILL = DomainInfo("maniskill-shape", 48, "continuous", 4,
+                       ("helper", "competitor", "blocker", "passive"), ("s",), {}, 0.05)
+OVERCOOKED = DomainInfo("overcooked-shape", 192, "discrete", 6,
+                        ("reliable", "lazy", "saboteur", "erratic"), ("s",), {}, 0.2)
+TARGET = 226_000  # paper Table "Inference": BOCPD 226K
+
+
+def build(info, tmp_path, **params):
+    cls = REGISTRY.get("detector", "bocpd")
+    det = cls(cls.Config(**params), info)
+    backbone = REGISTRY.get("backbone", "state-mlp")(None, info)
+    det.init_untrained(FitContext(0, {"window": 50}, backbone, tmp_path, info))
+    return det
+
+
+def episode(info, steps, seed=0):
+    rng = np.random.default_rng(seed)
+    obs = rng.normal(size=(steps, info.obs_dim)).astype(np.float32)
+    if info.action_kind == "discrete":
+        prev = rng.integers(0, info.action_dim, steps)
+    else:
+        prev = rng.normal(size=(steps, info.action_dim)).astype(np.float32)
+    return obs, prev
+
+
+def stream(det, obs, prev):
+    det.reset(EpisodeContext(det.domain, len(obs), 0))
+    return [det.step(obs[t], None if t == 0 else prev[t]) for t in range(len(obs))]
+
+
+@pytest.mark.parametrize("info", [MANISKILL, OVERCOOKED], ids=["maniskill", "overcooked"])
+def test_parameter_count_within_ten_percent_of_the_paper(info, tmp_path):
+    det = build(info, tmp_path)
+    assert abs(det.parameter_count() / TARGET - 1) <= 0.10
+
+
+@pytest.mark.parametrize("info", [MANISKILL, OVERCOOKED], ids=["maniskill", "overcooked"])
+def test_errors_are_causal_and_feed_the_recursion(info, tmp_path):
+    """e_t compares the prediction made at t-1 with a^c_{t-1}; s_t is P(1 <= r_t <= k) of the
+    recursion over exactly those standardised errors (never the constant P(r_t = 0))."""
+    det = build(info, tmp_path, short_run=4)
+    with torch.no_grad():
+        det.model.error_mean.fill_(-0.5)
+        det.model.error_std.fill_(0.7)
+    obs, prev = episode(info, 60)
+    outs = stream(det, obs, prev)
+    runs = RunLengthPosterior(0.01, NormalGamma(), 300)
+    assert outs[0].switch_prob == 0.0 and outs[0].internals == {}
+    for t in range(1, len(obs)):
+        pred = outs[t - 1].action_pred
+        if info.action_kind == "discrete":
+            target = np.eye(info.action_dim)[prev[t]]
+        else:
+            target = prev[t]
+        e = np.linalg.norm(pred - target)
+        assert abs(outs[t].internals["error"] - e) < 1e-5
+        x = (np.log(e + 1e-3) + 0.5) / 0.7
+        assert abs(outs[t].internals["x"] - x) < 1e-4
+        runs.update(outs[t].internals["x"])
+        assert abs(outs[t].switch_prob - runs.short_run_mass(4)) < 1e-12
+    s = np.array([o.switch_prob for o in outs])
+    assert det.warmup == 5 and np.all(s[1:5] > 0.98)  # no long run is possible yet
+    if info.action_kind == "continuous":  # a jump in the partner's actions is found at once
+        prev[30:] += 10.0
+        s = np.array([o.switch_prob for o in stream(det, obs, prev)])
+        assert s[30:33].max() > 0.5 > s[det.warmup : 30].max()
+
+
+def test_streaming_is_deterministic_and_matches_full_forward(tmp_path):
+    det = build(MANISKILL, tmp_path)
+    obs, prev = episode(MANISKILL, 40, seed=3)
+    a = np.array([o.switch_prob for o in stream(det, obs, prev)])
+    b = np.array([o.switch_prob for o in stream(det, obs, prev)])
+    np.testing.assert_array_equal(a, b)
+    full = det.forward_episodes(obs[None], prev[None])
+    s_full = torch.sigmoid(full.switch_logits[0].double()).numpy()
+    assert np.abs(s_full - a).max() < 1e-5
