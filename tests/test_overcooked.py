@@ -171,3 +171,39 @@ def test_smoke_matrix_validates(registry):
     protocols = {(c.domain_label, c.spec["domain"]["protocol"]) for c in cells}
     assert {p for _, p in protocols} == {"v1", "v2"}
     assert {c.detector for c in cells} == {"no-detect", "oracle"}
+
+
+def test_lazy_idles_and_saboteur_hides_soups(env):
+    t_div, horizon = 30, 150
+    lazy = play(env, diverging("lazy", t_div), 2, horizon, {"solo": 1.0}).partner_actions()
+    after = lazy[t_div:]
+    assert 5 not in after  # never interacts
+    assert np.mean(after == 4) > 0.7  # mostly stays put
+
+    env.reset(2, diverging("saboteur", t_div), horizon)
+    counters = set(env.kitchen.mdp.get_counter_locations())
+    dumped, partner_soups = False, 0.0
+    for t in range(horizon):
+        record = env.step({"solo": 1.0})  # the ego cooks; the saboteur takes the soups
+        objects = env.game.state.objects.values()
+        dumped |= any(o.name == "soup" and o.position in counters for o in objects)
+        if t >= t_div:
+            partner_soups += record.signals["partner_soups"]
+    assert dumped and partner_soups == 0
+
+
+@pytest.mark.parametrize(
+    "layout",
+    ["asymmetric_advantages", pytest.param("counter_circuit_o_1order", marks=pytest.mark.slow)],
+)
+def test_other_layouts_play_both_protocols(registry, layout):
+    env = make_env(registry, layout)
+    transitions = [("lazy", "reliable"), ("saboteur", "erratic")]
+    rng = np.random.default_rng(1)
+    for protocol in ("v1", "v2"):
+        schedule = env.schedule(rng, 1, 120, (75, 90), transitions, protocol)
+        trace = play(env, schedule, 3, 120, {"solo": 1.0})
+        assert np.stack([r.obs for r in trace.records]).shape == (121, 192)
+        labels = [r.partner_type for r in trace.records]
+        assert labels[schedule.switch_time] == schedule.segments[schedule.scored][0]
+        assert set(labels) == {name for name, _ in schedule.segments}
