@@ -352,7 +352,8 @@ def separability(db: sqlite_utils.Database, tolerance: int = 3, ci: bool = False
         })
     if not results:
         raise EmptyResult("no traced embeddings of two or more partner types")
-    results.sort(key=lambda r: (r["Domain"], -r["Mean Dist."]))
+    order = list(dict.fromkeys(c.condition for c in cells.values()))  # storage order
+    results.sort(key=lambda r: (order.index(r["Domain"]), -r["Mean Dist."]))
     several = len({r["Domain"] for r in results}) > 1
     cols = [Column("Domain", align="l")] if several else []
     cols += [Column("Method", header="Model", align="l"), Column("Min Dist.", digits=1),
