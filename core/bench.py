@@ -78,6 +78,30 @@ def time_steps(det, info: DomainInfo, steps: int, warmup: int, seed: int = 0) ->
     return times
 
 
+class _Reference:
+    """A throwaway eager model of UA-ToM's size (13 x Linear(276, 276) + tanh): its latency
+    in the same run tells how loaded the machine is."""
+
+    privileged = False
+
+    def __init__(self) -> None:
+        torch.manual_seed(0)
+        layers: list[torch.nn.Module] = []
+        for _ in range(13):
+            layers += [torch.nn.Linear(276, 276), torch.nn.Tanh()]
+        self.net = torch.nn.Sequential(torch.nn.LazyLinear(276), *layers).eval()
+
+    def parameter_count(self) -> int:
+        return sum(p.numel() for p in self.net.parameters())
+
+    def reset(self, context: EpisodeContext) -> None:
+        pass
+
+    def step(self, obs, partner_action, truth=None) -> None:
+        with torch.inference_mode():
+            self.net(torch.from_numpy(obs)[None])
+
+
 def latency(
     registry: Registry,
     detector_names: list[str],
@@ -85,9 +109,11 @@ def latency(
     steps: int = 500,
     warmup: int = 50,
     modes: tuple[str, ...] = ("stream", "window"),
+    reference: bool = True,
 ) -> list[dict[str, Any]]:
     """Mean and P99 per-step latency at batch 1, one thread, for each detector; learned
-    detectors in each of `modes` (window: the paper's re-run over the last T = 50 steps)."""
+    detectors in each of `modes` (window: the paper's re-run over the last T = 50 steps).
+    With `reference`, a last row times a same-size throwaway eager model (machine load)."""
     info = resolve_info(registry, domain_info)
     threads = torch.get_num_threads()
     torch.set_num_threads(1)
@@ -116,6 +142,14 @@ def latency(
                         "steps": steps,
                         "domain": info.name,
                     })
+        if reference:
+            ref = _Reference()
+            ms = time_steps(ref, info, steps, warmup)
+            rows.append({"detector": "reference-eager", "mode": "stream",
+                         "params": ref.parameter_count(), "mean_ms": round(float(ms.mean()), 4),
+                         "p99_ms": round(float(np.percentile(ms, 99)), 4),
+                         "budget_pct": round(100 * float(ms.mean()) / BUDGET_MS, 2),
+                         "steps": steps, "domain": info.name})
     finally:
         torch.set_num_threads(threads)
     by_key = {(r["detector"], r["mode"]): r for r in rows if "mean_ms" in r}

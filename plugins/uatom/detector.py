@@ -11,7 +11,7 @@ from regime.plugins.uatom.model import UAToMHead
 
 
 class UAToMConfig(LearnedConfig):
-    d_model: int = Field(default=276, ge=8)  # one width for x, b, c, h (sized for 992K)
+    d_model: int = Field(default=288, ge=8)  # one width for x, b, c, h (sized for 992K)
     heads: int = Field(default=4, ge=1)
     attn_window: int | None = Field(default=None, ge=1)  # W; None: training.window (50)
     d_act: int = Field(default=16, ge=1)

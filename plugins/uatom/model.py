@@ -1,7 +1,7 @@
 """The UA-ToM head (paper Sec. "UA-ToM Architecture"), one forward for training and window
 mode and an O(1) streaming step (ring buffer for attention) that reproduces it.
 
-Per step, with x_t the projected input [z_t; embed(a^c_{t-1})] (the paper's z_t):
+Per step, with x_t = GELU(W_in [z_t; embed(a^c_{t-1})]) (the paper's z_t):
   Delta_t = softplus(W_D x_t + d)                       selective discretisation
   b_t     = exp(Delta_t * A) * b_{t-1} + Delta_t * (B x_t)   belief (diagonal A < 0)
   c_t     = Attn(Q = W_q b_t, K = V = x_{t-W+1..t})      re-anchoring over the last W steps
@@ -65,9 +65,7 @@ class UAToMHead(SequenceModel):
         self.use_error, self.use_attention, self.use_ssm = use_error, use_attention, use_ssm
         self.use_memory, self.use_integration = use_memory, use_integration
         self.return_attention = return_attention
-        self.proj = nn.Sequential(
-            nn.Linear(d_z + io.d_act, d), nn.GELU(approximate="tanh"), nn.Linear(d, d)
-        )
+        self.proj = nn.Linear(d_z + io.d_act, d)
         self.x_proj = nn.Linear(d, 4 * d)  # [W_D x + d, B x, K, V] in one matrix product
         self.A_log = nn.Parameter(torch.log(torch.linspace(0.05, 2.0, d)))
         with torch.no_grad():  # Delta starts near the paper's converged ~0.78
@@ -87,7 +85,8 @@ class UAToMHead(SequenceModel):
 
     # ---------------------------------------------------------------- pieces
     def _inputs(self, z: Tensor, prev: Tensor) -> Tensor:
-        return self.proj(torch.cat([z, self.io.embed_action(prev)], dim=-1))
+        return F.gelu(self.proj(torch.cat([z, self.io.embed_action(prev)], dim=-1)),
+                      approximate="tanh")
 
     def _split_x(self, x: Tensor) -> tuple[Tensor, Tensor, Tensor, Tensor]:
         delta_pre, bx, key, value = self.x_proj(x).chunk(4, dim=-1)
@@ -109,16 +108,6 @@ class UAToMHead(SequenceModel):
         else:
             c = F.scaled_dot_product_attention(q, kk, vv, attn_mask=mask)
         c = c.transpose(-2, -3).reshape(b.shape)
-        return self.attn_out(c), weights
-
-    def _attend_step(self, b: Tensor, keys: Tensor, values: Tensor) -> tuple[Tensor, Tensor]:
-        """One query over the ring buffer (n, d): small enough that plain products beat SDPA."""
-        dh = self.d // self.heads
-        q = self.q(b).view(self.heads, 1, dh)
-        kk = keys.view(-1, self.heads, dh).transpose(0, 1)  # (heads, n, dh)
-        vv = values.view(-1, self.heads, dh).transpose(0, 1)
-        weights = (q @ kk.transpose(1, 2) * dh**-0.5).softmax(-1)  # (heads, 1, n)
-        c = (weights @ vv).reshape(1, self.d)
         return self.attn_out(c), weights
 
     def _similarity(self, b: Tensor, prototypes: Tensor) -> Tensor:
@@ -206,36 +195,106 @@ class UAToMHead(SequenceModel):
             self.proto_ready[theta] = 1.0
 
     # ---------------------------------------------------------------- streaming
+    def _versions(self) -> tuple:
+        return (self.io.active, *(t._version for t in self.state_dict().values()))
+
+    @torch.no_grad()
+    def fused(self) -> dict[str, Tensor]:
+        """The step's weights with every linear map that follows another folded into one
+        (input embedding, psi(e), attention scale, prototype normalisation), so a step is
+        ~40 tensor ops; rebuilt whenever a parameter or buffer changes (training, load)."""
+        key = self._versions()
+        if getattr(self, "_fused_key", None) == key:
+            return self._fused
+        d, io = self.d, self.io
+        w_in, b_in = self.proj.weight, self.proj.bias
+        w_z, w_ia = w_in[:, : -io.d_act], w_in[:, -io.d_act :]
+        act_in = io.act_in[io.active]
+        f: dict[str, Tensor] = {}
+        if io.discrete:  # one row per previous action (incl. "none yet")
+            f["in_w"] = w_z.T.contiguous()
+            f["in_table"] = act_in.weight @ w_ia.T + b_in
+        else:
+            f["in_w"] = torch.cat([w_z, w_ia @ act_in.weight], 1).T.contiguous()
+            f["in_b"] = b_in + w_ia @ act_in.bias
+        f["x_w"], f["x_b"] = self.x_proj.weight.T.contiguous(), self.x_proj.bias.clone()
+        f["A"] = -torch.exp(self.A_log)
+        scale = (d // self.heads) ** -0.5
+        f["q_w"], f["q_b"] = (self.q.weight * scale).T.contiguous(), self.q.bias * scale
+        f["o_w"], f["o_b"] = self.attn_out.weight.T.contiguous(), self.attn_out.bias.clone()
+        out = io.act_out[io.active]
+        f["a_w"], f["a_b"] = out.weight.T.contiguous(), out.bias.clone()
+        f["protos"] = F.normalize(self.prototypes, dim=-1).T.contiguous()
+        w_f = self.fuse.weight
+        d_e = self.err_embed.out_features
+        w_bc, w_ef, w_sim = w_f[:, : 2 * d], w_f[:, 2 * d : 2 * d + d_e], w_f[:, 2 * d + d_e :]
+        if not self.use_memory:
+            w_sim = torch.zeros_like(w_sim)
+        f["f_w"] = torch.cat([w_bc, w_sim], 1).T.contiguous()
+        f["f_b"] = self.fuse.bias.clone()
+        f["f_e"] = torch.zeros(2 * d)
+        if self.use_error:
+            f["f_b"] += w_ef @ self.err_embed.bias
+            f["f_e"] = (w_ef @ self.err_embed.weight)[:, 0]
+        f["f2_w"], f["f2_b"] = self.fuse2.weight.T.contiguous(), self.fuse2.bias.clone()
+        types, sw1, sw2 = io.type_out[io.active], self.switch[0], self.switch[2]
+        f["o1_w"] = torch.cat([types.weight, sw1.weight]).T.contiguous()
+        f["o1_b"] = torch.cat([types.bias, sw1.bias])
+        f["s_w"], f["s_b"] = sw2.weight.T.contiguous(), sw2.bias.clone()
+        f["eye"] = torch.eye(io.domain.action_dim)
+        self._fused, self._fused_key = f, key
+        return f
+
     def init_state(self) -> dict:
         return {
             "t": 0,
             "b": torch.zeros(1, self.d),
             "h": torch.zeros(1, self.d),
             "action": torch.zeros(1, self.io.domain.action_dim),
-            "keys": torch.zeros(self.window, self.d),
-            "values": torch.zeros(self.window, self.d),
-            "A": -torch.exp(self.A_log),
-            "protos": F.normalize(self.prototypes, dim=-1).T.contiguous(),
+            "kv": torch.zeros(self.window, 2 * self.d),
+            "w": self.fused(),
         }
 
     def step(self, state, z, prev, type_t=None):
-        t = state["t"]
-        x = self._inputs(z, prev)
-        delta, bx, key, value = self._split_x(x)
+        """One step with the fused weights; equals `forward` (tests, to 1e-5)."""
+        t, f, d, heads, k = state["t"], state["w"], self.d, self.heads, self.k
+        if self.io.discrete:
+            x = torch.addmm(f["in_table"][prev], z, f["in_w"])
+        else:
+            x = torch.addmm(f["in_b"], torch.cat([z, prev], 1), f["in_w"])
+        x = torch.addmm(f["x_b"], F.gelu(x, approximate="tanh"), f["x_w"])
+        delta = F.softplus(x[:, :d])
+        bx = x[:, d : 2 * d]
         b_old = state["b"]
-        b = torch.exp(delta * state["A"]) * b_old + delta * bx if self.use_ssm else bx
+        b = torch.addcmul(delta * bx, torch.exp(delta * f["A"]), b_old) if self.use_ssm else bx
         weights = None
         if self.use_attention:
             slot, n = t % self.window, min(t + 1, self.window)
-            state["keys"][slot], state["values"][slot] = key[0], value[0]
-            c, weights = self._attend_step(b, state["keys"][:n], state["values"][:n])
+            kv = state["kv"]
+            kv[slot] = x[0, 2 * d :]
+            q = torch.addmm(f["q_b"], b, f["q_w"]).view(1, heads, d // heads)
+            keys = kv[:n, :d].view(n, heads, d // heads)
+            weights = ((keys * q).sum(-1)).softmax(0)  # (n, heads)
+            values = kv[:n, d:].view(n, heads, d // heads)
+            c = (weights.unsqueeze(-1) * values).sum(0).view(1, d)
+            c = torch.addmm(f["o_b"], c, f["o_w"])
         else:
             c = torch.zeros_like(b)
-        action = self.io.action(torch.cat([b, c], dim=-1))
-        e = self.io.action_error(state["action"], prev) if t > 0 else torch.zeros(1)
-        sim = F.normalize(b, dim=-1) @ state["protos"]
-        h_tilde, gate = self._fuse_inputs(b, c, e, sim)
-        h = gate * h_tilde + (1 - gate) * state["h"]
+        sim = (b @ f["protos"]) / b.norm(dim=-1, keepdim=True).clamp_min(1e-12)
+        bcs = torch.cat([b, c, sim], 1)
+        action = torch.addmm(f["a_b"], bcs[:, : 2 * d], f["a_w"])
+        if t == 0:
+            e = torch.zeros(1)
+        elif self.io.discrete:
+            e = (state["action"].softmax(-1) - f["eye"][prev]).norm(dim=-1)
+        else:
+            e = (state["action"] - prev[:, :-1]).norm(dim=-1)
+        pre = torch.addcmul(torch.addmm(f["f_b"], bcs, f["f_w"]), f["f_e"], e)
+        h_tilde = torch.addmm(f["f2_b"], F.gelu(pre[:, :d], approximate="tanh"), f["f2_w"])
+        gate = torch.sigmoid(pre[:, d:]) if self.use_integration else torch.ones_like(h_tilde)
+        h = torch.lerp(state["h"], h_tilde, gate)  # g h~ + (1 - g) h_{t-1}
+        o1 = torch.addmm(f["o1_b"], h, f["o1_w"])
+        switch = torch.addmm(f["s_b"], F.gelu(o1[:, k:], approximate="tanh"), f["s_w"])
         state.update(t=t + 1, b=b, h=h, action=action)
         internals = {
             "delta": delta.mean(-1),
@@ -244,8 +303,10 @@ class UAToMHead(SequenceModel):
             "gate": gate.mean(-1),
             "proto_sim": sim,
         }
-        if weights is not None:
-            full = torch.zeros(1, self.window)
-            full[0, :n] = weights[:, 0].mean(0)
-            internals["attention"] = full
-        return self._outputs(h, action, internals), state
+        if weights is not None and self.return_attention:
+            ring = torch.zeros(1, self.window)
+            ring[0, :n] = weights.mean(1)
+            internals["attention"] = ring
+        out = HeadOutput(action=action, type_logits=o1[:, :k], switch_logits=switch[:, 0],
+                         embedding=h, internals=internals)
+        return out, state
