@@ -138,7 +138,8 @@ def crt(db: sqlite_utils.Database, out_dir: Path, tolerance: int = 3) -> list[Pa
 
 
 def teaser(db: sqlite_utils.Database, out_dir: Path, tolerance: int = 3) -> list[Path]:
-    """Post-switch collisions without detection and with each detector (95% CIs)."""
+    """Post-switch collisions without detection and with each detector (95% CIs); the dashed
+    line is the mean across detectors (the `benefit` table's "Detection" row)."""
     plt = _pyplot()
     name = "post_switch_collisions"
     cells = q.load_cells(db)
@@ -155,6 +156,11 @@ def teaser(db: sqlite_utils.Database, out_dir: Path, tolerance: int = 3) -> list
                   for m in labels]
         fig, ax = plt.subplots(figsize=(1.5 + 0.6 * len(labels), 3.2))
         _bars(ax, labels, [stats_[m] for m in labels], color=colors)
+        detecting = [stats_[m].mean for m in labels if methods[m][0].detector != q.NO_DETECT]
+        if detecting:
+            ax.axhline(float(np.mean(detecting)), color="tab:blue", ls="--", lw=1,
+                       label="mean with detection")
+            ax.legend(fontsize=7)
         ax.set_ylabel("post-switch collisions / episode")
         ax.set_title(f"Collisions without (red) and with detection: {condition}")
         paths += _save(fig, out_dir, _stem("teaser", condition, len(conditions) > 1))
