@@ -32,12 +32,15 @@ import numpy as np
 
 from regime.core.dataset import cache_dir
 
-with contextlib.redirect_stderr(io.StringIO()):  # the package's gym 0.26 prints a banner
+# overcooked_ai_py imports gym 0.26, which prints a deprecation banner; other modules of
+# this package import the game through here (Action and Direction are re-exported)
+with contextlib.redirect_stderr(io.StringIO()):
     import overcooked_ai_py.data.planners as _data_planners
     import overcooked_ai_py.planning.planners as _planners
     import overcooked_ai_py.static as _static
     from overcooked_ai_py.agents.agent import GreedyHumanModel
     from overcooked_ai_py.mdp.actions import Action
+    from overcooked_ai_py.mdp.actions import Direction as Direction  # re-exported
     from overcooked_ai_py.mdp.overcooked_env import OvercookedEnv
     from overcooked_ai_py.mdp.overcooked_mdp import OvercookedGridworld
     from overcooked_ai_py.planning.planners import (

@@ -16,9 +16,8 @@ from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
-from overcooked_ai_py.mdp.actions import Action, Direction
 
-from regime.plugins.overcooked.compat import Kitchen, greedy_goals
+from regime.plugins.overcooked.compat import Action, Direction, Kitchen, greedy_goals
 
 
 @dataclass(frozen=True)

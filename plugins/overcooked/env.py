@@ -22,13 +22,13 @@ from collections.abc import Mapping, Sequence
 from typing import Literal
 
 import numpy as np
-from overcooked_ai_py.mdp.actions import Action
 from pydantic import Field, model_validator
 
 from regime import DomainInfo, Environment, PartnerPolicy, Schedule, StepRecord
 from regime.core.interfaces import PluginConfig
 from regime.core.seeding import derive_seed
 from regime.plugins.overcooked import compat
+from regime.plugins.overcooked.compat import Action
 from regime.plugins.overcooked.cook import KitchenView, Mover, guard, server, solo
 
 WARMUP = "cooperative"  # label of the shared warm-up segment
