@@ -296,3 +296,17 @@ def test_ablation_reference_is_the_configuration_with_nothing_switched_off():
     }
     assert ablation_reference(by_label) == "full"
     assert ablation_reference({"ua-tom": [], **by_label}) == "ua-tom"
+
+
+def test_docs_describe_every_table_plot_and_metric_value(registry):
+    from pathlib import Path
+
+    doc = (Path(__file__).resolve().parent.parent / "docs" / "metrics.md").read_text()
+    ours = [c for c in registry.components if c.plugin == "core-metrics"]
+    assert {c.kind for c in ours} == {"metric", "table", "plot"}
+    for c in ours:
+        if c.kind != "metric":
+            assert f"`{c.name}`" in doc, f"docs/metrics.md does not describe {c.kind} {c.name}"
+    stored = {r["name"] for r in make_store().db.query("select distinct name from episode_metrics")}
+    for name in stored | {"pre_switch_collisions", "close_range_total", "type_accuracy"}:
+        assert f"`{name}`" in doc, f"docs/metrics.md does not define {name}"
