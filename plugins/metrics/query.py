@@ -75,7 +75,8 @@ class Cell:
         return self.detector_label + mark
 
 
-def _loads(text: str | None, default: Any) -> Any:
+def loads(text: str | None, default: Any) -> Any:
+    """A JSON column, with `default` for NULL or JSON null."""
     if text is None:
         return default
     value = json.loads(text)
@@ -97,7 +98,7 @@ def load_cells(db: sqlite_utils.Database, matrix: str | None = None) -> list[Cel
             detector=row["detector"],
             detector_label=row["detector_label"] or row["detector"],
             seed=int(row["seed"]),
-            spec=_loads(row["spec"], {}),
+            spec=loads(row["spec"], {}),
             privileged=bool(row["privileged"]),
             params=row["params"],
         )
@@ -115,10 +116,10 @@ def load_cells(db: sqlite_utils.Database, matrix: str | None = None) -> list[Cel
                 seed=cell.seed,
                 transition=row["transition"],
                 switch_time=int(row["switch_time"]),
-                change_times=[int(c) for c in _loads(row["change_times"], [row["switch_time"]])],
+                change_times=[int(c) for c in loads(row["change_times"], [row["switch_time"]])],
                 horizon=int(row["horizon"]),
                 warmup=int(row["warmup"] or 0),
-                alarms=[int(a) for a in _loads(row["alarms"], [])],
+                alarms=[int(a) for a in loads(row["alarms"], [])],
                 metrics=metrics.get((row["cell_hash"], row["idx"]), {}),
             )
         )

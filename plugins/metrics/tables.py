@@ -334,7 +334,7 @@ def separability(db: sqlite_utils.Database, tolerance: int = 3, ci: bool = False
         if cell is None or row["t"] < cell.episodes[0].warmup:
             continue
         xs, ys = data.setdefault((cell.condition, cell.method), ([], []))
-        xs.append(np.asarray(q._loads(row["embedding"], []), dtype=float).ravel())
+        xs.append(np.asarray(q.loads(row["embedding"], []), dtype=float).ravel())
         ys.append(row["partner_type"])
     results = []
     for (condition, method), (xs, ys) in data.items():
