@@ -199,7 +199,9 @@ class Mover:
             plans = [self.kitchen.mp.get_plan(me, g) for g in goals]
             through = [any(p == other for p, _ in path) for _, path, _ in plans]
             costs = [c + AVOID_PENALTY * t for (_, _, c), t in zip(plans, through, strict=True)]
-            best = int(np.argmin(costs))  # first of equal-cost goals
+            cheapest = np.flatnonzero(np.asarray(costs) == min(costs))
+            # equal-cost goals (two onion dispensers, two pots): a seeded coin decides
+            best = int(cheapest[0] if len(cheapest) == 1 else self.rng.choice(cheapest))
             action = plans[best][0][0]
             if through[best] and other == self.other_last:
                 # every plan runs into the other player, who stands still: go round it

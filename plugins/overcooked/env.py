@@ -28,7 +28,7 @@ from regime import DomainInfo, Environment, PartnerPolicy, Schedule, StepRecord
 from regime.core.interfaces import PluginConfig
 from regime.core.seeding import derive_seed
 from regime.plugins.overcooked import compat
-from regime.plugins.overcooked.compat import Action
+from regime.plugins.overcooked.compat import Action, Direction
 from regime.plugins.overcooked.cook import KitchenView, Mover, guard, server, solo
 
 WARMUP = "cooperative"  # label of the shared warm-up segment
@@ -54,6 +54,9 @@ class OvercookedConfig(PluginConfig):
     min_gap: int = Field(default=20, ge=1)  # v2: steps of the first type before the switch
     strategy_choice: Literal["argmax", "sample"] = "argmax"
     control_dt: float = Field(default=0.2, gt=0)  # seconds per step; the paper gives none
+    # seeded start cells and orientations (each cook stays in the region of its standard
+    # start: Asymmetric Advantages has two); off: the layout's fixed start every episode
+    random_start: bool = True
 
     @model_validator(mode="after")
     def _window(self) -> OvercookedConfig:
@@ -121,6 +124,8 @@ class Overcooked(Environment):
         self.horizon = horizon
         self.t = 0
         self.game.reset(regen_mdp=False)
+        if self.config.random_start:
+            self._place_cooks(np.random.default_rng(derive_seed(seed, "overcooked", "start")))
         partner_rng = np.random.default_rng(derive_seed(seed, "overcooked", "partner"))
         for policy in self.partners.values():
             policy.reset(partner_rng)  # one stream: identical warm-ups across types
@@ -128,6 +133,20 @@ class Overcooked(Environment):
         self.ego = Mover(self.kitchen, EGO, self.ego_rng)
         zeros = {"reward": 0.0, "soups": 0.0, "ego_soups": 0.0, "partner_soups": 0.0}
         return self._record(None, zeros)
+
+    def _place_cooks(self, rng: np.random.Generator) -> None:
+        """Distinct random cells, each reachable from that cook's standard start."""
+        mp, taken = self.kitchen.mp, []
+        cells = self.kitchen.mdp.get_valid_player_positions()
+        for player in self.game.state.players:
+            home = player.pos_and_or
+            options = [
+                c for c in cells
+                if c not in taken and mp.positions_are_connected(home, (c, home[1]))
+            ]
+            cell = options[int(rng.integers(len(options)))]
+            player.update_pos_and_or(cell, Direction.ALL_DIRECTIONS[int(rng.integers(4))])
+            taken.append(cell)
 
     def _strategy(self, weights: Mapping[str, float]) -> str:
         names = self.info.strategies
