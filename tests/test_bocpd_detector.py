@@ -53,7 +53,7 @@ def test_parameter_count_within_ten_percent_of_the_paper(info, tmp_path):
 def test_errors_are_causal_and_feed_the_recursion(info, tmp_path):
     """e_t compares the prediction made at t-1 with a^c_{t-1}; s_t is P(1 <= r_t <= k) of the
     recursion over exactly those standardised errors (never the constant P(r_t = 0))."""
-    det = build(info, tmp_path, short_run=4)
+    det = build(info, tmp_path, short_run=4, transform="log")
     with torch.no_grad():
         det.model.error_mean.fill_(-0.5)
         det.model.error_std.fill_(0.7)

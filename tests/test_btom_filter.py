@@ -54,3 +54,18 @@ def test_systematic_resampling_counts():
     for seed in range(5):
         counts = np.bincount(systematic_resample(w, np.random.default_rng(seed)), minlength=8)
         np.testing.assert_array_equal(counts, [4, 2, 1, 1, 0, 0, 0, 0])
+
+
+def test_recent_change_matches_the_exact_augmented_filter():
+    """P(a change within the last 3 transitions): particle ages against the exact HMM over
+    (type, capped age); recent = 1 is the latest-transition posterior."""
+    ll = _logliks(3)
+    post1, switch1 = forward(ll, 0.02)
+    post3, switch3 = forward(ll, 0.02, recent=3)
+    np.testing.assert_allclose(post1, post3, atol=1e-12)  # the type posterior is the same
+    assert np.all(switch3 >= switch1 - 1e-12)
+    assert switch3[29:34].max() > 0.4 > 4 * switch1.max()  # it accumulates the evidence
+    pf = TypeParticleFilter(4, 20_000, 0.02, np.random.default_rng(0), recent=3)
+    p, s = _run(pf, ll)
+    assert np.abs(p - post3).max() < 0.05
+    assert np.abs(s - switch3).max() < 0.05

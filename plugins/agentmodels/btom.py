@@ -6,9 +6,10 @@ trained by the shared pipeline; at run time a particle filter of 100 particles (
 
 Step t sees o_t and a^c_{t-1}: it scores a^c_{t-1} under each type's model evaluated at
 step t-1, updates the filter, then evaluates the models at step t for the next prediction.
-s_t is the posterior probability that the type changed at the latest transition,
-P(theta_{t-1} != theta_{t-2} | a^c_0..a^c_{t-1}) (Rao-Blackwellised over the particles'
-proposal). type_probs is the one-step predictive p(theta_t | a^c_0..a^c_{t-1}).
+s_t is the posterior probability that the type changed within the last `recent` transitions
+(recent = 1: P(theta_{t-1} != theta_{t-2} | a^c_0..a^c_{t-1}), the latest transition
+Rao-Blackwellised over the particles' proposal; older ones from the particles' ages).
+type_probs is the one-step predictive p(theta_t | a^c_0..a^c_{t-1}).
 """
 
 from __future__ import annotations
@@ -31,20 +32,15 @@ from regime.core.training import (
     SequenceModel,
     encode_backbone,
 )
-from regime.plugins.agentmodels.filtering import (
-    TypeParticleFilter,
-    forward,
-    forward_step,
-    transition_matrix,
-)
+from regime.plugins.agentmodels.filtering import ExactFilter, TypeParticleFilter, transition_matrix
 from regime.plugins.agentmodels.nets import BToMModels
 
 
 class BToMConfig(LearnedConfig):
-    mode: Literal["stream"] = "stream"  # the models are Markov: a window adds nothing
     particles: int = Field(default=100, ge=1)  # paper Sec. "Baselines": 100 particles
     filter: Literal["particle", "exact"] = "particle"  # exact: the K-type forward filter
     rho: float = Field(default=0.01, gt=0, lt=1)  # per-step switch probability of the prior
+    recent: int = Field(default=1, ge=1)  # s_t: P(a type change in the last `recent` steps)
     temperature: float = Field(default=1.0, gt=0)  # Boltzmann temperature on the likelihood
     ess_fraction: float = Field(default=0.5, gt=0, le=1)  # resample when ESS < fraction * N
     # None: the width whose parameter count is closest to `params` for the domain's K types
@@ -107,57 +103,76 @@ class BToM(LearnedDetector):
 
     def reset(self, context: EpisodeContext) -> None:
         super().reset(context)
-        c = self.config
         k = len(self.domain.partner_types)
-        self.trans = transition_matrix(k, c.rho)
-        self.filter = TypeParticleFilter(
-            k, c.particles, c.rho, np.random.default_rng(derive_seed(self.name, context.seed)),
-            ess_fraction=c.ess_fraction,
-        )
-        self.alpha: np.ndarray | None = None  # exact filter's posterior
-        self.posterior = np.full(k, 1.0 / k)
+        self.trans = transition_matrix(k, self.config.rho)
+        self.seed = context.seed
+        self._start_filter(derive_seed(self.name, context.seed))
         self.previous: torch.Tensor | None = None  # per-type outputs at t - 1
 
-    def _update(self, loglik: np.ndarray) -> float:
-        if self.config.filter == "particle":
-            self.posterior, change = self.filter.update(loglik)
-            return change
-        if self.alpha is None:
-            post, _ = forward(loglik[None], self.config.rho)
-            self.alpha, change = post[0], 0.0
+    def _start_filter(self, seed: int) -> None:
+        c = self.config
+        k = len(self.domain.partner_types)
+        if c.filter == "exact":
+            self.filter = ExactFilter(k, c.rho, c.recent)
         else:
-            self.alpha, change = forward_step(self.alpha, loglik, self.trans)
-        self.posterior = self.alpha
+            self.filter = TypeParticleFilter(
+                k, c.particles, c.rho, np.random.default_rng(seed), c.recent,
+                ess_fraction=c.ess_fraction,
+            )
+        self.absorbed = False
+        self.posterior = np.full(k, 1.0 / k)
+
+    def _update(self, loglik: np.ndarray) -> float:
+        self.posterior, change = self.filter.update(loglik)
+        self.absorbed = True
         return change
+
+    def _action(self, partner_action: np.ndarray | int) -> torch.Tensor:
+        if self.model.io.discrete:
+            return torch.tensor(int(partner_action))
+        return torch.as_tensor(np.asarray(partner_action, dtype=np.float32))
+
+    def _absorb(self, per_type: torch.Tensor, partner_action: np.ndarray | int) -> np.ndarray:
+        """Score a^c_{t-1} under the models evaluated at t-1 and update the filter."""
+        loglik = self.model.loglik(per_type, self._action(partner_action), self.config.temperature)
+        loglik = loglik.double().numpy()
+        self.change = self._update(loglik)
+        return loglik
 
     def step(
         self, obs: np.ndarray, partner_action: np.ndarray | int | None, truth: Truth | None = None
     ) -> DetectorOutput:
         model = self.model
-        change = 0.0
+        self.change = 0.0
         loglik = np.zeros(model.n_types)
         with torch.inference_mode():
-            if partner_action is not None and self.previous is not None:
-                if model.io.discrete:
-                    action = torch.tensor(int(partner_action))
-                else:
-                    action = torch.as_tensor(np.asarray(partner_action, dtype=np.float32))
-                loglik = model.loglik(self.previous, action, self.config.temperature).numpy()
-                change = self._update(loglik.astype(np.float64))
             z = self.backbone_module(torch.from_numpy(np.asarray(obs, dtype=np.float32))[None])
-            self.previous = model.per_type(z, self._prev(partner_action))[0]  # (K, A)
-            predictive = self.posterior @ self.trans if self.t > 0 else self.posterior
-            if model.io.discrete:
-                per_type = (self.previous / self.config.temperature).softmax(-1).numpy()
+            prev = self._prev(partner_action)
+            if self.config.mode == "window":  # the filter re-run over the last T steps
+                self.buffer.append((z, prev, partner_action))
+                steps = list(self.buffer)
+                zs = torch.cat([b[0] for b in steps])
+                per_type = model.per_type(zs, torch.cat([b[1] for b in steps]))  # (n, K, A)
+                self._start_filter(derive_seed(self.name, self.seed, self.t))
+                for i in range(1, len(steps)):
+                    loglik = self._absorb(per_type[i - 1], steps[i][2])
+                self.previous = per_type[-1]
             else:
-                per_type = self.previous.numpy()
+                if partner_action is not None and self.previous is not None:
+                    loglik = self._absorb(self.previous, partner_action)
+                self.previous = model.per_type(z, prev)[0]  # (K, A)
+            predictive = self.posterior @ self.trans if self.absorbed else self.posterior
+            if model.io.discrete:
+                per_type_pred = (self.previous / self.config.temperature).softmax(-1).numpy()
+            else:
+                per_type_pred = self.previous.numpy()
         self.t += 1
         return DetectorOutput(
-            switch_prob=change,
+            switch_prob=self.change,
             type_probs=predictive,
-            action_pred=predictive @ per_type,
+            action_pred=predictive @ per_type_pred,
             embedding=np.asarray(self.posterior, dtype=np.float32),
-            internals={"loglik": loglik.tolist(), "change": change},
+            internals={"loglik": loglik.tolist(), "change": self.change},
         )
 
     def forward_episodes(

@@ -1,13 +1,16 @@
 """Filters over a partner's discrete type under a sticky Markov switch (pure NumPy).
 
 Model: theta_0 ~ prior; theta_t = theta_{t-1} with probability 1 - rho, else a uniformly
-drawn other type; action a_t ~ p(a | history, theta_t). `forward` is the exact K-type HMM
-filter; `TypeParticleFilter` is the particle filter of BToM (paper Sec. "Baselines": 100
-particles) with the fully adapted proposal (each particle's next type is drawn from
-T(theta, .) * likelihood, which K discrete types make exact) and systematic resampling. Both
-report the posterior that the type changed at the latest step; the particle filter reports it
-and the type posterior Rao-Blackwellised over the proposal, which removes the sampling noise
-of counting the rare particles that jumped.
+drawn other type; action a_t ~ p(a | history, theta_t). Both filters report the type
+posterior and the probability that the type changed within the last `recent` transitions
+(recent = 1: at the latest one).
+
+`forward` / `ExactFilter` are exact: an HMM over (type, steps since the last change, capped at
+`recent`). `TypeParticleFilter` is BToM's particle filter (paper Sec. "Baselines": 100
+particles): the fully adapted proposal (each particle's next type is drawn from
+T(theta, .) * likelihood, exact for K discrete types), systematic resampling, and each
+particle's age since its last jump. It reports the type posterior and the latest transition
+Rao-Blackwellised over the proposal, which removes the noise of counting rare jumpers.
 """
 
 from __future__ import annotations
@@ -29,35 +32,44 @@ def _normalised_lik(loglik: np.ndarray) -> np.ndarray:
     return np.exp(loglik - np.max(loglik))
 
 
-def forward_step(
-    alpha: np.ndarray, loglik: np.ndarray, trans: np.ndarray
-) -> tuple[np.ndarray, float]:
-    """One exact step from p(theta_{t-1} | a_0..a_{t-1}): the new posterior and the
-    probability that the type changed at this transition."""
-    joint = alpha[:, None] * trans * _normalised_lik(loglik)[None, :]  # (previous, current)
-    joint /= joint.sum()
-    return joint.sum(axis=0), 1.0 - float(np.trace(joint))
+class ExactFilter:
+    """The exact forward filter; `update(loglik)` per observed action."""
+
+    def __init__(
+        self, n_types: int, rho: float, recent: int = 1, prior: np.ndarray | None = None
+    ) -> None:
+        self.trans = transition_matrix(n_types, rho)
+        self.recent = recent
+        self.prior = np.full(n_types, 1.0 / n_types) if prior is None else np.asarray(prior)
+        self.alpha: np.ndarray | None = None  # (K, recent + 1): type x capped age
+
+    def update(self, loglik: np.ndarray) -> tuple[np.ndarray, float]:
+        lik = _normalised_lik(np.asarray(loglik, float))
+        if self.alpha is None:  # theta_0: no transition yet, so no recent change
+            new = np.zeros((len(lik), self.recent + 1))
+            new[:, self.recent] = self.prior * lik
+        else:
+            mass = self.alpha.sum(axis=1)
+            new = np.zeros_like(self.alpha)
+            off = self.trans.copy()
+            np.fill_diagonal(off, 0.0)
+            new[:, 0] = mass @ off  # changed at this transition
+            stay = self.alpha * np.diag(self.trans)[:, None]
+            new[:, 1:] += stay[:, :-1]
+            new[:, self.recent] += stay[:, self.recent]
+            new *= lik[:, None]
+        self.alpha = new / new.sum()
+        return self.alpha.sum(axis=1), float(self.alpha[:, : self.recent].sum())
 
 
 def forward(
-    loglik: np.ndarray, rho: float, prior: np.ndarray | None = None
+    loglik: np.ndarray, rho: float, prior: np.ndarray | None = None, recent: int = 1
 ) -> tuple[np.ndarray, np.ndarray]:
-    """Exact filter over T steps of (T, K) log-likelihoods.
-
-    Returns p(theta_t | a_0..a_t) as (T, K) and P(theta_t != theta_{t-1} | a_0..a_t) as (T,)
-    (0 at t = 0).
-    """
-    steps, k = loglik.shape
-    trans = transition_matrix(k, rho)
-    alpha = np.full(k, 1.0 / k) if prior is None else np.asarray(prior, float)
-    alpha = alpha * _normalised_lik(loglik[0])
-    post = np.zeros((steps, k))
-    switch = np.zeros(steps)
-    post[0] = alpha = alpha / alpha.sum()
-    for t in range(1, steps):
-        alpha, switch[t] = forward_step(alpha, loglik[t], trans)
-        post[t] = alpha
-    return post, switch
+    """ExactFilter over T steps of (T, K) log-likelihoods: p(theta_t | a_0..a_t) as (T, K) and
+    P(a change within the last `recent` transitions | a_0..a_t) as (T,)."""
+    f = ExactFilter(loglik.shape[1], rho, recent, prior)
+    out = [f.update(row) for row in loglik]
+    return np.array([p for p, _ in out]), np.array([s for _, s in out])
 
 
 def systematic_resample(weights: np.ndarray, rng: np.random.Generator) -> np.ndarray:
@@ -78,33 +90,39 @@ class TypeParticleFilter:
         n_particles: int,
         rho: float,
         rng: np.random.Generator,
+        recent: int = 1,
         prior: np.ndarray | None = None,
         ess_fraction: float = 0.5,
     ) -> None:
         self.k = n_types
         self.n = n_particles
         self.trans = transition_matrix(n_types, rho)
+        self.recent = recent
         self.prior = np.full(n_types, 1.0 / n_types) if prior is None else np.asarray(prior)
         self.rng = rng
         self.ess_fraction = ess_fraction
         self.types: np.ndarray | None = None  # None until the first action is seen
+        self.ages = np.full(n_particles, recent)  # steps since each particle's last jump (capped)
         self.weights = np.full(n_particles, 1.0 / n_particles)
 
     def update(self, loglik: np.ndarray) -> tuple[np.ndarray, float]:
-        """Absorb one action's per-type log-likelihoods; returns (posterior, switch prob)."""
+        """Absorb one action's per-type log-likelihoods; returns (posterior, recent change)."""
         lik = _normalised_lik(np.asarray(loglik, float))
-        if self.types is None:  # theta_0 ~ prior: every particle's proposal is the prior
+        first = self.types is None
+        if first:  # theta_0 ~ prior: every particle's proposal is the prior
             proposal = np.broadcast_to(self.prior * lik, (self.n, self.k))
-            stay = np.zeros(self.n)
         else:
             proposal = self.trans[self.types] * lik[None, :]
-            stay = proposal[np.arange(self.n), self.types]
         mass = proposal.sum(axis=1)
         q = proposal / mass[:, None]
         w = self.weights * mass
         w /= w.sum()
         posterior = w @ q
-        switch = 0.0 if self.types is None else float(w @ (1.0 - stay / mass))
+        if first:
+            change = 0.0
+        else:
+            jump = 1.0 - q[np.arange(self.n), self.types]
+            change = float(w @ (jump + (1.0 - jump) * (self.ages + 1 < self.recent)))
         if 1.0 / np.sum(w**2) < self.ess_fraction * self.n:
             ancestors = systematic_resample(w, self.rng)
             w = np.full(self.n, 1.0 / self.n)
@@ -112,10 +130,10 @@ class TypeParticleFilter:
             ancestors = np.arange(self.n)
         cdf = np.cumsum(q[ancestors], axis=1)
         u = self.rng.random(self.n)[:, None]
-        self.types = np.minimum((u > cdf).sum(axis=1), self.k - 1)
+        types = np.minimum((u > cdf).sum(axis=1), self.k - 1)
+        if not first:
+            jumped = types != self.types[ancestors]
+            self.ages = np.where(jumped, 0, np.minimum(self.ages[ancestors] + 1, self.recent))
+        self.types = types
         self.weights = w
-        return posterior, switch
-
-    def predictive(self, posterior: np.ndarray) -> np.ndarray:
-        """p(theta_{t+1} | a_0..a_t): one transition applied to a filtered posterior."""
-        return posterior @ self.trans
+        return posterior, change

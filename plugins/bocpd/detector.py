@@ -34,11 +34,10 @@ from regime.plugins.bocpd.recursion import NormalGamma, RunLengthPosterior
 
 
 class BOCPDConfig(LearnedConfig):
-    mode: Literal["stream"] = "stream"
     hazard: float = Field(default=0.01, gt=0, lt=1)  # paper Sec. "Baselines": H = 1/100
     max_run: int = Field(default=300, ge=1)  # truncation of the run-length posterior
-    short_run: int = Field(default=5, ge=1)  # k in s_t = P(1 <= r_t <= k)
-    transform: Literal["log", "none"] = "log"  # of e_t before standardising
+    short_run: int = Field(default=3, ge=1)  # k in s_t = P(1 <= r_t <= k); k = tolerance
+    transform: Literal["none", "log"] = "none"  # of e_t before standardising
     log_eps: float = Field(default=1e-3, gt=0)  # log(e_t + eps)
     prior: NormalGamma = NormalGamma()  # on the standardised errors
     hidden: int = Field(default=145, ge=1)  # sized for the paper's 226K (Table "Inference")
@@ -110,7 +109,14 @@ class BOCPD(LearnedDetector):
                 self.runs.update(x)
                 s = self.runs.short_run_mass(self.config.short_run)
                 internals = {"error": float(e[0]), "x": x, "map_run": self.runs.map_run()}
-            out, self.state = model.step(self.state, z, prev)
+            if self.config.mode == "window":  # the GRU re-run over the last T steps
+                self.buffer.append((z, prev))
+                full = model(torch.cat([b[0] for b in self.buffer])[None],
+                             torch.cat([b[1] for b in self.buffer])[None])
+                out = HeadOutput(full.action[:, -1], full.type_logits[:, -1],
+                                 full.switch_logits[:, -1], full.embedding[:, -1])
+            else:
+                out, self.state = model.step(self.state, z, prev)
             self.last_action = out.action
         self.t += 1
         discrete = model.io.discrete
