@@ -80,8 +80,13 @@ class BToM(LearnedDetector):
 
     def fit(self, data: Splits, fit: FitContext) -> None:
         super().fit(data, fit)
-        if not self.model.io.discrete:
-            self._fit_scale(data)
+        io = self.model.io
+        if fit.train_domain.action_kind == "continuous":
+            io.active = self.train_domain.name
+            try:
+                self._fit_scale(data)
+            finally:
+                io.active = self.domain.name
 
     @torch.inference_mode()
     def _fit_scale(self, data: Splits) -> None:
@@ -89,7 +94,7 @@ class BToM(LearnedDetector):
         model = self.model
         first = np.zeros(data.train.types.shape, dtype=bool)
         first[:, 0] = True
-        z = encode_backbone(self.backbone_module, data.train.obs)
+        z = encode_backbone(self.backbone.module(), data.train.obs)
         prev = model.io.encode_prev(data.train.previous_actions(), first)
         per_type = model.per_type(z, prev)  # (N, H, K, A)
         types = torch.from_numpy(data.train.types)

@@ -60,10 +60,13 @@ class BOCPD(LearnedDetector):
         return GRUPredictor(io, d_z, c.hidden, c.layers)
 
     # -- errors
-    def _encode(self, obs: np.ndarray, prev: np.ndarray) -> tuple[Tensor, Tensor]:
+    def _encode(
+        self, obs: np.ndarray, prev: np.ndarray, backbone: torch.nn.Module | None = None
+    ) -> tuple[Tensor, Tensor]:
         first = np.zeros(obs.shape[:2], dtype=bool)
         first[:, 0] = True
-        return encode_backbone(self.backbone_module, obs), self.model.io.encode_prev(prev, first)
+        z = encode_backbone(backbone or self.backbone_module, obs)
+        return z, self.model.io.encode_prev(prev, first)
 
     def _raw_errors(self, action: Tensor, prev: Tensor) -> np.ndarray:
         """f(e_t) for t >= 1 from a full forward: (N, H - 1)."""
@@ -77,10 +80,18 @@ class BOCPD(LearnedDetector):
         return (raw - float(self.model.error_mean)) / float(self.model.error_std)
 
     def fit(self, data: Splits, fit: FitContext) -> None:
+        """Train the GRU, then standardise its errors on the (training-domain) validation set;
+        a cross-domain cell keeps these statistics."""
         super().fit(data, fit)
-        with torch.inference_mode():
-            z, prev = self._encode(data.val.obs, data.val.previous_actions())
-            raw = self._raw_errors(self.model(z, prev).action, prev)
+        io = self.model.io
+        io.active = self.train_domain.name
+        try:
+            with torch.inference_mode():
+                z, prev = self._encode(data.val.obs, data.val.previous_actions(),
+                                       self.backbone.module())
+                raw = self._raw_errors(self.model(z, prev).action, prev)
+        finally:
+            io.active = self.domain.name
         self.model.error_mean.fill_(float(raw.mean()))
         self.model.error_std.fill_(max(float(raw.std()), 1e-6))
 

@@ -16,7 +16,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.special import gammaln, logsumexp
+from scipy.special import gammaln
 
 
 @dataclass(frozen=True)
@@ -29,21 +29,19 @@ class NormalGamma:
     beta: float = 1.0
 
 
-def student_t_logpdf(x: float, mu, kappa, alpha, beta) -> np.ndarray:
-    """Log posterior-predictive of a Normal-Gamma: t_{2 alpha}(mu, beta (kappa+1)/(alpha kappa))."""
-    nu = 2.0 * alpha
-    scale2 = beta * (kappa + 1.0) / (alpha * kappa)
-    z2 = (x - mu) ** 2 / scale2
-    return (
-        gammaln((nu + 1.0) / 2.0)
-        - gammaln(nu / 2.0)
-        - 0.5 * np.log(np.pi * nu * scale2)
-        - (nu + 1.0) / 2.0 * np.log1p(z2 / nu)
-    )
+def _logsumexp(a: np.ndarray) -> float:
+    m = float(a.max())
+    return m + float(np.log(np.exp(a - m).sum()))
 
 
 class RunLengthPosterior:
-    """Streaming run-length posterior; `update(x)` returns p(r_t | x_1..x_t) as probabilities."""
+    """Streaming run-length posterior; `update(x)` returns p(r_t | x_1..x_t) as probabilities.
+
+    A run of length r has kappa = kappa0 + r and alpha = alpha0 + r / 2 whatever the data, so
+    the Student-t's normalising terms are precomputed per run length; only mu and beta are
+    carried. Its log predictive is c_r - log(beta) / 2 - (alpha + 1/2) log(1 + u) with
+    u = kappa (x - mu)^2 / (2 beta (kappa + 1)), and the updated beta is beta (1 + u).
+    """
 
     def __init__(self, hazard: float, prior: NormalGamma, max_run: int) -> None:
         if not 0.0 < hazard < 1.0:
@@ -52,37 +50,44 @@ class RunLengthPosterior:
         self.log_1mh = np.log1p(-hazard)
         self.prior = prior
         self.max_run = max_run
+        r = np.arange(max_run + 1, dtype=float)
+        self.kappa = prior.kappa + r
+        self.alpha = prior.alpha + 0.5 * r
+        self.const = (
+            gammaln(self.alpha + 0.5)
+            - gammaln(self.alpha)
+            - 0.5 * np.log(2.0 * np.pi * (self.kappa + 1.0) / self.kappa)
+        )
         self.reset()
 
     def reset(self) -> None:
-        p = self.prior
         self.log_r = np.zeros(1)  # r = 0 with certainty before any datum
-        self.mu = np.array([p.mu])
-        self.kappa = np.array([p.kappa])
-        self.alpha = np.array([p.alpha])
-        self.beta = np.array([p.beta])
+        self.mu = np.array([self.prior.mu])
+        self.beta = np.array([self.prior.beta])
 
     @property
     def probs(self) -> np.ndarray:
         return np.exp(self.log_r)
 
     def update(self, x: float) -> np.ndarray:
-        x = float(x)
-        log_pred = student_t_logpdf(x, self.mu, self.kappa, self.alpha, self.beta)
+        n = len(self.log_r)
+        kappa, alpha = self.kappa[:n], self.alpha[:n]
+        d = float(x) - self.mu
+        u = kappa * d * d / (2.0 * self.beta * (kappa + 1.0))
+        log_pred = self.const[:n] - 0.5 * np.log(self.beta) - (alpha + 0.5) * np.log1p(u)
         joint = self.log_r + log_pred
-        log_r = np.concatenate(([logsumexp(joint) + self.log_h], joint + self.log_1mh))
-        p = self.prior
-        mu = np.concatenate(([p.mu], (self.kappa * self.mu + x) / (self.kappa + 1.0)))
-        beta = np.concatenate(
-            ([p.beta], self.beta + self.kappa * (x - self.mu) ** 2 / (2.0 * (self.kappa + 1.0)))
-        )
-        kappa = np.concatenate(([p.kappa], self.kappa + 1.0))
-        alpha = np.concatenate(([p.alpha], self.alpha + 0.5))
-        if len(log_r) > self.max_run + 1:  # merge r = max_run + 1 into r = max_run
+        log_r = np.empty(n + 1)
+        log_r[0] = _logsumexp(joint) + self.log_h
+        log_r[1:] = joint + self.log_1mh
+        mu = np.empty(n + 1)
+        mu[0], mu[1:] = self.prior.mu, self.mu + d / (kappa + 1.0)
+        beta = np.empty(n + 1)
+        beta[0], beta[1:] = self.prior.beta, self.beta * (1.0 + u)
+        if n + 1 > self.max_run + 1:  # merge r = max_run + 1 into r = max_run
             log_r[-2] = np.logaddexp(log_r[-2], log_r[-1])
-            log_r, mu, kappa, alpha, beta = (a[:-1] for a in (log_r, mu, kappa, alpha, beta))
-        self.log_r = log_r - logsumexp(log_r)
-        self.mu, self.kappa, self.alpha, self.beta = mu, kappa, alpha, beta
+            log_r, mu, beta = log_r[:-1], mu[:-1], beta[:-1]
+        self.log_r = log_r - _logsumexp(log_r)
+        self.mu, self.beta = mu, beta
         return self.probs
 
     def short_run_mass(self, k: int) -> float:
@@ -90,7 +95,7 @@ class RunLengthPosterior:
 
         r = 0 is left out: under a constant hazard its mass is the constant H.
         """
-        return float(np.exp(logsumexp(self.log_r[1 : k + 1]))) if len(self.log_r) > 1 else 0.0
+        return float(np.exp(self.log_r[1 : k + 1]).sum())
 
     def map_run(self) -> int:
         return int(np.argmax(self.log_r))
