@@ -6,24 +6,24 @@ name: smoke-overcooked
 description: Overcooked domain smoke test (cramped room, asymmetric advantages; v1, v2)
 db: results/smoke-overcooked.db
 seeds: [0, 1]
-episodes_per_seed: 4
+episodes_per_seed: 12  # v1 cycles the 4 types, v2 the 12 transitions (by episode index)
 horizon: 150
 domains:
   - name: overcooked
-    label: Cramped-1
+    label: Cramped-v1
     protocol: v1
     options: {layout: cramped_room}
   - name: overcooked
-    label: Asym-1
+    label: Asym-v1
     protocol: v1
     options: {layout: asymmetric_advantages}
   - name: overcooked
-    label: Cramped-2
+    label: Cramped-v2
     protocol: v2
     switch_window: [80, 110]
     options: {layout: cramped_room}
   - name: overcooked
-    label: Asym-2
+    label: Asym-v2
     protocol: v2
     switch_window: [80, 110]
     options: {layout: asymmetric_advantages}
