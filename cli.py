@@ -34,7 +34,8 @@ app = typer.Typer(
 bench_app = typer.Typer(help="Benchmarks that print their figures.", no_args_is_help=True)
 app.add_typer(bench_app, name="bench")
 
-out = Console()
+# Wide tables stay whole when piped (rich would wrap them at 80 columns).
+out = Console(width=None if sys.stdout.isatty() else 200)
 err = Console(stderr=True)
 
 

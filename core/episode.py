@@ -18,6 +18,7 @@ from regime.core.interfaces import (
     Adapter,
     Detector,
     DetectorOutput,
+    DomainInfo,
     Environment,
     EpisodeContext,
     Schedule,
@@ -38,6 +39,7 @@ class EpisodeTrace:
     alarms: list[int] = field(default_factory=list)  # alarm onsets, see alarm_onsets()
     warmup: int = 0
     threshold: float = 0.5
+    domain: DomainInfo | None = None  # the order of DetectorOutput.type_probs
 
     @property
     def switch_time(self) -> int:
@@ -84,7 +86,9 @@ def run_episode(
 ) -> EpisodeTrace:
     """Play one episode. Without a detector the ego keeps `fixed_strategy` (open loop)."""
     record = env.reset(seed, schedule, horizon)
-    trace = EpisodeTrace(index, seed, schedule, horizon, [record], threshold=threshold)
+    trace = EpisodeTrace(
+        index, seed, schedule, horizon, [record], threshold=threshold, domain=env.info
+    )
     initial_type = schedule.segments[0][0]
     if detector is not None:
         assert adapter is not None, "a closed-loop episode needs an adapter"
