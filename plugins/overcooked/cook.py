@@ -34,7 +34,7 @@ class KitchenView:
     warmup: bool
 
 
-def _valid(k, state, index: int, goals: list) -> list:
+def _valid(k: Kitchen, state, index: int, goals: list) -> list:
     start = state.players_pos_and_or[index]
     return [g for g in goals if k.mp.is_valid_motion_start_goal_pair(start, g)]
 
@@ -44,7 +44,7 @@ def held(state, index: int) -> str | None:
     return player.get_object().name if player.has_object() else None
 
 
-def _pots(k, state) -> dict:
+def _pots(k: Kitchen, state) -> dict:
     return k.mdp.get_pot_states(state)
 
 
@@ -53,18 +53,18 @@ def _full_pots(pots: dict) -> defaultdict:
     return defaultdict(list, {"3_items": pots["3_items"]})
 
 
-def full_recipe(k, state, index: int) -> list:
+def full_recipe(k: Kitchen, state, index: int) -> list:
     """The package's greedy cook: onions, cooking, dish, soup, delivery, all by itself."""
     return greedy_goals(k.mlam, state, index)
 
 
-def _drop(k, state, index: int) -> list:
+def _drop(k: Kitchen, state, index: int) -> list:
     """Put the held object on any empty counter (the Mover picks the nearest)."""
     empty = k.mdp.get_empty_counter_locations(state)
     return _valid(k, state, index, k.mlam._get_ml_actions_for_positions(empty))
 
 
-def _carry_on(k, state, index: int, obj: str, pots: dict) -> list:
+def _carry_on(k: Kitchen, state, index: int, obj: str, pots: dict) -> list:
     """Use the held object; drop it when it has no use now (a full hand blocks every task)."""
     if obj == "soup":
         goals = k.mlam.deliver_soup_actions()
@@ -75,26 +75,26 @@ def _carry_on(k, state, index: int, obj: str, pots: dict) -> list:
     return _valid(k, state, index, goals) or _drop(k, state, index)
 
 
-def _wait_at(k, state, index: int, goals: list) -> list:
+def _wait_at(k: Kitchen, state, index: int, goals: list) -> list:
     """Walk to one of `goals` and stand there (idle, out of the pots' way) without interacting."""
     goals = _valid(k, state, index, goals)
     return [] if state.players_pos_and_or[index] in goals else goals
 
 
-def server(k, state, index: int) -> list:
+def server(k: Kitchen, state, index: int) -> list:
     """Division of labour: plate and deliver, start full pots, leave the onions to the partner."""
     pots = _pots(k, state)
     obj = held(state, index)
     if obj is not None:
         return _carry_on(k, state, index, obj, pots)
-    dishes = k.mlam.pickup_dish_actions(k.mdp.get_counter_objects_dict(state))
     if pots["cooking"] or pots["ready"]:
+        dishes = k.mlam.pickup_dish_actions(k.mdp.get_counter_objects_dict(state))
         return _valid(k, state, index, dishes)
-    goals = _valid(k, state, index, k.mlam.start_cooking_actions(_full_pots(pots)))
-    return goals  # else wait where it is (making way, see Mover)
+    # nothing to start: wait where it is (making way, see Mover)
+    return _valid(k, state, index, k.mlam.start_cooking_actions(_full_pots(pots)))
 
 
-def feeder(k, state, index: int) -> list:
+def feeder(k: Kitchen, state, index: int) -> list:
     """A dependable teammate: keeps the pots filled and cooking, leaves plating to the ego."""
     pots = _pots(k, state)
     obj = held(state, index)
@@ -108,7 +108,7 @@ def feeder(k, state, index: int) -> list:
     return _wait_at(k, state, index, onions)
 
 
-def solo(k, state, index: int, recover: bool = False) -> list:
+def solo(k: Kitchen, state, index: int, recover: bool = False) -> list:
     """The whole recipe alone, whatever the partner holds: onions, cooking, a dish as soon as
     a pot cooks, the soup, delivery. `recover`: first fetch soups left on counters."""
     pots = _pots(k, state)
@@ -131,14 +131,14 @@ def solo(k, state, index: int, recover: bool = False) -> list:
     return []
 
 
-def guard(k, state, index: int) -> list:
+def guard(k: Kitchen, state, index: int) -> list:
     """Against a thief: solo, and win back every soup left on a counter first."""
     return solo(k, state, index, recover=True)
 
 
-def thief(k, state, index: int) -> list:
-    """Sabotage: take each soup as it finishes and dump it on the counter farthest from any
-    serving window. Empty (loiter) when no soup is cooking."""
+def thief(k: Kitchen, state, index: int) -> list:
+    """Sabotage: take each soup as it finishes and dump it (or any onion it carries) on the
+    empty counter farthest from a serving window. Empty (loiter) when no soup is cooking."""
     am, pots = k.mlam, _pots(k, state)
     obj = held(state, index)
     if obj in ("soup", "onion"):
