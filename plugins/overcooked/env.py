@@ -81,7 +81,8 @@ class Overcooked(Environment):
             action_dim=len(Action.ALL_ACTIONS),
             partner_types=types,
             strategies=tuple(STRATEGIES),
-            strategy_of_type={t: STRATEGY_OF_TYPE[t] for t in types if t in STRATEGY_OF_TYPE},
+            # a third party's partner type gets the safe default: cook alone
+            strategy_of_type={t: STRATEGY_OF_TYPE.get(t, "solo") for t in types},
             control_dt=self.config.control_dt,
         )
         self.kitchen = compat.load_layout(self.config.layout)
@@ -121,7 +122,6 @@ class Overcooked(Environment):
 
     def reset(self, seed: int, schedule: Schedule, horizon: int) -> StepRecord:
         self.schedule_ = schedule
-        self.horizon = horizon
         self.t = 0
         self.game.reset(regen_mdp=False)
         if self.config.random_start:
@@ -161,7 +161,9 @@ class Overcooked(Environment):
         current = self.schedule_.type_at(t)
         if current != WARMUP:
             return self.partners[current], False
-        following = next((name for name, start in segments if start > t and name != WARMUP))
+        following = next((n for n, start in segments if start > t and n != WARMUP), None)
+        if following is None:
+            raise ValueError(f"schedule {segments}: the warm-up must be followed by a type")
         return self.partners[following], True
 
     def step(self, strategy: Mapping[str, float]) -> StepRecord:
