@@ -38,6 +38,7 @@ class DomainEntry(Strict):
     transitions: Literal["all"] | list[tuple[str, str]] = "all"
     protocol: str = "single-switch"
     options: dict[str, Any] = Field(default_factory=dict)
+    evaluate: bool = True  # False: only a training source for detectors' `train_on`
 
     @property
     def key(self) -> str:
@@ -100,6 +101,8 @@ class Matrix(Strict):
 
     @model_validator(mode="after")
     def _unique_labels(self) -> Matrix:
+        if not any(d.evaluate for d in self.domains):
+            raise ValueError("domains: at least one domain must have evaluate: true")
         for field_name, entries in (("domains", self.domains), ("detectors", self.detectors)):
             seen: set[str] = set()
             for entry in entries:
@@ -340,7 +343,10 @@ def expand(matrix: Matrix, registry: Registry) -> list[Cell]:
     """Cells in a stable order: domain x detector x seed."""
     domains = {d.key: resolve_domain(matrix, d, registry) for d in matrix.domains}
     cells = []
+    evaluated = {d.key for d in matrix.domains if d.evaluate}
     for dkey, domain in domains.items():
+        if dkey not in evaluated:
+            continue
         for det in matrix.detectors:
             cls = registry.get("detector", det.name)
             adapter_ref = det.adapter or matrix.adapter

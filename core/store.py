@@ -164,6 +164,8 @@ class Store:
         path = Path(path)
         if not create and not path.exists():
             raise StoreError(f"{path}: no such database (run `regime run MATRIX.yaml` first)")
+        if create:
+            path.parent.mkdir(parents=True, exist_ok=True)
         try:
             conn = sqlite3.connect(path, timeout=30)
             conn.execute("PRAGMA busy_timeout = 30000")
