@@ -134,8 +134,12 @@ def test_planner_cache_goes_to_our_folder(tmp_path):
         )
         game = compat.make_env(kitchen, horizon=5)
         game.step(((0, 0), (0, 0)))  # the step that raises PermissionError on a read-only install
+        (tmp_path / "cramped_room_am.pkl").write_bytes(b"\x80\x05not a pickle")  # killed writer
+        compat.forget_layouts()
+        assert compat.load_layout("cramped_room").mlam.mdp == kitchen.mdp
     finally:
         compat.use_planner_dir(previous)
+        compat.forget_layouts()
     assert sorted(os.listdir(package_dir)) == before
 
 

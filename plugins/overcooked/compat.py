@@ -24,6 +24,7 @@ from __future__ import annotations
 import contextlib
 import fcntl
 import io
+import pickle
 import threading
 from dataclasses import dataclass
 from pathlib import Path
@@ -100,16 +101,26 @@ def load_layout(name: str) -> Kitchen:
             with open(folder / f"{name}.lock", "w") as lock:
                 fcntl.flock(lock, fcntl.LOCK_EX)  # one worker computes, the others then load
                 with contextlib.redirect_stdout(io.StringIO()):  # the package prints progress
-                    mlam = MediumLevelActionManager.from_pickle_or_compute(
-                        mdp, NO_COUNTERS_PARAMS, force_compute=False
+                    mlam = _load_or_compute(
+                        MediumLevelActionManager.from_pickle_or_compute, mdp, NO_COUNTERS_PARAMS
                     )
-                    mp = MotionPlanner.from_pickle_or_compute(
+                    mp = _load_or_compute(
+                        MotionPlanner.from_pickle_or_compute,
                         mdp,
                         mdp.get_counter_locations(),
                         custom_filename=f"{name}_counters_mp.pkl",
                     )
             _layouts[key] = Kitchen(name, mdp, mlam, mp)
         return _layouts[key]
+
+
+def _load_or_compute(from_pickle_or_compute, *args, **kwargs):
+    """The package recomputes a missing or truncated pickle but not a corrupt one (a worker
+    killed while writing it): recompute that too."""
+    try:
+        return from_pickle_or_compute(*args, **kwargs)
+    except pickle.UnpicklingError:
+        return from_pickle_or_compute(*args, **kwargs, force_compute=True)
 
 
 def forget_layouts() -> None:
