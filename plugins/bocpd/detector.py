@@ -21,6 +21,7 @@ from torch import Tensor
 from regime import DetectorOutput, DomainInfo, EpisodeContext, Truth
 from regime.core.dataset import Splits
 from regime.core.fitting import FitContext
+from regime.core.interfaces import PluginConfig
 from regime.core.training import (
     DomainIO,
     HeadOutput,
@@ -33,13 +34,22 @@ from regime.plugins.bocpd.nets import GRUPredictor
 from regime.plugins.bocpd.recursion import NormalGamma, RunLengthPosterior
 
 
+class PriorConfig(PluginConfig):
+    """Normal-Gamma prior of a segment's error mean and precision (standardised units)."""
+
+    mu: float = 0.0
+    kappa: float = Field(default=1.0, gt=0)
+    alpha: float = Field(default=1.0, gt=0)
+    beta: float = Field(default=1.0, gt=0)
+
+
 class BOCPDConfig(LearnedConfig):
     hazard: float = Field(default=0.01, gt=0, lt=1)  # paper Sec. "Baselines": H = 1/100
     max_run: int = Field(default=300, ge=1)  # truncation of the run-length posterior
     short_run: int = Field(default=3, ge=1)  # k in s_t = P(1 <= r_t <= k); k = tolerance
     transform: Literal["none", "log"] = "none"  # of e_t before standardising
     log_eps: float = Field(default=1e-3, gt=0)  # log(e_t + eps)
-    prior: NormalGamma = NormalGamma()  # on the standardised errors
+    prior: PriorConfig = PriorConfig()
     hidden: int = Field(default=145, ge=1)  # sized for the paper's 226K (Table "Inference")
     layers: int = Field(default=2, ge=1)
     d_act: int = Field(default=16, ge=1)
@@ -98,7 +108,7 @@ class BOCPD(LearnedDetector):
     # -- streaming
     def _posterior(self) -> RunLengthPosterior:
         c = self.config
-        return RunLengthPosterior(c.hazard, c.prior, c.max_run)
+        return RunLengthPosterior(c.hazard, NormalGamma(**c.prior.model_dump()), c.max_run)
 
     def reset(self, context: EpisodeContext) -> None:
         super().reset(context)
