@@ -5,8 +5,9 @@ that face a terrain feature or counter, from the package's MediumLevelActionMana
 empty list means "nothing to do: wait". `Mover` takes the first action of the cheapest
 precomputed plan to one of the goals, preferring plans whose path avoids the other player,
 and walks round the other player when it stands in the way. When the other player blocked
-its last move, or comes next to it while it waits, it steps aside at random from a seeded
-Generator (GreedyHumanModel unsticks from the unseeded global np.random).
+its last move, or comes next to it while it waits, it steps aside or waits a step, at
+random from a seeded Generator (GreedyHumanModel unsticks from the unseeded global
+np.random).
 """
 
 from __future__ import annotations
@@ -240,11 +241,9 @@ class Mover:
     def _side_step(self, state):
         pos, orientation = state.players_pos_and_or[self.index]
         other = state.players[1 - self.index].position
-        moves = []
+        moves = [Action.STAY]  # waiting a step breaks symmetric dances in corridors
         for d in Direction.ALL_DIRECTIONS:
             new_pos, _ = self.kitchen.mdp._move_if_direction(pos, orientation, d)
             if new_pos not in (pos, other):
                 moves.append(d)
-        if not moves:
-            return Action.STAY
         return moves[int(self.rng.integers(len(moves)))]
