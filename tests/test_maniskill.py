@@ -8,6 +8,7 @@ from itertools import permutations
 import numpy as np
 import pytest
 import torch
+
 from regime import Schedule
 from regime.core.episode import run_episode
 from regime.core.factory import make_environment, make_plugin
@@ -81,9 +82,10 @@ def test_observation_layout_matches_simulator(env):
     np.testing.assert_allclose(direction, (p - e)[:2] / np.linalg.norm((p - e)[:2]), atol=1e-6)
 
 
-def test_same_seed_same_records(env):
+def test_same_seed_same_records_whatever_ran_before(env):
     schedule = Schedule((("competitor", 0), ("helper", 20)))
-    a, b, c = (play(env, schedule, seed, 40, {"race": 1.0}) for seed in (11, 11, 12))
+    # another episode in between: a replay must not depend on the simulator's history
+    a, c, b = (play(env, schedule, seed, 40, {"race": 1.0}) for seed in (11, 12, 11))
     for ra, rb in zip(a.records, b.records, strict=True):
         np.testing.assert_array_equal(ra.obs, rb.obs)
         assert ra.signals == rb.signals

@@ -25,11 +25,12 @@ AREA_X = (-0.3, 0.3)  # the shared 0.6 m x 0.4 m area (paper Sec. "Experimental 
 AREA_Y = (-0.2, 0.2)
 BASE_YAW = (np.pi / 2, -np.pi / 2)  # ego faces +y, partner faces -y (see scene.py)
 # The ego adapts to a partner type with the strategy that keeps it safe and productive:
-# race a partner that stays put, proceed beside a helper, let a competitor take its turn,
-# keep clearance from a blocker (docs/fidelity/maniskill.md).
+# race beside a helper (it gets out of the way), proceed with care around a passive partner
+# (a static obstacle), let a competitor take its turn, keep clearance from a blocker
+# (docs/fidelity/maniskill.md).
 STRATEGY_OF_TYPE = {
-    "passive": "race",
-    "helper": "proceed",
+    "helper": "race",
+    "passive": "proceed",
     "competitor": "yield",
     "blocker": "detour",
 }
@@ -37,6 +38,10 @@ STRATEGY_OF_TYPE = {
 
 class SharedWorkspaceConfig(PluginConfig):
     sim_backend: Literal["cpu", "gpu"] = "cpu"
+    # PhysX keeps hidden state across a plain reset: the same seed replayed after another
+    # episode drifts by 1e-6 at the first grasp and by centimetres later. Rebuilding the scene
+    # each reset (~0.5 s) makes an episode depend on its seed alone, whatever ran before it.
+    fresh_scene: bool = True
     ego: EgoConfig = EgoConfig()
     collision_distance: float = Field(default=0.10, gt=0)  # paper Sec. "Metrics": < 0.1 m
     close_distance: float = Field(default=0.15, gt=0)  # paper: < 0.15 m (1.5x collision)
@@ -144,8 +149,10 @@ class SharedWorkspace(Environment):
                 "cube_xy": cube_xy,
                 "cube_yaw": float(rng.uniform(-0.3, 0.3)),
                 "goal_xy": tuple(goals[0]),
+                "reconfigure": c.fresh_scene,
             },
         )
+        self._ego_agent, self._partner_agent = self._sim.agent.agents  # new after a rebuild
         self.seed, self._schedule, self.horizon = seed, schedule, horizon
         self.t = 0
         self._segment = -1

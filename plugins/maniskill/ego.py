@@ -29,6 +29,7 @@ class EgoConfig(PluginConfig):
     """Commanded speeds are per 50 ms step (the PD controller achieves ~40% of a command)."""
 
     proceed_speed: float = Field(default=0.05, gt=0)
+    caution: float = Field(default=0.2, gt=0)  # proceed slows and slides around inside this
     race_speed: float = Field(default=0.09, gt=0)
     yield_radius: float = Field(default=0.2, gt=0)  # partner this close to ego/target: back off
     yield_speed: float = Field(default=0.05, gt=0)
@@ -47,6 +48,7 @@ class EgoController:
         self.stage = 0
         self.counter = 0
         self.placements = 0
+        self.cycles = 0  # pick-and-place cycles finished, successful or not
         self.target = home.copy()
         self.holding = False
 
@@ -102,6 +104,7 @@ class EgoController:
             self.target = np.array([tcp[0], tcp[1], CARRY_Z + 0.03])
             if tcp[2] > CARRY_Z:
                 self.goal_index += 1
+                self.cycles += 1
                 self._enter(0)
         return OPEN
 
@@ -113,7 +116,22 @@ class EgoController:
         c = self.config
         target = self.target
         if name == "proceed":
-            return toward(tcp, target, c.proceed_speed)
+            # heads for the target but never closes in on a partner inside the caution radius
+            # (sliding around it instead): enough for one that stays put or withdraws, not for
+            # one that moves into the ego
+            move = toward(tcp, target, c.proceed_speed)
+            gap = partner - tcp
+            dist = float(np.linalg.norm(gap))
+            if dist < c.caution:
+                unit = gap / max(dist, 1e-6)
+                closing = float(move @ unit)
+                if closing > 0:
+                    move = move - closing * unit
+                side = np.array([-unit[1], unit[0], 0.0])
+                if float(side @ (target - tcp)) < 0:
+                    side = -side
+                move = move + side * c.proceed_speed * 0.5 * (1.0 - dist / c.caution)
+            return move
         if name == "race":
             return toward(tcp, target, c.race_speed, gain=2.0)
         dist = float(np.linalg.norm(tcp - partner))
@@ -147,5 +165,6 @@ class EgoController:
 
     @property
     def progress(self) -> float:
-        """Placements completed plus the fraction of the current cycle's stages done."""
-        return self.placements + self.stage / len(STAGES)
+        """Cycles finished plus the fraction of the current cycle's stages done (monotone
+        except when a dropped cube sends the ego back to reaching)."""
+        return self.cycles + self.stage / len(STAGES)

@@ -124,9 +124,9 @@ class Helper(_Fetcher):
         return np.array([view.cube[0], -0.06 + self.offset[1], 0.05])
 
     def act(self, view: PartnerView) -> np.ndarray:
-        # yield: when the ego comes close while the helper is not carrying, get out of its way
+        # yield: when the ego comes close, get out of its way (dropping the cube if carrying)
         near = float(np.linalg.norm(view.ego_tcp - view.partner_tcp)) < self.keep_away
-        if near and self.stage != "carry":
+        if near:
             if self.stage != "home":
                 self._retreat()
             away = view.partner_tcp + [0.0, 0.1, 0.05]
@@ -152,32 +152,44 @@ class Competitor(_Fetcher):
 
 
 class Blocker(_Scripted):
-    """Interposes between the ego and the ego's current target, at the ego's height."""
+    """Interposes between the ego and the ego's current target, at the ego's height, swaying
+    across the ego's path so that a partner that pushes on keeps meeting it."""
 
     name = "blocker"
 
     def reset(self, rng: np.random.Generator) -> None:
         super().reset(rng)
-        self.fraction = float(rng.uniform(0.3, 0.6))
+        self.fraction = float(rng.uniform(0.15, 0.45))
         self.speed = float(rng.uniform(0.04, 0.065))
+        self.sway = float(rng.uniform(0.05, 0.1))  # amplitude (m) across the path
+        self.period = float(rng.uniform(14, 30))  # steps
+        self.phase = float(rng.uniform(0, 2 * np.pi))
 
     def act(self, view: PartnerView) -> np.ndarray:
-        spot = view.ego_tcp + self.fraction * (view.ego_target - view.ego_tcp) + self.offset
+        path = view.ego_target - view.ego_tcp
+        across = np.array([-path[1], path[0], 0.0])
+        across /= max(float(np.linalg.norm(across)), 1e-6)
+        wave = np.sin(2 * np.pi * view.t / self.period + self.phase)
+        spot = view.ego_tcp + self.fraction * path + self.offset + self.sway * wave * across
         spot[0] = np.clip(spot[0], *view.area_x)
-        spot[1] = np.clip(spot[1], view.area_y[0], view.area_y[1])
+        spot[1] = np.clip(spot[1], *view.area_y)
         spot[2] = np.clip(spot[2], 0.06, 0.15)
         return self._action(toward(view.partner_tcp, spot, self.speed), OPEN)
 
 
 class Passive(_Scripted):
-    """Minimal motion: drifts slowly around a rest point near its home."""
+    """Minimal motion: withdraws to its rest point (after a switch it may be mid-table) and
+    then stays there, drifting by a few millimetres."""
 
     name = "passive"
     noise = 0.03
 
     def reset(self, rng: np.random.Generator) -> None:
         super().reset(rng)
-        self.speed = float(rng.uniform(0.005, 0.015))
+        self.speed = float(rng.uniform(0.02, 0.035))
 
     def act(self, view: PartnerView) -> np.ndarray:
-        return self._action(toward(view.partner_tcp, self._home(view), self.speed), OPEN)
+        home = self._home(view)
+        far = float(np.linalg.norm(view.partner_tcp - home)) > 0.05
+        speed = self.speed if far else 0.002
+        return self._action(toward(view.partner_tcp, home, speed), OPEN)

@@ -73,15 +73,14 @@ class SharedWorkspaceScene(BaseEnv):
         self._hidden_objects.append(self.goal_site)
 
     def _initialize_episode(self, env_idx: torch.Tensor, options: dict):
-        # MultiAgent.reset(init_qpos) indexes its dict wrongly (ENVIRONMENT.md): reset each arm
-        for agent, sign, yaw in zip(self.agent.agents, (-1, 1), BASE_YAW, strict=True):
-            agent.reset(torch.as_tensor(READY_QPOS[None], dtype=torch.float32))
-            agent.robot.set_pose(sapien.Pose(p=[0, sign * BASE_Y, 0], q=euler2quat(0, 0, yaw)))
+        self._place_arms()
         cx, cy = options.get("cube_xy", (0.0, 0.0))
         yaw = float(options.get("cube_yaw", 0.0))
         q = torch.tensor(np.array([euler2quat(0, 0, yaw)]), dtype=torch.float32)
         p = torch.tensor([[cx, cy, CUBE_HALF]], dtype=torch.float32)
         self.cube.set_pose(Pose.create_from_pq(p, q))
+        self.cube.set_linear_velocity(torch.zeros((1, 3)))
+        self.cube.set_angular_velocity(torch.zeros((1, 3)))
         gx, gy = options.get("goal_xy", (0.0, -0.15))
         self.goal_site.set_pose(
             Pose.create_from_pq(
@@ -89,6 +88,12 @@ class SharedWorkspaceScene(BaseEnv):
                 torch.tensor(np.array([euler2quat(0, np.pi / 2, 0)]), dtype=torch.float32),
             )
         )
+
+    def _place_arms(self) -> None:
+        # MultiAgent.reset(init_qpos) indexes its dict wrongly (ENVIRONMENT.md): reset each arm
+        for agent, sign, yaw in zip(self.agent.agents, (-1, 1), BASE_YAW, strict=True):
+            agent.reset(torch.as_tensor(READY_QPOS[None], dtype=torch.float32))
+            agent.robot.set_pose(sapien.Pose(p=[0, sign * BASE_Y, 0], q=euler2quat(0, 0, yaw)))
 
     def evaluate(self):
         return {}
