@@ -2,10 +2,12 @@
 
 `run` measures side by side, alternating rounds in one process: (a) the full episode loop,
 regime.core.episode.run_episode with both scripted agents, 48-D observation assembly, the
-no-detect detector and the belief adapter; (b) raw `TwoRobotPickCube-v1` stepping with random
+no-detect detector and the belief adapter, its steps timed apart from the episode's reset
+(a scene rebuild, reported on its own); (b) raw `TwoRobotPickCube-v1` stepping with random
 actions in the same control mode (pd_ee_delta_pos) with its dense reward off (reward_mode
 "none"). Both step the unwrapped ManiSkill env, so wrappers cost neither side. Then 1 vs 2
-worker processes (spawn), each running the loop, timed from a shared barrier.
+worker processes (spawn), each running whole episodes (reset included), timed from a shared
+barrier.
 """
 
 from __future__ import annotations
@@ -41,13 +43,26 @@ class _Loop:
         self.seconds(WARMUP, seed=0)
 
     def seconds(self, steps: int, seed: int) -> float:
-        from regime import Schedule
+        """Seconds of the steps alone (the episode's reset is timed by `reset_seconds`)."""
+        return self.episode(steps, seed) - self.reset_seconds(steps, seed)
+
+    def episode(self, steps: int, seed: int) -> float:
         from regime.core.episode import run_episode
 
-        schedule = Schedule((("helper", 0), ("blocker", max(1, steps // 3))))
         start = time.perf_counter()
-        run_episode(self.env, schedule, seed, steps, 0, self.detector, self.adapter)
+        run_episode(self.env, self._schedule(steps), seed, steps, 0, self.detector, self.adapter)
         return time.perf_counter() - start
+
+    def reset_seconds(self, steps: int, seed: int) -> float:
+        start = time.perf_counter()
+        self.env.reset(seed, self._schedule(steps), steps)
+        return time.perf_counter() - start
+
+    @staticmethod
+    def _schedule(steps: int) -> Any:
+        from regime import Schedule
+
+        return Schedule((("helper", 0), ("blocker", max(1, steps // 3))))
 
 
 class _Raw:
@@ -83,18 +98,22 @@ def side_by_side(steps: int = 400, rounds: int = ROUNDS) -> dict[str, float]:
 
     torch.set_num_threads(1)
     loop, raw = _Loop(), _Raw()
-    loop_s, raw_s = [], []
+    loop_s, raw_s, reset_s = [], [], []
     for r in range(rounds):
         loop_s.append(loop.seconds(steps, seed=r + 1))
+        reset_s.append(loop.reset_seconds(steps, seed=r + 1))
         raw_s.append(raw.seconds(steps, seed=r + 1))
     loop.env.close()
     raw.env.close()
     loop_sps = steps / statistics.median(loop_s)
     raw_sps = steps / statistics.median(raw_s)
+    reset = statistics.median(reset_s)
     return {
         "loop_steps_per_s": loop_sps,
         "raw_steps_per_s": raw_sps,
         "loop_cost_ratio": raw_sps / loop_sps,  # target <= 1.3
+        "episode_reset_s": reset,  # the scene rebuild (Config.fresh_scene)
+        "episode_200_steps_per_s": 200 / (200 / loop_sps + reset),  # incl. the reset
     }
 
 
@@ -105,7 +124,7 @@ def _worker(steps: int, seed: int, barrier: Any, out: Any) -> None:
     loop = _Loop()
     barrier.wait()
     start = time.time()
-    loop.seconds(steps, seed)
+    loop.episode(steps, seed)
     out.put((start, time.time()))
     loop.env.close()
 

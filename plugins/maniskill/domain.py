@@ -9,7 +9,7 @@ the episode seed: cube, goals and each segment's partner style.
 from __future__ import annotations
 
 from collections.abc import Mapping
-from typing import Any, Literal
+from typing import Any
 
 import numpy as np
 from pydantic import Field
@@ -37,7 +37,6 @@ STRATEGY_OF_TYPE = {
 
 
 class SharedWorkspaceConfig(PluginConfig):
-    sim_backend: Literal["cpu", "gpu"] = "cpu"
     # PhysX keeps hidden state across a plain reset: the same seed replayed after another
     # episode drifts by 1e-6 at the first grasp and by centimetres later. Rebuilding the scene
     # each reset (~0.5 s) makes an episode depend on its seed alone, whatever ran before it.
@@ -97,7 +96,7 @@ class SharedWorkspace(Environment):
             obs_mode="none",
             reward_mode="none",
             control_mode="pd_ee_delta_pos",
-            sim_backend=self.config.sim_backend,
+            sim_backend="cpu",  # the readers below assume CPU tensors
             render_backend="none",
         )
         sim = env.unwrapped
