@@ -106,3 +106,21 @@ def test_streaming_is_seeded_and_outputs_are_distributions(tmp_path):
     other = stream(det, obs, prev, seed=6)  # another episode seed draws other particles
     assert any(not np.array_equal(x.type_probs, y.type_probs) for x, y in zip(a, other,
                                                                               strict=True))
+
+
+@pytest.mark.parametrize("mode", ["stream", "window"])
+def test_causal_in_both_modes(mode, tmp_path):
+    """Perturbing observations and partner actions after step 20 leaves steps 0..20 as they
+    were (window mode re-runs the last T = 8 steps, so the buffer must not look ahead)."""
+    det = build(MANISKILL, tmp_path, mode=mode, window=8)
+    obs, prev = episode(MANISKILL, 40)
+    obs2, prev2 = obs.copy(), prev.copy()
+    obs2[21:] += 5.0
+    prev2[21:] -= 3.0
+    a, b = stream(det, obs, prev), stream(det, obs2, prev2)
+    for x, y in zip(a[:21], b[:21], strict=True):
+        assert x.switch_prob == y.switch_prob
+        np.testing.assert_array_equal(x.type_probs, y.type_probs)
+        np.testing.assert_array_equal(x.action_pred, y.action_pred)
+    assert any(not np.array_equal(x.action_pred, y.action_pred) for x, y in zip(a[21:], b[21:],
+                                                                                strict=True))
