@@ -219,3 +219,76 @@ def _throughput(registry: Registry, detector: str, domain: str | DomainInfo | No
         return out
     finally:
         torch.set_num_threads(threads)
+
+
+def small_run(
+    registry: Registry,
+    domain: dict[str, Any],
+    detectors: list[str],
+    train: int = 48,
+    val: int = 16,
+    test: int = 16,
+    epochs: int = 5,
+    seed: int = 0,
+    tolerance: int = 3,
+    cache: Path | None = None,
+) -> list[dict[str, Any]]:
+    """Fit each detector on a small real episode set through the one pipeline, calibrate
+    its threshold on validation episodes and score open-loop test episodes (disjoint seeds):
+    fit seconds, validation F1, test switch F1 and hard detection at +-tolerance, and type
+    accuracy. `domain` is a resolved domain spec (regime.core.matrix.resolve_domain)."""
+    from regime.core.calibration import calibrate, stream_scores
+    from regime.core.dataset import Splits, generate
+    from regime.core.detection import score_episode, switch_f1
+    from regime.core.episode import alarm_onsets
+    from regime.core.factory import make_environment
+
+    env = make_environment(domain, registry)
+    splits = Splits(generate(env, domain, seed, "train", train),
+                    generate(env, domain, seed, "val", val))
+    held_out = generate(env, domain, seed, "test", test)
+    env.close()
+    info = splits.train.domain
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)
+    rows = []
+    try:
+        with tempfile.TemporaryDirectory() as tmp:
+            for name in detectors:
+                cls = registry.get("detector", name)
+                params = {"epochs": epochs} if "epochs" in cls.Config.model_fields else {}
+                det = cls(cls.Config(**params), info)
+                backbone = registry.get("backbone", "state-mlp")(None, info)
+                fit = FitContext(seed, {"window": 50}, backbone, cache or Path(tmp), info)
+                start = time.perf_counter()
+                det.fit(splits, fit)
+                fit_s = time.perf_counter() - start
+                cal = calibrate(det, splits.val, tolerance) if cls.calibrated else {
+                    "threshold": 0.5, "f1": float("nan")}
+                scores = stream_scores(det, held_out)
+                alarms = [alarm_onsets(s, cal["threshold"], det.warmup) for s in scores]
+                changes = [[int(c) for c in row if c >= 0] for row in held_out.change_times]
+                f1 = switch_f1(alarms, changes, tolerance, det.warmup)
+                hits = [score_episode(a, int(ts), held_out.horizon, tolerance, det.warmup, ch)
+                        for a, ts, ch in zip(alarms, held_out.switch_times, changes, strict=True)]
+                rows.append({
+                    "detector": name, "domain": info.name, "params": det.parameter_count(),
+                    "epochs": epochs, "fit_s": round(fit_s, 1),
+                    "threshold": round(cal["threshold"], 4), "val_f1": round(cal["f1"], 3),
+                    "test_f1": round(f1["f1"], 3),
+                    f"test_detect_pm{tolerance}": round(float(np.mean([h.detected for h in hits])),
+                                                        3),
+                    "test_false_alarms": round(float(np.mean([h.false_alarms for h in hits])), 2),
+                    "type_acc": _type_accuracy(det, held_out),
+                })
+    finally:
+        torch.set_num_threads(threads)
+    return rows
+
+
+def _type_accuracy(det, data) -> float | None:
+    """Argmax type = true type over all test steps (full forward = streaming, by test)."""
+    if not hasattr(det, "forward_episodes"):
+        return None
+    out = det.forward_episodes(data.obs, data.previous_actions(), data.types)
+    return round(float((out.type_logits.argmax(-1).numpy() == data.types).mean()), 3)

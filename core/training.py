@@ -24,8 +24,9 @@ API for detector plugins (LIAM, BToM, BOCPD's GRU, the sequence models, UA-ToM):
 - `linear_scan(a, u, h0)` solves h_t = a_t * h_{t-1} + u_t as a chunked scan (O(sqrt T)
   vectorised steps, no per-step Python loop); `linear_scan_loop` is the naive reference the
   throughput benchmark compares against.
-- Switch labels: s_t = 1 for t in [t_s + 1, t_s + k] (k = `switch_width`): a^c_{t_s} is the
-  first action of the new type and reaches a detector at t_s + 1 (core/interfaces.py).
+- Switch labels: s_t = 1 for t in [c + 1, c + k] after each change c of the schedule
+  (k = `switch_width`; `switch_label="scored"`: only c = t_s): a^c_c is the first action of
+  the new type and reaches a detector at c + 1 (core/interfaces.py).
 - A backbone that can be trained implements `fit(episodes, fit)` and `cache_key`; it is fitted
   once per (domain, data, seed), cached, and frozen (`prepare_backbone`).
 """
@@ -249,11 +250,14 @@ class SequenceModel(nn.Module):
 # --------------------------------------------------------------------------- data
 
 
-def switch_labels(switch_times: np.ndarray, horizon: int, width: int) -> np.ndarray:
-    """s_t = 1 for t in [t_s + 1, t_s + width]: the first steps at which the switch is visible."""
-    t = np.arange(horizon)[None, :]
-    ts = np.asarray(switch_times)[:, None]
-    return ((t >= ts + 1) & (t <= ts + width)).astype(np.float32)
+def switch_labels(change_times: np.ndarray, horizon: int, width: int) -> np.ndarray:
+    """s_t = 1 for t in [c + 1, c + width] after each change c (rows of (N,) or (N, C), -1
+    padded): the first steps at which the change is visible to a detector."""
+    changes = np.asarray(change_times).reshape(len(change_times), -1)
+    t = np.arange(horizon)[None, :, None]
+    c = changes[:, None, :]
+    hit = (c >= 0) & (t >= c + 1) & (t <= c + width)
+    return hit.any(-1).astype(np.float32)
 
 
 @dataclass
@@ -291,8 +295,12 @@ def encode_backbone(module: nn.Module, obs: np.ndarray, chunk: int = 4096) -> Te
 
 
 def sequence_data(
-    data: EpisodeSet, backbone: nn.Module, io: DomainIO, switch_width: int
+    data: EpisodeSet, backbone: nn.Module, io: DomainIO, switch_width: int,
+    label: Literal["changes", "scored"] = "changes",
 ) -> SequenceData:
+    """Model tensors for an episode set; switch labels after every change of the schedule
+    (e.g. Overcooked's divergence and its switch) or only after the scored one."""
+    changes = data.change_times if label == "changes" else data.switch_times
     first = np.zeros(data.types.shape, dtype=bool)
     first[:, 0] = True
     return SequenceData(
@@ -300,7 +308,7 @@ def sequence_data(
         prev=io.encode_prev(data.previous_actions(), first),
         actions=torch.from_numpy(data.actions),
         types=torch.from_numpy(data.types),
-        switch=torch.from_numpy(switch_labels(data.switch_times, data.horizon, switch_width)),
+        switch=torch.from_numpy(switch_labels(changes, data.horizon, switch_width)),
     )
 
 
@@ -493,6 +501,7 @@ class LearnedConfig(PluginConfig):
     mode: Literal["stream", "window"] = "stream"  # window: re-run over the last T steps
     window: int | None = Field(default=None, ge=2)  # T; None: training.window (paper T = 50)
     switch_width: int = Field(default=3, ge=1)  # k in the switch label s_t
+    switch_label: Literal["changes", "scored"] = "changes"  # label every change, or t_s only
     switch_pos_weight: float | None = Field(default=None, gt=0)  # None: balanced
     train_on: Literal["auto", "episodes", "windows"] = "auto"  # auto: windows in window mode
     select: Literal["last", "best-val"] = "last"  # paper: the weights after the last epoch
@@ -582,8 +591,10 @@ class LearnedDetector(Detector):
             window = None
             if cfg.train_on == "windows" or (cfg.train_on == "auto" and cfg.mode == "window"):
                 window = self.T
-            train = sequence_data(data.train, module, self.model.io, cfg.switch_width)
-            val = sequence_data(data.val, module, self.model.io, cfg.switch_width)
+            train = sequence_data(data.train, module, self.model.io, cfg.switch_width,
+                                  cfg.switch_label)
+            val = sequence_data(data.val, module, self.model.io, cfg.switch_width,
+                                cfg.switch_label)
             self.history = train_model(
                 self.model,
                 train,

@@ -18,6 +18,8 @@ from regime.core.matrix import DetectorEntry, DomainEntry, Matrix, resolve_domai
 from regime.core.registry import load_registry
 from regime.core.training import LearnedDetector
 
+pytestmark = pytest.mark.slow  # real-domain data and every registered detector (~1-3 min)
+
 REGISTRY = load_registry()
 DETECTORS = sorted(REGISTRY.names("detector"))
 TRAINING = {"epochs": 1, "batch_size": 8, "lr": 1e-3, "weight_decay": 1e-4,

@@ -75,6 +75,8 @@ def test_linear_scan_matches_loop_values_and_gradients():
 def test_switch_labels_mark_the_first_visible_steps():
     labels = switch_labels(np.array([3, 0]), 8, 2)
     assert labels.tolist() == [[0, 0, 0, 0, 1, 1, 0, 0], [0, 1, 1, 0, 0, 0, 0, 0]]
+    every = switch_labels(np.array([[1, 5], [4, -1]]), 8, 1)
+    assert every.tolist() == [[0, 0, 1, 0, 0, 0, 1, 0], [0, 0, 0, 0, 0, 1, 0, 0]]
 
 
 def test_objective_is_the_papers_weighted_sum(tmp_path):
