@@ -79,6 +79,12 @@ class BToM(LearnedDetector):
         return BToMModels(self._io(domain, hidden), d_z, hidden, c.layers, c.use_prev)
 
     def fit(self, data: Splits, fit: FitContext) -> None:
+        if fit.train_domain.partner_types != self.domain.partner_types:
+            raise ValueError(
+                "btom: its per-type models are the training domain's types "
+                f"{fit.train_domain.partner_types}; it cannot run on {self.domain.name}'s "
+                f"{self.domain.partner_types}"
+            )
         super().fit(data, fit)
         io = self.model.io
         if fit.train_domain.action_kind == "continuous":
