@@ -186,6 +186,69 @@ def plot(
         out.print(str(path))
 
 
+PAPER_MATRICES = ["paper-main.yaml", "paper-extended.yaml", "paper-overcooked.yaml",
+                  "paper-ablation.yaml"]
+
+
+@app.command()
+def reproduce(
+    matrices: Annotated[list[Path] | None, typer.Argument(help="Default: experiments/paper-*.")]
+    = None,
+    db: Annotated[Path, typer.Option(help="Results database.")] = Path("results.db"),
+    workers: Annotated[int, typer.Option(min=1, help="Worker processes.")] = 1,
+    out_dir: Annotated[Path, typer.Option("--out", help="Tables and figures go here.")]
+    = Path("paper"),
+) -> None:
+    """Run the paper's matrices, then write every table (markdown, LaTeX) and figure."""
+    from regime.core import tables
+    from regime.core.matrix import MatrixError, load_matrix
+    from regime.core.registry import PluginError
+    from regime.core.runner import run_matrix
+    from regime.core.store import Store, StoreError
+
+    root = Path(__file__).resolve().parent / "experiments"
+    paths = matrices or [root / name for name in PAPER_MATRICES]
+    registry = _registry()
+    problems = []
+    for path in paths:  # validate every matrix before running any
+        try:
+            load_matrix(path, registry)
+        except MatrixError as exc:
+            problems += exc.problems
+    if problems:
+        fail(problems)
+    for path in paths:
+        try:
+            with _progress() as progress:
+                summary = run_matrix(path, db, workers, registry, progress, " ".join(sys.argv))
+        except MatrixError as exc:
+            fail(exc.problems)
+        except (PluginError, StoreError) as exc:
+            fail(f"{path}: {exc}")
+        out.print(f"{path.name}: {summary.episodes_run} episodes run, "
+                  f"{summary.episodes_skipped} already stored")
+    store = Store.open(db, create=False)
+    (out_dir / "tables").mkdir(parents=True, exist_ok=True)
+    (out_dir / "figures").mkdir(parents=True, exist_ok=True)
+    for name in sorted(registry.names("table")):
+        for tolerance in (3, 5) if name == "perseed" else (3,):
+            stem = f"{name}-{tolerance}" if name == "perseed" else name
+            try:
+                result = registry.get("table", name)(store.db, tolerance=tolerance, ci=True)
+            except tables.EmptyResult as exc:
+                out.print(f"table {stem}: skipped ({exc})")
+                continue
+            for fmt, ext in (("markdown", "md"), ("latex", "tex")):
+                (out_dir / "tables" / f"{stem}.{ext}").write_text(tables.render(result, fmt))
+            out.print(f"table {stem}: {out_dir / 'tables'}/{stem}.md, .tex")
+    for name in sorted(registry.names("plot")):
+        try:
+            for written in registry.get("plot", name)(store.db, out_dir / "figures", tolerance=3):
+                out.print(f"figure {name}: {written}")
+        except tables.EmptyResult as exc:
+            out.print(f"figure {name}: skipped ({exc})")
+
+
 @app.command()
 def plugins(
     as_json: Annotated[bool, typer.Option("--json", help="Print JSON.")] = False,

@@ -55,3 +55,20 @@ def test_table_errors_are_one_line(tmp_path):
     result = invoke("table", "--db", str(tmp_path / "empty.db"), "--table", "nosuch")
     assert result.exit_code == 2
     assert "unknown table 'nosuch'" in result.stderr
+
+
+def test_reproduce_writes_every_table_and_figure(tmp_path):
+    matrix = tmp_path / "tiny.yaml"
+    matrix.write_text(
+        "name: tiny\nseeds: [0, 1]\nepisodes_per_seed: 2\nhorizon: 70\n"
+        "switch_window: [30, 45]\ntraces: {episodes: 1}\n"
+        "domains:\n  - {name: overcooked, protocol: v1, options: {layout: cramped_room}}\n"
+        "detectors:\n  - name: no-detect\n  - name: oracle\n"
+    )
+    out_dir = tmp_path / "paper"
+    result = invoke("reproduce", str(matrix), "--db", str(tmp_path / "r.db"), "--out",
+                    str(out_dir))
+    assert result.exit_code == 0, result.output
+    assert (out_dir / "tables" / "perseed-3.md").exists()
+    assert (out_dir / "tables" / "perseed-5.tex").read_text().lstrip().startswith("\\begin")
+    assert list((out_dir / "figures").glob("*.png")), result.output

@@ -110,3 +110,17 @@ def test_yaml_syntax_and_shape_errors(tmp_path, registry):
 def test_yaml_tags_are_not_executed(tmp_path, registry):
     path, lines = problems(tmp_path, registry, "name: !!python/object/apply:os.system [echo]\n")
     assert "not valid YAML" in lines[0]
+
+
+def test_training_only_domains_make_no_cells(tmp_path, registry):
+    text = GOOD.replace(
+        "detectors:",
+        "  - {name: overcooked, label: source, evaluate: false, protocol: v1}\ndetectors:",
+    ) + "  - {name: gru, label: zero-shot, train_on: source}\n"
+    cells = expand(load_matrix(write(tmp_path, text), registry), registry)
+    assert {c.domain_label for c in cells} == {"overcooked"}
+    (zero_shot, _) = [c for c in cells if c.detector_label == "zero-shot"]
+    assert zero_shot.spec["training"]["domain"]["label"] == "source"
+    path, lines = problems(tmp_path, registry, GOOD.replace("protocol: v1", "protocol: v1\n"
+                                                            "    evaluate: false"))
+    assert any("at least one domain must have evaluate: true" in line for line in lines)
