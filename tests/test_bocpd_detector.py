@@ -108,3 +108,40 @@ def test_causal_in_both_modes(mode, tmp_path):
         np.testing.assert_array_equal(x.action_pred, y.action_pred)
     assert any(not np.array_equal(x.action_pred, y.action_pred) for x, y in zip(a[21:], b[21:],
                                                                                 strict=True))
+
+
+def synthetic_splits(info, n=6, horizon=30, seed=0):
+    """Random arrays shaped like an EpisodeSet (fitting plumbing only; no domain behaviour)."""
+    from regime.core.dataset import EpisodeSet, Splits
+
+    def one(offset):
+        rng = np.random.default_rng(seed + offset)
+        obs = rng.normal(size=(n, horizon, info.obs_dim)).astype(np.float32)
+        actions = rng.normal(size=(n, horizon, info.action_dim)).astype(np.float32)
+        ts = np.full(n, horizon // 2)
+        types = (np.arange(horizon)[None] >= ts[:, None]).astype(np.int64)
+        return EpisodeSet(info, obs, actions, types, ts, ts[:, None], np.arange(n) + offset,
+                          ["helper->competitor"] * n)
+
+    return Splits(one(0), one(100))
+
+
+def test_fit_is_deterministic_and_standardises_validation_errors(tmp_path):
+    splits = synthetic_splits(MANISKILL)
+    weights = []
+    for rep in range(2):
+        torch.manual_seed(0)  # the state backbone initialises from the global generator
+        cls = REGISTRY.get("detector", "bocpd")
+        det = cls(cls.Config(epochs=2), MANISKILL)
+        backbone = REGISTRY.get("backbone", "state-mlp")
+        ctx = FitContext(0, {"batch_size": 4, "window": 50}, backbone(backbone.Config(epochs=1),
+                         MANISKILL), tmp_path / str(rep), MANISKILL)
+        det.fit(splits, ctx)
+        weights.append(det.model.state_dict())
+    assert all(torch.equal(weights[0][k], weights[1][k]) for k in weights[0])
+    val = splits.val
+    full = det.forward_episodes(val.obs, val.previous_actions())
+    pred = full.action[:, :-1].numpy()
+    e = np.linalg.norm(pred - val.actions[:, :-1], axis=-1)
+    x = (e - float(det.model.error_mean)) / float(det.model.error_std)
+    assert abs(x.mean()) < 1e-5 and abs(x.std() - 1) < 1e-4

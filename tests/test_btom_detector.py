@@ -124,3 +124,51 @@ def test_causal_in_both_modes(mode, tmp_path):
         np.testing.assert_array_equal(x.action_pred, y.action_pred)
     assert any(not np.array_equal(x.action_pred, y.action_pred) for x, y in zip(a[21:], b[21:],
                                                                                 strict=True))
+
+
+def synthetic_splits(info, n=6, horizon=30, seed=0):
+    """Random arrays shaped like an EpisodeSet (fitting plumbing only; no domain behaviour)."""
+    from regime.core.dataset import EpisodeSet, Splits
+
+    def one(offset):
+        rng = np.random.default_rng(seed + offset)
+        obs = rng.normal(size=(n, horizon, info.obs_dim)).astype(np.float32)
+        actions = rng.normal(size=(n, horizon, info.action_dim)).astype(np.float32)
+        ts = np.full(n, horizon // 2)
+        types = (np.arange(horizon)[None] >= ts[:, None]).astype(np.int64)
+        return EpisodeSet(info, obs, actions, types, ts, ts[:, None], np.arange(n) + offset,
+                          ["helper->competitor"] * n)
+
+    return Splits(one(0), one(100))
+
+
+def fit_twice(name, info, tmp_path):
+    splits = synthetic_splits(info)
+    dets = []
+    for rep in range(2):
+        torch.manual_seed(0)  # the state backbone initialises from the global generator
+        cls = REGISTRY.get("detector", name)
+        det = cls(cls.Config(epochs=2), info)
+        backbone = REGISTRY.get("backbone", "state-mlp")
+        ctx = FitContext(0, {"batch_size": 4, "window": 50}, backbone(backbone.Config(epochs=1),
+                         info), tmp_path / str(rep), info)
+        det.fit(splits, ctx)
+        dets.append(det)
+    a, b = (d.model.state_dict() for d in dets)
+    assert all(torch.equal(a[k], b[k]) for k in a)
+    return dets[0], splits
+
+
+def test_fit_is_deterministic_and_fits_the_gaussian_scale(tmp_path):
+    det, splits = fit_twice("btom", MANISKILL, tmp_path)
+    train = splits.train
+    first = np.zeros(train.types.shape, dtype=bool)
+    first[:, 0] = True
+    with torch.no_grad():
+        z = det.backbone_module(torch.from_numpy(train.obs))
+        per_type = det.model.per_type(z, det.model.io.encode_prev(train.previous_actions(), first))
+    for k in range(2):  # the synthetic episodes use types 0 and 1
+        mask = train.types == k
+        resid = train.actions[mask] - per_type[..., k, :].numpy()[mask]
+        np.testing.assert_allclose(det.model.log_scale[k].exp().numpy(),
+                                   np.sqrt((resid**2).mean(0)), rtol=1e-4)
