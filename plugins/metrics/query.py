@@ -125,10 +125,14 @@ def load_cells(db: sqlite_utils.Database, matrix: str | None = None) -> list[Cel
         )
     out = [c for c in cells.values() if c.episodes]
     variants: dict[str, set[tuple[int, str]]] = {}
+    matrices: dict[str, set[str]] = {}
     for c in out:
         variants.setdefault(c.domain_label, set()).add((c.horizon, c.protocol))
+        matrices.setdefault(c.domain_label, set()).add(c.matrix)
     for c in out:
         c.condition = condition_name(c, variants[c.domain_label])
+        if len(matrices[c.domain_label]) > 1:  # never pool different matrices silently
+            c.condition = f"{c.matrix}: {c.condition}"
     if not out:
         scope = f" for matrix {matrix!r}" if matrix else ""
         raise EmptyResult(f"no stored episodes{scope}")
