@@ -61,3 +61,20 @@ def test_example_plugin_is_discovered_with_its_provider(plugin_env):
 def test_example_plugin_is_not_visible_without_install():
     result = regime(Path(sys.executable), "plugins", "--json")
     assert not any(r["name"] == "cusum" for r in json.loads(result.stdout))
+
+
+def test_example_plugin_runs_in_a_matrix(plugin_env, tmp_path):
+    matrix = tmp_path / "cusum.yaml"
+    matrix.write_text(
+        "name: cusum-demo\nseeds: [0]\nepisodes_per_seed: 2\nhorizon: 70\n"
+        "switch_window: [30, 45]\ntraining: {train_episodes: 4, val_episodes: 4}\n"
+        "domains:\n  - {name: overcooked, protocol: v1, options: {layout: cramped_room}}\n"
+        "detectors:\n  - {name: cusum, params: {drift: 0.5}}\n  - name: oracle\n"
+    )
+    db = tmp_path / "cusum.db"
+    result = regime(plugin_env, "run", str(matrix), "--db", str(db), cwd=tmp_path)
+    assert result.returncode == 0, result.stderr[-2000:]
+    result = regime(plugin_env, "table", "--db", str(db), "--format", "json")
+    assert result.returncode == 0, result.stderr
+    methods = {row["Method"] for row in json.loads(result.stdout)}
+    assert {"cusum", "oracle"} <= methods
