@@ -37,6 +37,8 @@ class _Fetcher(_Scripted):
     """Shared stage machine of Helper and Competitor: go to the cube, grasp, carry it to a
     drop point, release, go home and rest; `_drop` and `_wants_cube` differ by type."""
 
+    rest_range = (10, 30)  # steps spent at home after a retreat
+
     def reset(self, rng: np.random.Generator) -> None:
         super().reset(rng)
         self.stage = "approach"
@@ -82,8 +84,6 @@ class _Fetcher(_Scripted):
         if self.counter >= 3:
             self._retreat()
         return np.zeros(3), OPEN
-
-    rest_range = (10, 30)  # steps spent at home after a retreat
 
     def _retreat(self) -> None:
         self._go("home")
