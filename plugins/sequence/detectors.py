@@ -50,9 +50,9 @@ class TransformerDetector(LearnedDetector):
 
 
 class MambaDetectorConfig(LearnedConfig):
-    d_model: int = Field(default=128, ge=4)  # sized for the paper's 261K
+    d_model: int = Field(default=128, ge=4)  # with d_state 16: 245K (paper: 261K)
     layers: int = Field(default=2, ge=1)
-    d_state: int = Field(default=24, ge=1)
+    d_state: int = Field(default=16, ge=1)  # 24 meets 261K but trains 2x slower on CPU
     expand: int = Field(default=2, ge=1)
     d_conv: int = Field(default=4, ge=1)
     d_act: int = Field(default=16, ge=1)

@@ -14,7 +14,7 @@ import torch.nn.functional as F
 from mambapy.mamba import Mamba, MambaConfig
 from torch import Tensor, nn
 
-from regime.core.training import DomainIO, HeadOutput, SequenceModel
+from regime.core.training import DomainIO, HeadOutput, SequenceModel, linear_scan_loop
 
 
 class _Heads(SequenceModel):
@@ -169,6 +169,7 @@ class MambaHead(_Heads):
         self.mamba = Mamba(self.cfg)
 
     def forward(self, z: Tensor, prev: Tensor, types: Tensor | None = None) -> HeadOutput:
+        self.cfg.pscan = self.scan is not linear_scan_loop  # the benchmark's naive baseline
         return self.outputs(self.mamba(self.proj(self.inputs(z, prev))))
 
     def init_state(self) -> list:
