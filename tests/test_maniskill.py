@@ -159,3 +159,18 @@ def test_oracle_adaptation_changes_ego_and_safety(env, registry):
         for name, tr in traces.items():
             close[name] += int((tr.signal("ee_distance")[ts:] < 0.15).sum())
     assert close["oracle"] < close["no-detect"]
+
+
+def test_domain_info_follows_the_partners_given():
+    from pydantic import ValidationError
+
+    from regime.plugins.maniskill.domain import SharedWorkspace
+    from regime.plugins.maniskill.partners import Helper, Passive
+
+    env = SharedWorkspace(None, {"passive": Passive(), "helper": Helper()})
+    assert env.info.partner_types == ("passive", "helper")
+    assert dict(env.info.strategy_of_type) == {"passive": "proceed", "helper": "race"}
+    with pytest.raises(ValueError, match="no ego strategy"):
+        SharedWorkspace(None, {"juggler": Passive()})
+    with pytest.raises(ValidationError):
+        SharedWorkspace.Config.model_validate({"horizon": 200})
