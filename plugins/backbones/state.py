@@ -49,7 +49,9 @@ class StateEncoder(nn.Module):
         self.out_dim = out_dim
 
     def forward(self, obs: torch.Tensor) -> torch.Tensor:
-        z = self.net((obs - self.mean) / self.std)
+        first, last = self.net[0], self.net[2]  # functional calls: this runs every step
+        x = F.linear((obs - self.mean) / self.std, first.weight, first.bias)
+        z = F.linear(F.gelu(x, approximate="tanh"), last.weight, last.bias)
         return F.layer_norm(z, (self.out_dim,))
 
 

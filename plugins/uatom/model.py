@@ -251,7 +251,9 @@ class UAToMHead(SequenceModel):
             "b": torch.zeros(1, self.d),
             "h": torch.zeros(1, self.d),
             "action": torch.zeros(1, self.io.domain.action_dim),
-            "kv": torch.zeros(self.window, 2 * self.d),
+            "keys": torch.zeros(self.heads, self.window, self.d // self.heads),
+            "values": torch.zeros(self.heads, self.window, self.d // self.heads),
+            "mask": torch.full((1, 1, self.window), float("-inf")),  # 0 where a slot is filled
             "w": self.fused(),
         }
 
@@ -268,15 +270,16 @@ class UAToMHead(SequenceModel):
         b_old = state["b"]
         b = torch.addcmul(delta * bx, torch.exp(delta * f["A"]), b_old) if self.use_ssm else bx
         weights = None
-        if self.use_attention:
-            slot, n = t % self.window, min(t + 1, self.window)
-            kv = state["kv"]
-            kv[slot] = x[0, 2 * d :]
-            q = torch.addmm(f["q_b"], b, f["q_w"]).view(1, heads, d // heads)
-            keys = kv[:n, :d].view(n, heads, d // heads)
-            weights = ((keys * q).sum(-1)).softmax(0)  # (n, heads)
-            values = kv[:n, d:].view(n, heads, d // heads)
-            c = (weights.unsqueeze(-1) * values).sum(0).view(1, d)
+        if self.use_attention:  # ring buffers (heads, W, d/heads); unfilled slots masked
+            slot, dh = t % self.window, d // heads
+            state["keys"][:, slot] = x[0, 2 * d : 3 * d].view(heads, dh)
+            state["values"][:, slot] = x[0, 3 * d :].view(heads, dh)
+            if t < self.window:
+                state["mask"][0, 0, slot] = 0.0
+            q = torch.addmm(f["q_b"], b, f["q_w"]).view(heads, 1, dh)
+            scores = torch.baddbmm(state["mask"], q, state["keys"].transpose(1, 2))
+            weights = scores.softmax(-1)  # (heads, 1, W)
+            c = torch.bmm(weights, state["values"]).view(1, d)
             c = torch.addmm(f["o_b"], c, f["o_w"])
         else:
             c = torch.zeros_like(b)
@@ -297,16 +300,14 @@ class UAToMHead(SequenceModel):
         switch = torch.addmm(f["s_b"], F.gelu(o1[:, k:], approximate="tanh"), f["s_w"])
         state.update(t=t + 1, b=b, h=h, action=action)
         internals = {
-            "delta": delta.mean(-1),
+            "delta": delta.sum(-1) * (1.0 / d),  # means (sum * 1/d is cheaper than mean)
             "belief_update": (b - b_old).norm(dim=-1),
             "pred_error": e,
-            "gate": gate.mean(-1),
+            "gate": gate.sum(-1) * (1.0 / d),
             "proto_sim": sim,
         }
         if weights is not None and self.return_attention:
-            ring = torch.zeros(1, self.window)
-            ring[0, :n] = weights.mean(1)
-            internals["attention"] = ring
+            internals["attention"] = weights.mean(0)  # (1, W) by ring slot
         out = HeadOutput(action=action, type_logits=o1[:, :k], switch_logits=switch[:, 0],
                          embedding=h, internals=internals)
         return out, state
