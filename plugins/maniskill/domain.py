@@ -147,7 +147,6 @@ class SharedWorkspace(Environment):
             options={
                 "cube_xy": cube_xy,
                 "cube_yaw": float(rng.uniform(-0.3, 0.3)),
-                "goal_xy": tuple(goals[0]),
                 "reconfigure": c.fresh_scene,
             },
         )

@@ -1,4 +1,4 @@
-"""The `SharedWorkspace-v1` ManiSkill scene: two facing Panda arms, one cube, a goal region.
+"""The `SharedWorkspace-v1` ManiSkill scene: two facing Panda arms and one cube.
 
 Importing this module imports ManiSkill (~3 s) and registers the env with ManiSkill's and
 gymnasium's registries. World frame: origin at the table-top centre, z up. The shared area is
@@ -8,6 +8,8 @@ verified layout: both TCPs reach every corner of the area at z = 0.03).
 """
 
 from __future__ import annotations
+
+import gc
 
 import numpy as np
 import sapien
@@ -26,15 +28,16 @@ BASE_YAW = (np.pi / 2, -np.pi / 2)
 # a ready pose that keeps the two TCPs apart (the Panda rest keyframe makes them collide)
 READY_QPOS = np.array([0.0, -0.5, 0.0, -2.6, 0.0, 2.1, np.pi / 4, 0.04, 0.04])
 CUBE_HALF = 0.02
+GC_EVERY = 20
 
 
 @register_env(ENV_ID, max_episode_steps=10_000)
 class SharedWorkspaceScene(BaseEnv):
     """Scene only: no task reward (reward_mode "none"), no observation (the domain assembles
-    the paper's 48-D vector itself). Cube and goal placement come from `options` so that all
-    randomness is the domain's seeded Generator.
+    the paper's 48-D vector itself; the goal regions live in the ego controller). The cube's
+    placement comes from `options` so that all randomness is the domain's seeded Generator.
 
-    reset options: {"cube_xy": (x, y), "cube_yaw": float, "goal_xy": (x, y)}.
+    reset options: {"cube_xy": (x, y), "cube_yaw": float}.
     """
 
     SUPPORTED_ROBOTS = [("panda", "panda")]
@@ -60,17 +63,6 @@ class SharedWorkspaceScene(BaseEnv):
             name="cube",
             initial_pose=sapien.Pose(p=[0, 0, CUBE_HALF]),
         )
-        self.goal_site = actors.build_cylinder(
-            self.scene,
-            radius=0.05,
-            half_length=0.001,
-            color=[0, 1, 0, 1],
-            name="goal_region",
-            body_type="kinematic",
-            add_collision=False,
-            initial_pose=sapien.Pose(p=[0, 0, 0.001], q=euler2quat(0, np.pi / 2, 0)),
-        )
-        self._hidden_objects.append(self.goal_site)
 
     def _initialize_episode(self, env_idx: torch.Tensor, options: dict):
         self._place_arms()
@@ -81,19 +73,26 @@ class SharedWorkspaceScene(BaseEnv):
         self.cube.set_pose(Pose.create_from_pq(p, q))
         self.cube.set_linear_velocity(torch.zeros((1, 3)))
         self.cube.set_angular_velocity(torch.zeros((1, 3)))
-        gx, gy = options.get("goal_xy", (0.0, -0.15))
-        self.goal_site.set_pose(
-            Pose.create_from_pq(
-                torch.tensor([[gx, gy, 0.001]], dtype=torch.float32),
-                torch.tensor(np.array([euler2quat(0, np.pi / 2, 0)]), dtype=torch.float32),
-            )
-        )
 
     def _place_arms(self) -> None:
         # MultiAgent.reset(init_qpos) indexes its dict wrongly (ENVIRONMENT.md): reset each arm
         for agent, sign, yaw in zip(self.agent.agents, (-1, 1), BASE_YAW, strict=True):
             agent.reset(torch.as_tensor(READY_QPOS[None], dtype=torch.float32))
             agent.robot.set_pose(sapien.Pose(p=[0, sign * BASE_Y, 0], q=euler2quat(0, 0, yaw)))
+
+    def _clear(self):
+        # BaseEnv._clear runs a full gc.collect() on every rebuild (to release GPU memory):
+        # 60% of a CPU rebuild. Collecting every GC_EVERY rebuilds keeps memory flat (a
+        # dropped scene leaves ~0.4 MB of cycles) at a twentieth of the cost.
+        self._close_viewer()
+        self.agent = None
+        self._sensors = dict()
+        self._human_render_cameras = dict()
+        self.scene = None
+        self._hidden_objects = []
+        self._rebuilds = getattr(self, "_rebuilds", 0) + 1
+        if self._rebuilds % GC_EVERY == 0:
+            gc.collect()
 
     def evaluate(self):
         return {}
