@@ -503,7 +503,9 @@ class LearnedConfig(PluginConfig):
     switch_width: int = Field(default=3, ge=1)  # k in the switch label s_t
     switch_label: Literal["changes", "scored"] = "changes"  # label every change, or t_s only
     switch_pos_weight: float | None = Field(default=None, gt=0)  # None: balanced
-    train_on: Literal["auto", "episodes", "windows"] = "auto"  # auto: windows in window mode
+    # T-step windows (N * ceil(H / T) per epoch: one pass worth of steps, 4x the updates of
+    # whole 200-step episodes at batch 64) or whole episodes from t = 0
+    train_on: Literal["windows", "episodes"] = "windows"
     select: Literal["last", "best-val"] = "last"  # paper: the weights after the last epoch
     epochs: int | None = Field(default=None, ge=1)  # overrides training.epochs (tests)
     warmup: int = Field(default=0, ge=0)
@@ -588,9 +590,7 @@ class LearnedDetector(Detector):
             load_state(self.model, path)
         else:
             cfg = self.config
-            window = None
-            if cfg.train_on == "windows" or (cfg.train_on == "auto" and cfg.mode == "window"):
-                window = self.T
+            window = self.T if cfg.train_on == "windows" else None
             train = sequence_data(data.train, module, self.model.io, cfg.switch_width,
                                   cfg.switch_label)
             val = sequence_data(data.val, module, self.model.io, cfg.switch_width,

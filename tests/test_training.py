@@ -108,6 +108,8 @@ def test_checkpoints_are_plain_state_dicts_keyed_by_content(tmp_path):
     assert again.checkpoint == det.checkpoint and again.history == {}  # loaded, not trained
     other, _ = fit_gru(domain(), tmp_path, switch_width=5)
     assert other.checkpoint != det.checkpoint
+    episodes_mode, _ = fit_gru(domain(), tmp_path, train_on="episodes")
+    assert episodes_mode.checkpoint != det.checkpoint and episodes_mode.history["train_loss"]
 
 
 def test_window_training_and_window_mode(tmp_path):

@@ -7,8 +7,6 @@ Transformer) streaming step that reproduces the forward exactly.
 
 from __future__ import annotations
 
-import math
-
 import torch
 import torch.nn.functional as F
 from mambapy.mamba import Mamba, MambaConfig
@@ -81,43 +79,47 @@ class ContextGRUHead(GRUHead):
         return self.outputs(h[:, 0]), state
 
 
-def sinusoid(positions: Tensor, dim: int) -> Tensor:
-    """Fixed sinusoidal position codes (no length limit, nothing to learn)."""
-    freq = torch.exp(torch.arange(0, dim, 2, dtype=torch.float32) * (-math.log(10000.0) / dim))
-    angle = positions.to(torch.float32)[..., None] * freq
-    return torch.cat([angle.sin(), angle.cos()], dim=-1)
-
-
 class _Block(nn.Module):
-    """Pre-LayerNorm Transformer block with attention restricted to the last `window` steps."""
+    """Pre-LayerNorm Transformer block; attention over the last `window` steps with a learned
+    bias per head and lag (relative positions: the same at any t, so a block trained on
+    T-step windows runs unchanged on a stream)."""
 
-    def __init__(self, d: int, heads: int, ff: int) -> None:
+    def __init__(self, d: int, heads: int, ff: int, window: int) -> None:
         super().__init__()
         self.heads = heads
         self.ln1, self.ln2 = nn.LayerNorm(d), nn.LayerNorm(d)
         self.qkv = nn.Linear(d, 3 * d)
         self.out = nn.Linear(d, d)
         self.ff = nn.Sequential(nn.Linear(d, ff), nn.GELU(), nn.Linear(ff, d))
+        self.lag_bias = nn.Parameter(torch.zeros(heads, window))
 
     def _split(self, x: Tensor) -> Tensor:  # (B, T, d) -> (B, heads, T, d/heads)
         b, t, d = x.shape
         return x.view(b, t, self.heads, d // self.heads).transpose(1, 2)
 
-    def forward(self, x: Tensor, mask: Tensor) -> Tensor:
+    def bias(self, lag: Tensor) -> Tensor:
+        """Additive attention mask (heads, ...) for lags t - s; -inf outside [0, window)."""
+        window = self.lag_bias.shape[1]
+        valid = (lag >= 0) & (lag < window)
+        b = self.lag_bias[:, lag.clamp(0, window - 1)]
+        return b.masked_fill(~valid, float("-inf"))
+
+    def forward(self, x: Tensor, lag: Tensor) -> Tensor:
         q, k, v = self.qkv(self.ln1(x)).chunk(3, dim=-1)
         a = F.scaled_dot_product_attention(
-            self._split(q), self._split(k), self._split(v), attn_mask=mask
+            self._split(q), self._split(k), self._split(v), attn_mask=self.bias(lag)
         )
         x = x + self.out(a.transpose(1, 2).reshape(x.shape))
         return x + self.ff(self.ln2(x))
 
-    def step(self, x: Tensor, keys: Tensor, values: Tensor, slot: int, n: int) -> Tensor:
-        """x (1, d); keys/values (window, d) ring buffers written at `slot`, n valid."""
+    def step(self, x: Tensor, keys: Tensor, values: Tensor, slot: int, lag: Tensor) -> Tensor:
+        """x (1, d); keys/values (window, d) ring buffers written at `slot`; lag per slot."""
         q, k, v = self.qkv(self.ln1(x)).chunk(3, dim=-1)
         keys[slot], values[slot] = k[0], v[0]
-        kk = self._split(keys[:n][None])
-        vv = self._split(values[:n][None])
-        a = F.scaled_dot_product_attention(self._split(q[:, None]), kk, vv)
+        a = F.scaled_dot_product_attention(
+            self._split(q[:, None]), self._split(keys[None]), self._split(values[None]),
+            attn_mask=self.bias(lag)[None, :, None, :],
+        )
         x = x + self.out(a.transpose(1, 2).reshape(x.shape))
         return x + self.ff(self.ln2(x))
 
@@ -129,30 +131,31 @@ class TransformerHead(_Heads):
                  window: int) -> None:
         super().__init__(io, d_z, d_z + io.d_act, d)
         self.proj = nn.Linear(self.d_in, d)
-        self.blocks = nn.ModuleList([_Block(d, heads, ff) for _ in range(layers)])
+        self.blocks = nn.ModuleList([_Block(d, heads, ff, window) for _ in range(layers)])
         self.norm = nn.LayerNorm(d)
         self.d, self.window = d, window
 
     def forward(self, z: Tensor, prev: Tensor, types: Tensor | None = None) -> HeadOutput:
-        steps = z.shape[1]
-        t = torch.arange(steps)
-        x = self.proj(self.inputs(z, prev)) + sinusoid(t, self.d)
+        t = torch.arange(z.shape[1])
         lag = t[:, None] - t[None, :]
-        mask = (lag >= 0) & (lag < self.window)
+        x = self.proj(self.inputs(z, prev))
         for block in self.blocks:
-            x = block(x, mask)
+            x = block(x, lag)
         return self.outputs(self.norm(x))
 
     def init_state(self) -> dict:
         shape = (len(self.blocks), self.window, self.d)
-        return {"t": 0, "keys": torch.zeros(shape), "values": torch.zeros(shape)}
+        return {"t": 0, "keys": torch.zeros(shape), "values": torch.zeros(shape),
+                "times": torch.full((self.window,), -(10**9), dtype=torch.long)}
 
     def step(self, state, z, prev, type_t=None):
         t = state["t"]
-        x = self.proj(self.inputs(z, prev)) + sinusoid(torch.tensor([t]), self.d)
-        slot, n = t % self.window, min(t + 1, self.window)
+        slot = t % self.window
+        state["times"][slot] = t
+        lag = t - state["times"]  # unfilled slots get a huge lag and are masked
+        x = self.proj(self.inputs(z, prev))
         for i, block in enumerate(self.blocks):
-            x = block.step(x, state["keys"][i], state["values"][i], slot, n)
+            x = block.step(x, state["keys"][i], state["values"][i], slot, lag)
         state["t"] = t + 1
         return self.outputs(self.norm(x)), state
 
