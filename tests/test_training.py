@@ -97,7 +97,14 @@ def test_training_is_deterministic_by_seed(tmp_path):
     sa, sb, sc = a.model.state_dict(), b.model.state_dict(), c.model.state_dict()
     assert all(torch.equal(sa[k], sb[k]) for k in sa)
     assert not all(torch.equal(sa[k], sc[k]) for k in sa)
-    assert a.history["train_loss"][-1] < a.history["train_loss"][0]
+    untrained, splits = fit_gru(domain(), tmp_path / "u", epochs=1)
+    untrained.init_untrained(FitContext(0, dict(TRAINING), a.backbone, tmp_path, domain()))
+    val = sequence_data(splits.val, a.backbone_module, a.model.io, 3)
+    batch = val.take(torch.arange(len(val)))
+    with torch.no_grad():
+        before = objective(untrained.model, batch, TRAINING, a.history["pos_weight"])[0]
+        after = objective(a.model, batch, TRAINING, a.history["pos_weight"])[0]
+    assert after < before  # training lowers the validation objective
 
 
 def test_checkpoints_are_plain_state_dicts_keyed_by_content(tmp_path):

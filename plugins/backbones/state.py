@@ -27,7 +27,7 @@ from regime.core.matrix import content_hash
 from regime.core.seeding import derive_seed
 from regime.core.training import data_key, load_state, optimise, save_state
 
-VERSION = 2  # part of the cache key
+VERSION = 3  # part of the cache key
 
 
 class StateBackboneConfig(PluginConfig):
@@ -62,7 +62,7 @@ class StateBackbone(Backbone):
     def __init__(self, config: PluginConfig | None, domain: DomainInfo) -> None:
         super().__init__(config, domain)
         self.out_dim = self.config.out_dim
-        self.encoder = StateEncoder(domain.obs_dim, self.config.hidden, self.config.out_dim)
+        self.encoder = self._encoder(derive_seed(self.name, domain.name))
         self.fitted = False
         self.cache_key = content_hash(
             {"backbone": self.name, "config": self.config.model_dump(), "domain": domain.name,
@@ -71,6 +71,12 @@ class StateBackbone(Backbone):
 
     def module(self) -> nn.Module:
         return self.encoder
+
+    def _encoder(self, seed: int) -> StateEncoder:
+        """A freshly initialised encoder from `seed`, leaving the global RNG as it was."""
+        with torch.random.fork_rng():
+            torch.manual_seed(seed)
+            return StateEncoder(self.domain.obs_dim, self.config.hidden, self.config.out_dim)
 
     def fit(self, data: EpisodeSet, fit: FitContext) -> None:
         """Behaviour model of the partner: z_t -> a^c_t, trained once and cached."""
@@ -90,6 +96,7 @@ class StateBackbone(Backbone):
 
     def _train(self, data: EpisodeSet, fit: FitContext) -> None:
         seed = derive_seed(fit.seed, self.name, self.domain.name)
+        self.encoder.load_state_dict(self._encoder(seed).state_dict())  # init from the seed
         torch.manual_seed(seed)
         obs = torch.from_numpy(data.obs.reshape(-1, data.obs.shape[-1]).astype(np.float32))
         self.encoder.mean.copy_(obs.mean(0))
