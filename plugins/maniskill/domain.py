@@ -101,7 +101,6 @@ class SharedWorkspace(Environment):
         )
         sim = env.unwrapped
         assert sim.control_freq * self.info.control_dt == 1.0, "one step must be 50 ms"
-        self._ego_agent, self._partner_agent = sim.agent.agents
         self._uids = list(sim.agent.agents_dict)
         return sim
 
@@ -150,7 +149,7 @@ class SharedWorkspace(Environment):
                 "reconfigure": c.fresh_scene,
             },
         )
-        self._ego_agent, self._partner_agent = self._sim.agent.agents  # new after a rebuild
+        self._ego_agent, self._partner_agent = self._sim.agent.agents  # new at each rebuild
         self.seed, self._schedule, self.horizon = seed, schedule, horizon
         self.t = 0
         self._segment = -1
