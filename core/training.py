@@ -4,9 +4,12 @@ API for detector plugins (LIAM, BToM, BOCPD's GRU, the sequence models, UA-ToM):
 
 - Subclass `LearnedDetector`; set `name`, `Config` (a subclass of `LearnedConfig`) and
   `code_version` (bump it when the model's maths changes: it is part of the checkpoint key);
-  implement `build_model(io, d_z) -> SequenceModel`. Backbone fitting, checkpoint caching,
-  the training loop, streaming and window-mode inference, save/load, parameter counting and
-  `init_untrained` (for latency benchmarks) are inherited.
+  implement `build_model(domain, d_z) -> SequenceModel` (the untrained head for the training
+  domain on d_z backbone features; `self.T` is the window). Inherited: `fit` (backbone
+  fitting, checkpoint cache, the training loop), `init_untrained(fit)` (seeded weights, no
+  training: latency benchmarks), `reset`/`step` (stream or window mode), `forward_episodes`
+  (a batched full forward equal to streaming: fast validation scoring), `save`/`load` and
+  `parameter_count`.
 - A `SequenceModel` is an `nn.Module` with
     forward(z (B,T,d_z), prev (B,T,A+1) float | (B,T) long, types (B,T) long | None) -> HeadOutput
     init_state() -> state

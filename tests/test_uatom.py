@@ -155,12 +155,10 @@ def test_streaming_equals_full_forward(info, flags):
     sims = np.array([o.internals["proto_sim"] for o in outs])
     assert np.abs(full.internals["proto_sim"][0].numpy() - sims).max() < 1e-5
     if flags.get("return_attention"):
-        # step t's weights over the ring buffer equal row t of the banded attention matrix
-        t = steps - 1
-        row = full.internals["attention"][0, t, t - 5 : t + 1].numpy()
-        ring = np.array(outs[t].internals["attention"])
-        order = [(s % 6) for s in range(t - 5, t + 1)]
-        assert np.abs(ring[order] - row).max() < 1e-5
+        # step t's weights over x_{t-W+1..t} equal row t of the banded attention matrix
+        for t in (2, steps - 1):
+            row = full.internals["attention"][0, t, max(t - 5, 0) : t + 1].numpy()
+            assert np.abs(np.array(outs[t].internals["attention"]) - row).max() < 1e-5
 
 
 def test_internals_are_reported_each_step():

@@ -306,8 +306,9 @@ class UAToMHead(SequenceModel):
             "gate": gate.sum(-1) * (1.0 / d),
             "proto_sim": sim,
         }
-        if weights is not None and self.return_attention:
-            internals["attention"] = weights.mean(0)  # (1, W) by ring slot
+        if weights is not None and self.return_attention:  # oldest to newest of x_{t-n+1..t}
+            order = torch.arange(max(t - self.window + 1, 0), t + 1) % self.window
+            internals["attention"] = weights.mean(0)[:, order]
         out = HeadOutput(action=action, type_logits=o1[:, :k], switch_logits=switch[:, 0],
                          embedding=h, internals=internals)
         return out, state
