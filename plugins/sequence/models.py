@@ -112,15 +112,20 @@ class _Block(nn.Module):
         x = x + self.out(a.transpose(1, 2).reshape(x.shape))
         return x + self.ff(self.ln2(x))
 
-    def step(self, x: Tensor, keys: Tensor, values: Tensor, slot: int, lag: Tensor) -> Tensor:
-        """x (1, d); keys/values (window, d) ring buffers written at `slot`; lag per slot."""
+    def step(self, x: Tensor, keys: Tensor, values: Tensor, slot: int, idx: Tensor,
+             invalid: Tensor) -> Tensor:
+        """x (1, d); keys/values (window, d) ring buffers written at `slot`; idx: each slot's
+        lag (clamped), invalid: unfilled slots. Plain products: one query is too small for
+        SDPA's kernels to pay off."""
         q, k, v = self.qkv(self.ln1(x)).chunk(3, dim=-1)
         keys[slot], values[slot] = k[0], v[0]
-        a = F.scaled_dot_product_attention(
-            self._split(q[:, None]), self._split(keys[None]), self._split(values[None]),
-            attn_mask=self.bias(lag)[None, :, None, :],
-        )
-        x = x + self.out(a.transpose(1, 2).reshape(x.shape))
+        heads, window = self.lag_bias.shape
+        dh = x.shape[-1] // heads
+        bias = self.lag_bias[:, idx].masked_fill(invalid, float("-inf")).unsqueeze(1)
+        kk = keys.view(window, heads, dh).permute(1, 2, 0)  # (heads, dh, window)
+        scores = torch.baddbmm(bias, q.view(heads, 1, dh), kk, alpha=dh**-0.5)
+        a = torch.bmm(scores.softmax(-1), values.view(window, heads, dh).transpose(0, 1))
+        x = x + self.out(a.reshape(x.shape))
         return x + self.ff(self.ln2(x))
 
 
@@ -153,9 +158,11 @@ class TransformerHead(_Heads):
         slot = t % self.window
         state["times"][slot] = t
         lag = t - state["times"]  # unfilled slots get a huge lag and are masked
+        invalid = lag >= self.window
+        idx = lag.clamp(max=self.window - 1)
         x = self.proj(self.inputs(z, prev))
         for i, block in enumerate(self.blocks):
-            x = block.step(x, state["keys"][i], state["values"][i], slot, lag)
+            x = block.step(x, state["keys"][i], state["values"][i], slot, idx, invalid)
         state["t"] = t + 1
         return self.outputs(self.norm(x)), state
 
