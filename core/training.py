@@ -548,9 +548,11 @@ class LearnedDetector(Detector):
         self.model.eval()
 
     def _finish(self, fit: FitContext) -> None:
-        """Make the model and an input path ready for the evaluation domain."""
+        """Input paths for the training domain and, in a cross-domain cell, the evaluation
+        domain; `reset` picks the one of the episode's domain (the runner calibrates on the
+        training domain's validation episodes and tests on the evaluation domain)."""
         assert self.model is not None
-        self.backbone_module = self.backbone.module()
+        self.backbones = {self.train_domain.name: self.backbone.module()}
         if self.domain.name != self.train_domain.name:
             # zero-shot: the core transfers; per-domain parts come from the trained domain
             # where shapes agree, else a seeded init (docs/fidelity/detectors.md)
@@ -559,10 +561,19 @@ class LearnedDetector(Detector):
             eval_backbone = getattr(fit, "eval_backbone", None) or type(self.backbone)(
                 self.backbone.config, self.domain
             )
-            self.backbone_module = eval_backbone.module()
-        self.model.io.active = self.domain.name
-        self.backbone_module.eval()
+            self.backbones[self.domain.name] = eval_backbone.module()
+        for module in self.backbones.values():
+            module.eval()
+        self._use(self.domain)
         self.model.eval()
+
+    def _use(self, domain: DomainInfo) -> None:
+        if domain.name not in self.backbones:
+            raise ValueError(f"{self.name} has no input path for domain {domain.name!r}; "
+                             f"known: {sorted(self.backbones)}")
+        self.active = domain
+        self.model.io.active = domain.name
+        self.backbone_module = self.backbones[domain.name]
 
     def init_untrained(self, fit: FitContext) -> None:
         """Build with seeded random weights and no training (latency benchmarks)."""
@@ -617,7 +628,7 @@ class LearnedDetector(Detector):
 
     def _bundle(self) -> nn.Module:
         assert self.model is not None
-        return nn.ModuleDict({"model": self.model, "backbone": self.backbone_module})
+        return nn.ModuleDict({"model": self.model, "backbones": nn.ModuleDict(self.backbones)})
 
     def save(self, path: Path) -> None:
         """Head and the backbone it reads, as one plain state_dict."""
@@ -626,7 +637,8 @@ class LearnedDetector(Detector):
     def load(self, path: Path) -> None:
         load_state(self._bundle(), path)
         self.model.eval()
-        self.backbone_module.eval()
+        for module in self.backbones.values():
+            module.eval()
 
     def parameter_count(self) -> int:
         return 0 if self.model is None else self.model.parameter_count()
@@ -649,6 +661,7 @@ class LearnedDetector(Detector):
     # -- streaming
     def reset(self, context: EpisodeContext) -> None:
         assert self.model is not None, f"{self.name}: fit or init_untrained first"
+        self._use(context.domain)
         self.t = 0
         self.state = self.model.init_state()
         self.buffer: deque[tuple[Tensor, Tensor, Tensor | None]] = deque(maxlen=self.T)
@@ -673,7 +686,7 @@ class LearnedDetector(Detector):
         if model.privileged:
             if truth is None:
                 raise RuntimeError(f"{self.name} is privileged: it needs the runner's Truth")
-            type_t = torch.tensor([self.domain.type_index(truth.partner_type)])
+            type_t = torch.tensor([self.active.type_index(truth.partner_type)])
         with torch.inference_mode():
             z = self.backbone_module(torch.from_numpy(np.asarray(obs, dtype=np.float32))[None])
             prev = self._prev(partner_action)

@@ -144,6 +144,10 @@ def test_cross_domain_evaluation_uses_per_domain_parts(tmp_path):
     outs = [det.step(target.obs[0, t], None if t == 0 else int(target.actions[0, t - 1]))
             for t in range(30)]
     assert all(o.action_pred.shape == (6,) and o.type_probs.shape == (4,) for o in outs)
+    # the same detector still streams training-domain episodes (calibration does)
+    det.reset(EpisodeContext(train_info, 30, 0))
+    out = det.step(splits.val.obs[0, 0], None)
+    assert out.action_pred.shape == (4,)
     in_domain = cls(cls.Config(hidden=16), train_info)
     in_domain.init_untrained(FitContext(0, dict(TRAINING), backbone, tmp_path, train_info))
     assert det.parameter_count() == in_domain.parameter_count()  # trained domain's parts only

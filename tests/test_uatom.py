@@ -168,3 +168,19 @@ def test_internals_are_reported_each_step():
     assert {"delta", "belief_update", "pred_error", "gate", "proto_sim"} <= set(out.internals)
     assert len(out.internals["proto_sim"]) == 4 and out.internals["pred_error"] == 0.0
     assert out.embedding.shape == (SMALL["d_model"],)
+
+
+def test_cross_domain_streaming_with_a_different_type_set():
+    """Trained-domain core on a domain with other shapes and 5 types instead of 4."""
+    cls = REGISTRY.get("detector", "ua-tom")
+    det = cls(cls.Config(**SMALL), DISCRETE)
+    backbone = REGISTRY.get("backbone", "state-mlp")(None, INFO)
+    det.init_untrained(FitContext(0, {"window": 50}, backbone, None, INFO))
+    for info, action in ((DISCRETE, 2), (INFO, np.zeros(4, np.float32))):
+        det.reset(EpisodeContext(info, 4, 0))
+        outs = [det.step(np.zeros(info.obs_dim, np.float32), None if t == 0 else action)
+                for t in range(4)]
+        assert outs[-1].type_probs.shape == (len(info.partner_types),)
+        full = det.forward_episodes(np.zeros((1, 4, info.obs_dim), np.float32),
+                                    np.stack([action] * 4)[None])
+        assert abs(float(torch.sigmoid(full.switch_logits[0, -1])) - outs[-1].switch_prob) < 1e-5

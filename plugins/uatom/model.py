@@ -238,7 +238,7 @@ class UAToMHead(SequenceModel):
             f["f_e"] = (w_ef @ self.err_embed.weight)[:, 0]
         f["f2_w"], f["f2_b"] = self.fuse2.weight.T.contiguous(), self.fuse2.bias.clone()
         types, sw1, sw2 = io.type_out[io.active], self.switch[0], self.switch[2]
-        f["o1_w"] = torch.cat([types.weight, sw1.weight]).T.contiguous()
+        f["o1_w"] = torch.cat([types.weight, sw1.weight]).T.contiguous()  # [types; switch]
         f["o1_b"] = torch.cat([types.bias, sw1.bias])
         f["s_w"], f["s_b"] = sw2.weight.T.contiguous(), sw2.bias.clone()
         f["eye"] = torch.eye(io.domain.action_dim)
@@ -259,7 +259,8 @@ class UAToMHead(SequenceModel):
 
     def step(self, state, z, prev, type_t=None):
         """One step with the fused weights; equals `forward` (tests, to 1e-5)."""
-        t, f, d, heads, k = state["t"], state["w"], self.d, self.heads, self.k
+        t, f, d, heads = state["t"], state["w"], self.d, self.heads
+        k = len(self.io.domain.partner_types)  # the active domain's type head
         if self.io.discrete:
             x = torch.addmm(f["in_table"][prev], z, f["in_w"])
         else:
