@@ -68,7 +68,7 @@ class UAToMHead(SequenceModel):
         self.proj = nn.Linear(d_z + io.d_act, d)
         self.x_proj = nn.Linear(d, 4 * d)  # [W_D x + d, B x, K, V] in one matrix product
         self.A_log = nn.Parameter(torch.log(torch.linspace(0.05, 2.0, d)))
-        with torch.no_grad():  # Delta starts near the paper's converged ~0.78
+        with torch.no_grad():  # Delta = softplus(0.4) ~ 0.91 at init (paper: ~0.78 trained)
             self.x_proj.bias[:d].fill_(0.4)
         self.q = nn.Linear(d, d)
         self.attn_out = nn.Linear(d, d)
