@@ -16,12 +16,16 @@ class FitContext:
     section (paper Sec. "Training objective" defaults); backbone: the frozen feature
     extractor to sit on (None for detectors that are not learned); cache_dir: where
     checkpoints live (keyed by content); train_domain: the domain the episodes come from
-    (differs from the evaluation domain in cross-domain cells); progress(stage, done, total)
-    reports long work to the runner's progress bars."""
+    (differs from the evaluation domain in cross-domain cells); eval_backbone: in those
+    cells, the evaluation domain's own frozen backbone, fitted on its unlabelled open-loop
+    training episodes (the ego's feature extractor exists in the domain it acts in; no
+    type or switch label of that domain is used); progress(stage, done, total) reports long
+    work to the runner's progress bars."""
 
     seed: int
     training: dict[str, Any]
     backbone: Backbone | None
     cache_dir: Path
     train_domain: DomainInfo
+    eval_backbone: Backbone | None = None
     progress: Callable[[str, int, int], None] = field(default=lambda stage, done, total: None)

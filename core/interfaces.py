@@ -206,6 +206,10 @@ class Backbone(ABC):
         self.config = config or self.Config()
         self.domain = domain
 
+    def fit(self, data: Any, fit: Any) -> None:
+        """Train once on an EpisodeSet (no labels), then stay frozen; default: nothing to
+        train. `fit` is the regime.core.fitting.FitContext."""
+
     @abstractmethod
     def module(self) -> Any:
         """A frozen torch.nn.Module mapping (..., obs_dim) -> (..., out_dim)."""

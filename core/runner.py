@@ -85,6 +85,10 @@ def dataset_task(domain: dict[str, Any], seed: int, split: str, n: int) -> str:
     return generate(_env(domain), domain, seed, split, n).key
 
 
+def _cross_domain(spec: dict[str, Any]) -> bool:
+    return spec["training"]["domain"]["label"] != spec["domain"]["label"]
+
+
 def _fit_progress(cell: Cell) -> Callable[[str, int, int], None]:
     label = f"{cell.detector_label} s{cell.seed}"
 
@@ -116,6 +120,12 @@ def _fitted_detector(cell: Cell, report: bool = False) -> tuple[Any, dict[str, A
         )
         if report:
             context.progress = _fit_progress(cell)
+        if backbone is not None and _cross_domain(spec):
+            eval_env = _env(spec["domain"])
+            eval_data = generate(eval_env, spec["domain"], cell.seed, "train",
+                                 spec["training"]["train_episodes"])
+            context.eval_backbone = make_plugin("backbone", spec["backbone"], reg, eval_env.info)
+            context.eval_backbone.fit(eval_data, context)
         context.cache_dir.mkdir(parents=True, exist_ok=True)
         started = time.perf_counter()
         detector.fit(splits, context)
@@ -413,6 +423,10 @@ def run_matrix(
                 for split, n in (("train", tr["train_episodes"]), ("val", tr["val_episodes"])):
                     key = content_hash([tr["domain"], cell.seed, split, n])
                     datasets[key] = (tr["domain"], cell.seed, split, n)
+                if "backbone" in cell.spec and _cross_domain(cell.spec):
+                    n = tr["train_episodes"]  # the evaluation domain's backbone data
+                    key = content_hash([cell.spec["domain"], cell.seed, "train", n])
+                    datasets[key] = (cell.spec["domain"], cell.seed, "train", n)
         t_data = task("datasets", len(datasets))
         executor.map(dataset_task, datasets.values(), lambda job, key: advance(t_data))
 

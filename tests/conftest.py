@@ -39,12 +39,18 @@ def make_distribution(
 
 @pytest.fixture
 def fake_dist(tmp_path):
+    """Fake distributions visible only during the test (sys.path and modules restored)."""
     made: list[str] = []
+    roots: list[str] = []
 
     def factory(dist, modules, entry_points):
         made.extend(modules)
+        roots.append(str(tmp_path / dist))
         return make_distribution(tmp_path / dist, dist, modules, entry_points)
 
     yield factory
     for module in made:
         sys.modules.pop(module, None)
+    for root in roots:
+        while root in sys.path:
+            sys.path.remove(root)

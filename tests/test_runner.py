@@ -1,5 +1,6 @@
 """The runner on a real domain: resume after a kill, independence from worker count."""
 
+import json
 import os
 import signal
 import subprocess
@@ -99,3 +100,31 @@ def test_two_workers_give_the_same_rows(matrix_file, reference, tmp_path):
     db = tmp_path / "w2.db"
     run_matrix(matrix_file, db, workers=2)
     assert episode_rows(db) == reference
+
+
+CROSS = """\
+name: cross
+seeds: [0]
+episodes_per_seed: 1
+horizon: 60
+switch_window: [30, 40]
+training: {train_episodes: 3, val_episodes: 2, epochs: 1}
+domains:
+  - name: maniskill
+  - {name: overcooked, label: source, evaluate: false, protocol: v1,
+     options: {layout: cramped_room}}
+detectors:
+  - {name: gru, label: zero-shot, train_on: source}
+"""
+
+
+def test_cross_domain_cell_trains_on_one_domain_and_runs_on_another(tmp_path):
+    matrix = tmp_path / "cross.yaml"
+    matrix.write_text(CROSS)
+    db = tmp_path / "cross.db"
+    summary = run_matrix(matrix, db, workers=1)
+    assert summary.episodes_run == 1
+    (cell,) = sqlite_utils.Database(db)["cells"].rows
+    assert cell["domain"] == "maniskill" and cell["threshold"] is not None
+    info = json.loads(cell["fit_info"])
+    assert info["train_key"].startswith("overcooked-train-")
