@@ -21,7 +21,7 @@ API for detector plugins (LIAM, BToM, BOCPD's GRU, the sequence models, UA-ToM):
   action yet" (t = 0); continuous ones as the vector plus a trailing "no action yet" flag.
 - `DomainIO` holds the per-domain parts (action embedding, action decoder, type head) in
   ModuleDicts keyed by domain name, so one trained core runs on another domain (cross-domain
-  cells): see docs/fidelity/detectors.md.
+  cells): see docs/fidelity.md (detectors).
 - `optimise(...)` is the loop itself (Adam, the paper's settings); `train_model` wraps it with
   the paper's objective L = L_act + lambda_type L_type + lambda_switch L_sw (+ model extras).
 - `linear_scan(a, u, h0)` solves h_t = a_t * h_{t-1} + u_t as a chunked scan (O(sqrt T)
@@ -499,7 +499,7 @@ def prepare_backbone(backbone: Backbone, data: EpisodeSet, fit: FitContext) -> n
 
 
 class LearnedConfig(PluginConfig):
-    """Options every learned detector shares (see docs/fidelity/detectors.md)."""
+    """Options every learned detector shares (see docs/fidelity.md (detectors))."""
 
     mode: Literal["stream", "window"] = "stream"  # window: re-run over the last T steps
     window: int | None = Field(default=None, ge=2)  # T; None: training.window (paper T = 50)
@@ -555,7 +555,7 @@ class LearnedDetector(Detector):
         self.backbones = {self.train_domain.name: self.backbone.module()}
         if self.domain.name != self.train_domain.name:
             # zero-shot: the core transfers; per-domain parts come from the trained domain
-            # where shapes agree, else a seeded init (docs/fidelity/detectors.md)
+            # where shapes agree, else a seeded init (docs/fidelity.md (detectors))
             torch.manual_seed(derive_seed(self.seed, self.domain.name))
             self.model.io.add(self.domain, like=self.train_domain.name)
             eval_backbone = getattr(fit, "eval_backbone", None) or type(self.backbone)(

@@ -1,7 +1,7 @@
 # Overcooked smoke run: two layouts x the two protocol variants, no-detection and oracle.
 # v1 = shared cooperative warm-up, then divergence into a type at t_div ~ U[30, 50] (scored);
 # v2 = divergence, then a mid-episode switch to another type at t_s ~ U[switch_window] (scored).
-# See docs/fidelity/overcooked.md. A few minutes on 2 cores.
+# See docs/fidelity.md (overcooked). A few minutes on 2 cores.
 name: smoke-overcooked
 description: Overcooked domain smoke test (cramped room, asymmetric advantages; v1, v2)
 db: results/smoke-overcooked.db

@@ -1,5 +1,5 @@
 """The state backbone: a frozen MLP over the domain's observation vector (the paper's VLA
-stands in; see docs/fidelity/detectors.md for how an image backbone plugs in)."""
+stands in; see docs/fidelity.md (detectors) for how an image backbone plugs in)."""
 
 from regime import hookimpl
 

@@ -27,7 +27,7 @@ BASE_YAW = (np.pi / 2, -np.pi / 2)  # ego faces +y, partner faces -y (see scene.
 # The ego adapts to a partner type with the strategy that keeps it safe and productive:
 # race beside a helper (it gets out of the way), proceed with care around a passive partner
 # (a static obstacle), let a competitor take its turn, keep clearance from a blocker
-# (docs/fidelity/maniskill.md).
+# (docs/fidelity.md (maniskill)).
 STRATEGY_OF_TYPE = {
     "helper": "race",
     "passive": "proceed",

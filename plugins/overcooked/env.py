@@ -4,7 +4,7 @@ The ego (player 0) is a scripted cook whose strategy the adapter picks; the part
 (player 1) follows the episode's Schedule of types. Every schedule starts with the shared
 cooperative warm-up, labelled "cooperative", which lasts t_div ~ U[30, 50] steps (paper Sec.
 "Overcooked cross-domain evaluation"). Protocols (the paper's "-1"/"-2" variants are
-undefined there; docs/fidelity/overcooked.md):
+undefined there; docs/fidelity.md (overcooked)):
 
 - v1: warm-up, then the partner diverges into its type; the scored change is t_div.
 - v2: warm-up, divergence into a first type, then a mid-episode switch to a second type at

@@ -1,6 +1,6 @@
 """The sequence baselines as detectors. Sizes default to the paper's parameter counts
 (Table "Inference"), counted on the head without the frozen backbone; see
-docs/fidelity/detectors.md for where the paper's layer sizes and counts disagree."""
+docs/fidelity.md (detectors) for where the paper's layer sizes and counts disagree."""
 
 from __future__ import annotations
 
@@ -13,7 +13,7 @@ from regime.plugins.sequence.models import ContextGRUHead, GRUHead, MambaHead, T
 
 class GRUConfig(LearnedConfig):
     # paper: 2 layers, 128 hidden, 119K params; 2 x 128 alone has >= 149K, so the hidden size
-    # is set to meet the parameter count (docs/fidelity/detectors.md)
+    # is set to meet the parameter count (docs/fidelity.md (detectors))
     hidden: int = Field(default=100, ge=1)
     layers: int = Field(default=2, ge=1)
     d_act: int = Field(default=16, ge=1)
