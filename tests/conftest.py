@@ -17,6 +17,8 @@ if "REGIME_CACHE" not in os.environ or os.environ.get("REGIME_TEST_KEEP_CACHE") 
     os.environ["REGIME_CACHE"] = tempfile.mkdtemp(prefix="regime-test-cache-")
 
 REPO = Path(__file__).resolve().parent.parent
+# tests/kit.py holds helpers several test modules share
+sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 
 def make_distribution(

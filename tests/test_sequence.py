@@ -5,14 +5,12 @@ from __future__ import annotations
 import numpy as np
 import pytest
 import torch
+from kit import build_untrained as build
 
 from regime import DomainInfo
-from regime.core.fitting import FitContext
 from regime.core.interfaces import EpisodeContext, Truth
-from regime.core.registry import load_registry
 from regime.core.training import encode_backbone
 
-REGISTRY = load_registry()
 MANISKILL = DomainInfo("maniskill-shape", 48, "continuous", 4,
                        ("helper", "competitor", "blocker", "passive"), ("s",), {}, 0.05)
 OVERCOOKED = DomainInfo("overcooked-shape", 192, "discrete", 6,
@@ -20,14 +18,6 @@ OVERCOOKED = DomainInfo("overcooked-shape", 192, "discrete", 6,
 # paper Table "Inference" parameter counts
 TARGETS = {"gru": 119_000, "transformer": 496_000, "mamba": 261_000,
            "context-conditioned": 259_000, "ua-tom": 992_000}
-
-
-def build(name, info, tmp_path, **params):
-    cls = REGISTRY.get("detector", name)
-    det = cls(cls.Config(**params), info)
-    backbone = REGISTRY.get("backbone", "state-mlp")(None, info)
-    det.init_untrained(FitContext(0, {"window": 50}, backbone, tmp_path, info))
-    return det
 
 
 def inputs(info, steps, seed=0):
