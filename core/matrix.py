@@ -80,6 +80,9 @@ class Calibration(Strict):
 
 class Traces(Strict):
     episodes: int = Field(default=4, ge=0)  # first N episodes of every cell keep step traces
+    # of those, the first M also keep the detector's embedding (the bulk of a trace);
+    # None: all of them
+    embeddings: int | None = Field(default=None, ge=0)
 
 
 class Matrix(Strict):

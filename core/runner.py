@@ -31,9 +31,11 @@ from regime.core.fitting import FitContext
 from regime.core.matrix import Cell, Matrix, content_hash, expand, load_matrix
 from regime.core.registry import Registry, load_registry
 from regime.core.seeding import derive_seed
-from regime.core.store import Store, to_json
+from regime.core.store import Store, to_json, to_json_rounded
 
 DEFAULT_THRESHOLD = 0.5  # for detectors that are not calibrated (Oracle, No-Detect)
+TRACE_DIGITS = 6  # significant digits kept in per-step traces (episode rows keep all)
+EMBEDDING_DIGITS = 4  # embeddings only feed separability statistics
 
 
 # ----------------------------------------------------------------------------- worker side
@@ -175,7 +177,9 @@ def episode_seed(cell: Cell, index: int) -> int:
     return derive_seed(cell.episode_key, "test", index)
 
 
-def episode_task(cell: Cell, index: int, threshold: float, keep_trace: bool) -> dict[str, Any]:
+def episode_task(
+    cell: Cell, index: int, threshold: float, keep_trace: bool, keep_embedding: bool = True
+) -> dict[str, Any]:
     """Play one closed-loop test episode; returns rows for the parent to store."""
     live = _live_cell(cell, threshold)
     env = live["env"]
@@ -213,11 +217,13 @@ def episode_task(cell: Cell, index: int, threshold: float, keep_trace: bool) -> 
         "alarms": to_json(trace.alarms),
         "wall_s": round(wall, 4),
     }
-    return {"episode": episode, "metrics": metrics,
-            "traces": trace_rows(cell.hash, trace) if keep_trace else []}
+    rows = trace_rows(cell.hash, trace, keep_embedding) if keep_trace else []
+    return {"episode": episode, "metrics": metrics, "traces": rows}
 
 
-def trace_rows(cell_hash: str, trace: EpisodeTrace) -> list[dict[str, Any]]:
+def trace_rows(
+    cell_hash: str, trace: EpisodeTrace, keep_embedding: bool = True
+) -> list[dict[str, Any]]:
     alarms = set(trace.alarms)
     rows = []
     for t in range(trace.horizon):
@@ -230,13 +236,14 @@ def trace_rows(cell_hash: str, trace: EpisodeTrace) -> list[dict[str, Any]]:
                 "partner_type": record.partner_type,
                 "switch_prob": float(output.switch_prob),
                 "alarm": int(t in alarms),
-                "type_probs": to_json(output.type_probs),
-                "action_pred": to_json(output.action_pred),
-                "partner_action": to_json(record.partner_action),
-                "strategy": to_json(trace.strategies[t]),
-                "signals": to_json(record.signals),
-                "internals": to_json(output.internals),
-                "embedding": to_json(output.embedding),
+                "type_probs": to_json_rounded(output.type_probs, TRACE_DIGITS),
+                "action_pred": to_json_rounded(output.action_pred, TRACE_DIGITS),
+                "partner_action": to_json_rounded(record.partner_action, TRACE_DIGITS),
+                "strategy": to_json_rounded(trace.strategies[t], TRACE_DIGITS),
+                "signals": to_json_rounded(record.signals, TRACE_DIGITS),
+                "internals": to_json_rounded(output.internals, TRACE_DIGITS),
+                "embedding": to_json_rounded(output.embedding if keep_embedding else None,
+                                             EMBEDDING_DIGITS),
             }
         )
     return rows
@@ -449,7 +456,9 @@ def run_matrix(
                 if idx in done:
                     skipped += 1
                     continue
-                jobs.append((cell, idx, row["threshold"], idx < matrix.traces.episodes))
+                embeddings = matrix.traces.embeddings
+                jobs.append((cell, idx, row["threshold"], idx < matrix.traces.episodes,
+                             embeddings is None or idx < embeddings))
         t_ep = task("episodes", len(jobs))
 
         def stored(job, result):

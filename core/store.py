@@ -34,6 +34,24 @@ def to_json(value: Any) -> str:
     return json.dumps(value, default=_plain, separators=(",", ":"))
 
 
+def to_json_rounded(value: Any, digits: int) -> str:
+    """JSON with floats cut to `digits` significant digits: per-step traces are for figures
+    and analysis, and full double precision would make them most of the file."""
+    return to_json(_rounded(value, digits))
+
+
+def _rounded(value: Any, digits: int) -> Any:
+    if isinstance(value, np.ndarray | np.generic):
+        value = value.tolist()
+    if isinstance(value, float):
+        return float(f"{value:.{digits}g}")
+    if isinstance(value, dict):
+        return {k: _rounded(v, digits) for k, v in value.items()}
+    if isinstance(value, list | tuple):
+        return [_rounded(v, digits) for v in value]
+    return value
+
+
 def _plain(value: Any) -> Any:
     if isinstance(value, np.ndarray):
         return value.tolist()
