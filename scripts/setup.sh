@@ -11,6 +11,12 @@ command -v "$PY" >/dev/null 2>&1 || PY=python3
 
 say() { printf 'setup: %s\n' "$*"; }
 
+# pip, minus this machine's harmless "Location ... is ignored" notes about local indexes
+pip_install() {
+  "$VENV/bin/python" -m pip install -q --progress-bar off "$@" 2>&1 | { grep -v "is ignored" || true; }
+  return "${PIPESTATUS[0]}"
+}
+
 vulkan_ok() {
   "$VENV/bin/python" - <<'PY' 2>/dev/null
 import sapien, sys
@@ -21,7 +27,7 @@ PY
 
 install_lavapipe() {
   # Nothing to do where a GPU's Vulkan ICD or a new enough Mesa is already present.
-  if [ -e /usr/share/vulkan/icd.d/lvp_icd.x86_64.json ] && dpkg-query -W -f='${Version}' mesa-vulkan-drivers 2>/dev/null | grep -q '^2[5-9]\.'; then
+  if ls /usr/share/vulkan/icd.d/lvp_icd*.json >/dev/null 2>&1 && dpkg-query -W -f='${Version}' mesa-vulkan-drivers 2>/dev/null | grep -q '^2[5-9]\.'; then
     return 0
   fi
   if [ -e /usr/share/vulkan/icd.d/nvidia_icd.json ]; then return 0; fi
@@ -52,15 +58,15 @@ if [ ! -x "$VENV/bin/python" ]; then
   say "creating $VENV with $PY"
   "$PY" -m venv "$VENV"
 fi
-"$VENV/bin/python" -m pip install -q --upgrade pip >/dev/null
+pip_install --upgrade pip >/dev/null
 # The pinned CPU torch first: an open 'torch' requirement would pull a multi-GB CUDA build.
 if ! "$VENV/bin/python" -c "import torch" 2>/dev/null; then
   say "installing torch==2.13.0 (CPU)"
-  "$VENV/bin/python" -m pip install -q --progress-bar off torch==2.13.0
+  pip_install torch==2.13.0
 fi
 if ! "$VENV/bin/python" -c "import regime, sapien, overcooked_ai_py" 2>/dev/null || [ pyproject.toml -nt "$VENV/.regime-installed" ]; then
   say "installing regime and its dependencies"
-  "$VENV/bin/python" -m pip install -q --progress-bar off -e '.[dev]'
+  pip_install -e '.[dev]'
   touch "$VENV/.regime-installed"
 fi
 install_lavapipe || true
