@@ -9,7 +9,6 @@ results do not depend on the worker count or completion order.
 from __future__ import annotations
 
 import importlib.metadata as md
-import os
 import platform
 import socket
 import subprocess
@@ -24,7 +23,7 @@ from pathlib import Path
 from typing import Any
 
 from regime.core.calibration import calibrate
-from regime.core.dataset import EpisodeSet, Splits, cache_dir, episode_schedule, generate
+from regime.core.dataset import Splits, cache_dir, episode_schedule, generate
 from regime.core.episode import EpisodeTrace, run_episode
 from regime.core.factory import make_adapter, make_environment, make_plugin
 from regime.core.fitting import FitContext
@@ -481,10 +480,3 @@ def run_matrix(
         executor.close()
         store.end_run(run_id, status)
     return RunSummary(run_id, db_path, len(cells), ran, skipped, matrix)
-
-
-def default_workers() -> int:
-    return max(1, min(os.cpu_count() or 1, 2))
-
-
-__all__ = ["run_matrix", "RunSummary", "EpisodeSet"]
