@@ -68,6 +68,22 @@ def _progress() -> Progress:
     )
 
 
+def _run_one(matrix: Path, db: Path | None, workers: int, registry: Any) -> Any:
+    """run_matrix with progress bars; user errors become one-line messages and exit 2."""
+    from regime.core.matrix import MatrixError
+    from regime.core.registry import PluginError
+    from regime.core.runner import run_matrix
+    from regime.core.store import StoreError
+
+    try:
+        with _progress() as progress:
+            return run_matrix(matrix, db, workers, registry, progress, " ".join(sys.argv))
+    except MatrixError as exc:
+        fail(exc.problems)
+    except (PluginError, StoreError) as exc:
+        fail(f"{matrix}: {exc}")
+
+
 @app.command()
 def run(
     matrix: Annotated[Path, typer.Argument(help="Experiment matrix (YAML).")],
@@ -76,19 +92,7 @@ def run(
     table: Annotated[str | None, typer.Option(help="Print this table when done.")] = None,
 ) -> None:
     """Run every cell of MATRIX (skipping stored work) and store the results."""
-    from regime.core.matrix import MatrixError
-    from regime.core.registry import PluginError
-    from regime.core.runner import run_matrix
-    from regime.core.store import StoreError
-
-    registry = _registry()
-    try:
-        with _progress() as progress:
-            summary = run_matrix(matrix, db, workers, registry, progress, " ".join(sys.argv))
-    except MatrixError as exc:
-        fail(exc.problems)
-    except (PluginError, StoreError) as exc:
-        fail(f"{matrix}: {exc}")
+    summary = _run_one(matrix, db, workers, _registry())
     out.print(
         f"run {summary.run_id}: {summary.cells} cells, {summary.episodes_run} episodes run, "
         f"{summary.episodes_skipped} already stored -> {summary.db}"
@@ -202,9 +206,7 @@ def reproduce(
     """Run the paper's matrices, then write every table (markdown, LaTeX) and figure."""
     from regime.core import tables
     from regime.core.matrix import MatrixError, load_matrix
-    from regime.core.registry import PluginError
-    from regime.core.runner import run_matrix
-    from regime.core.store import Store, StoreError
+    from regime.core.store import Store
 
     root = Path(__file__).resolve().parent / "experiments"
     paths = matrices or [root / name for name in PAPER_MATRICES]
@@ -218,13 +220,7 @@ def reproduce(
     if problems:
         fail(problems)
     for path in paths:
-        try:
-            with _progress() as progress:
-                summary = run_matrix(path, db, workers, registry, progress, " ".join(sys.argv))
-        except MatrixError as exc:
-            fail(exc.problems)
-        except (PluginError, StoreError) as exc:
-            fail(f"{path}: {exc}")
+        summary = _run_one(path, db, workers, registry)
         out.print(f"{path.name}: {summary.episodes_run} episodes run, "
                   f"{summary.episodes_skipped} already stored")
     store = Store.open(db, create=False)

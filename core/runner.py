@@ -100,13 +100,17 @@ def _fit_progress(cell: Cell) -> Callable[[str, int, int], None]:
     return progress
 
 
-def _fitted_detector(cell: Cell, report: bool = False) -> tuple[Any, dict[str, Any]]:
-    """The cell's detector, fitted (checkpoints come from the cache after the first fit)."""
+def _fitted_detector(
+    cell: Cell, report: bool = False
+) -> tuple[Any, dict[str, Any], Splits | None]:
+    """The cell's detector, fitted (checkpoints come from the cache after the first fit),
+    with its fit record and the episodes it was fitted on (None when it needs none)."""
     reg = _reg()
     spec = cell.spec
     env = _env(spec["domain"])
     detector = make_plugin("detector", spec["detector"], reg, env.info)
     info: dict[str, Any] = {}
+    splits = None
     if "training" in spec:
         splits = _splits(spec, cell.seed)
         backbone = None
@@ -122,25 +126,23 @@ def _fitted_detector(cell: Cell, report: bool = False) -> tuple[Any, dict[str, A
         if report:
             context.progress = _fit_progress(cell)
         if backbone is not None and _cross_domain(spec):
-            eval_env = _env(spec["domain"])
-            eval_data = generate(eval_env, spec["domain"], cell.seed, "train",
+            eval_data = generate(env, spec["domain"], cell.seed, "train",
                                  spec["training"]["train_episodes"])
-            context.eval_backbone = make_plugin("backbone", spec["backbone"], reg, eval_env.info)
+            context.eval_backbone = make_plugin("backbone", spec["backbone"], reg, env.info)
             context.eval_backbone.fit(eval_data, context)
         context.cache_dir.mkdir(parents=True, exist_ok=True)
         started = time.perf_counter()
         detector.fit(splits, context)
         info["fit_s"] = round(time.perf_counter() - started, 3)
         info["train_key"], info["val_key"] = splits.train.key, splits.val.key
-    return detector, info
+    return detector, info, splits
 
 
 def prepare_task(cell: Cell) -> dict[str, Any]:
     """Fit and calibrate a cell's detector; returns the cell fields to store."""
-    detector, info = _fitted_detector(cell, report=True)
+    detector, info, splits = _fitted_detector(cell, report=True)
     threshold = DEFAULT_THRESHOLD
-    if type(detector).calibrated:
-        splits = _splits(cell.spec, cell.seed)
+    if type(detector).calibrated and splits is not None:
         result = calibrate(detector, splits.val, cell.spec["calibration"]["tolerance"])
         threshold = result["threshold"]
         info["calibration"] = result
@@ -158,7 +160,7 @@ def _live_cell(cell: Cell, threshold: float) -> dict[str, Any]:
     if cell.hash not in _cells:
         reg = _reg()
         env = _env(cell.spec["domain"])
-        detector, _ = _fitted_detector(cell)
+        detector, _, _ = _fitted_detector(cell)
         adapter = make_adapter(cell.spec["adapter"], reg, env.info)
         metrics = []
         for name in sorted(reg.names("metric")):
@@ -421,10 +423,11 @@ def run_matrix(
     status = "failed"
     ran = skipped = 0
     try:
+        to_prepare = [c for c in cells if store.cell(c.hash)["threshold"] is None]
         # 1. open-loop datasets for fitting and calibration, one per (domain, seed, split)
         datasets = {}
-        for cell in cells:
-            if "training" in cell.spec and store.cell(cell.hash)["threshold"] is None:
+        for cell in to_prepare:
+            if "training" in cell.spec:
                 tr = cell.spec["training"]
                 for split, n in (("train", tr["train_episodes"]), ("val", tr["val_episodes"])):
                     key = content_hash([tr["domain"], cell.seed, split, n])
@@ -437,7 +440,6 @@ def run_matrix(
         executor.map(dataset_task, datasets.values(), lambda job, key: advance(t_data))
 
         # 2. fit and calibrate each cell that has no threshold yet
-        to_prepare = [c for c in cells if store.cell(c.hash)["threshold"] is None]
         t_fit = task("fit + calibrate", len(to_prepare))
 
         def prepared(job, fields):
