@@ -11,7 +11,7 @@ seeds: [0, 1]
 episodes_per_seed: 24
 horizon: 200
 switch_window: [30, 100]
-traces: {episodes: 2, embeddings: 1}
+traces: {episodes: 1}
 training: {train_episodes: 96, val_episodes: 24, epochs: 30}
 domains:
   - name: maniskill
