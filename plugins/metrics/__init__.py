@@ -31,6 +31,7 @@ def regime_register_tables(register):
         "inference",
     ):
         register(name, f"{_M}.tables:{name}")
+    register("dynamics", f"{_M}.dynamics:dynamics")
 
 
 @hookimpl

@@ -26,6 +26,7 @@ from .episode_metrics import COLLISION_M, entries
 BELIEF_UPDATE_KEYS = ("belief_update", "b_update")  # ||b_t - b_{t-1}||
 DELTA_KEYS = ("delta", "Delta")  # the SSM discretisation step Delta_t
 BELIEF_KEYS = ("belief", "b")  # the belief state b_t itself
+PRED_ERROR_KEYS = ("pred_error",)  # e_t = ||a^c_t prediction - a^c_t||
 WINDOW = (-20, 40)  # steps around t_s shown in the time-resolved figures
 SETTLED = (20, 40)  # steps after t_s whose mean belief change is "settled" (normalises to 1)
 RATE_SMOOTHING = 5  # moving-average width (steps) of the instantaneous collision rate
@@ -181,22 +182,32 @@ def _traces(db: sqlite_utils.Database, columns: str) -> dict[str, dict[int, list
     return out
 
 
-def _aligned(series: Iterable[tuple[np.ndarray, int]], window: tuple[int, int]):
-    """Mean over episodes of each series at tau = t - t_s in [window), NaN-aware."""
+def aligned_stack(series: Iterable[tuple], window: tuple[int, int]):
+    """(taus, episodes x taus array): each (values, t_s, ...) series at tau = t - t_s in
+    [window), NaN outside its episode; the array is None without series."""
     taus = np.arange(*window)
     stack = []
-    for values, t_s in series:
+    for values, t_s, *_ in series:
         row = np.full(len(taus), np.nan)
         for i, tau in enumerate(taus):
             t = t_s + tau
             if 0 <= t < len(values):
                 row[i] = values[t]
         stack.append(row)
-    if not stack:
-        return taus, None
+    return taus, np.array(stack) if stack else None
+
+
+def nanmean_rows(stack: np.ndarray) -> np.ndarray:
+    """Mean over episodes (rows), NaN-aware; all-NaN columns stay NaN."""
     with warnings.catch_warnings():
-        warnings.simplefilter("ignore", RuntimeWarning)  # all-NaN columns stay NaN
-        return taus, np.nanmean(np.array(stack), axis=0)
+        warnings.simplefilter("ignore", RuntimeWarning)
+        return np.nanmean(stack, axis=0)
+
+
+def _aligned(series: Iterable[tuple], window: tuple[int, int]):
+    """Mean over episodes of each series at tau = t - t_s in [window), NaN-aware."""
+    taus, stack = aligned_stack(series, window)
+    return taus, None if stack is None else nanmean_rows(stack)
 
 
 def _episode_index(cells: list[q.Cell]) -> dict[tuple[str, int], q.Episode]:
@@ -281,34 +292,49 @@ def belief_change(vectors: list[np.ndarray], t_s: int) -> np.ndarray:
     return change / scale if scale > 0 else np.full(len(change), np.nan)
 
 
-def dynamics(db: sqlite_utils.Database, out_dir: Path, tolerance: int = 3) -> list[Path]:
-    """||b_t - b_{t-1}||, belief change against the Oracle's step, and Delta_t around t_s."""
-    plt = _pyplot()
-    cells = q.load_cells(db)
+DYNAMICS_SERIES = ("update", "change", "delta", "error")
+
+
+def dynamics_series(db: sqlite_utils.Database, cells: list[q.Cell]) -> dict[str, dict]:
+    """Per condition and method (No-Detect has no belief), every traced episode's series
+    (values, t_s, seed) of ||b_t - b_{t-1}||, the belief change, Delta_t and the action
+    prediction error e_t; the figure and the `dynamics` table both read them."""
     episodes = _episode_index(cells)
     traces = _traces(db, "internals, embedding, type_probs")
-    conditions = q.group(cells, lambda c: c.condition)
-    paths: list[Path] = []
-    for condition, ccells in conditions.items():
-        panels: dict[str, dict[str, tuple]] = {"update": {}, "change": {}, "delta": {}}
+    out: dict[str, dict[str, dict[str, list]]] = {}
+    for condition, ccells in q.group(cells, lambda c: c.condition).items():
         for method, mcells in q.ordered_methods(ccells).items():
             if mcells[0].detector == q.NO_DETECT:
                 continue
-            upd, dlt, chg = [], [], []
+            kinds: dict[str, list] = {k: [] for k in DYNAMICS_SERIES}
             for c in mcells:
                 for idx, steps in traces.get(c.hash, {}).items():
                     t_s = episodes[(c.hash, idx)].switch_time
                     internals = [json.loads(s["internals"] or "{}") for s in steps]
-                    upd.append((np.array([_scalar(i, BELIEF_UPDATE_KEYS) for i in internals]),
-                                t_s))
-                    dlt.append((np.array([_scalar(i, DELTA_KEYS) for i in internals]), t_s))
+                    for key, names in (("update", BELIEF_UPDATE_KEYS), ("delta", DELTA_KEYS),
+                                       ("error", PRED_ERROR_KEYS)):
+                        values = np.array([_scalar(i, names) for i in internals])
+                        kinds[key].append((values, t_s, c.seed))
                     vectors = [_vector(s) for s in steps]
                     if all(v is not None for v in vectors) and t_s + SETTLED[0] < len(vectors):
-                        chg.append((belief_change(vectors, t_s), t_s))
-            for key, series in (("update", upd), ("delta", dlt), ("change", chg)):
-                taus, mean = _aligned(series, WINDOW)
+                        kinds["change"].append((belief_change(vectors, t_s), t_s, c.seed))
+            out.setdefault(condition, {})[method] = kinds
+    return out
+
+
+def dynamics(db: sqlite_utils.Database, out_dir: Path, tolerance: int = 3) -> list[Path]:
+    """||b_t - b_{t-1}||, belief change against the Oracle's step, and Delta_t around t_s."""
+    plt = _pyplot()
+    paths: list[Path] = []
+    series = dynamics_series(db, q.load_cells(db))
+    several = len(series) > 1
+    for condition, methods in series.items():
+        panels: dict[str, dict[str, tuple]] = {"update": {}, "change": {}, "delta": {}}
+        for method, kinds in methods.items():
+            for key in panels:
+                taus, mean = _aligned(kinds[key], WINDOW)
                 if mean is not None and np.isfinite(mean).any():
-                    panels[key][method] = (taus, mean, len(series))
+                    panels[key][method] = (taus, mean, len(kinds[key]))
         shown = [k for k in ("update", "change", "delta") if panels[k]]
         if not shown:
             continue
@@ -331,7 +357,7 @@ def dynamics(db: sqlite_utils.Database, out_dir: Path, tolerance: int = 3) -> li
             ax.legend(fontsize=7)
         axes[-1].set_xlabel("steps since t_s")
         fig.suptitle(f"Internal dynamics around the switch: {condition}")
-        paths += _save(fig, out_dir, _stem("dynamics", condition, len(conditions) > 1))
+        paths += _save(fig, out_dir, _stem("dynamics", condition, several))
     if not paths:
         raise EmptyResult("no traced episodes with detector internals or beliefs")
     return paths
