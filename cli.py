@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import json
 import sys
+from collections.abc import Iterable
 from enum import StrEnum
 from pathlib import Path
 from typing import Annotated, Any
@@ -243,6 +244,57 @@ def reproduce(
                 out.print(f"figure {name}: {written}")
         except tables.EmptyResult as exc:
             out.print(f"figure {name}: skipped ({exc})")
+
+
+def _matrix_map(specs: list[str], known: Iterable[str]) -> dict[str, str]:
+    """--matrix PAPER=STORED options as a mapping; a malformed one is a UserError."""
+    known = list(known)
+    out = {}
+    for spec in specs:
+        name, sep, stored = spec.partition("=")
+        if not sep or not stored or name not in known:
+            raise UserError(f"--matrix: expected PAPER=STORED with PAPER one of "
+                            f"{', '.join(known)}; got {spec!r}")
+        out[name] = stored
+    return out
+
+
+@app.command()
+def report(
+    db: Annotated[Path, typer.Option(help="Results database.")] = Path("results.db"),
+    out_path: Annotated[Path, typer.Option("--out", help="Markdown report.")]
+    = Path("REPRODUCTION.md"),
+    html: Annotated[Path, typer.Option("--html", help="The same as one HTML page.")]
+    = Path("REPRODUCTION.html"),
+    matrix: Annotated[list[str] | None, typer.Option(
+        "--matrix", help="PAPER=STORED: read a paper matrix's tables from another stored "
+        "matrix (repeatable).")] = None,
+) -> None:
+    """Write the paper's tables beside ours, the scale run at and a verdict per claim."""
+    from regime.core.store import Store, StoreError
+    from regime.plugins.metrics import report as rep
+    from regime.plugins.metrics.claims import load_claims
+    from regime.plugins.metrics.paper import DataError, load_paper
+
+    try:
+        paper = load_paper()
+        claims = load_claims()
+        matrices = _matrix_map(matrix or [], paper.protocols)
+        store = Store.open(db, create=False)
+    except DataError as exc:
+        fail(exc.problems)
+    except (UserError, StoreError) as exc:
+        fail(str(exc))
+    for path, option in ((out_path, "--out"), (html, "--html")):
+        if not path.parent.is_dir():
+            fail(f"{option}: {path.parent} is not a folder")
+    blocks = rep.build(store.db, _registry(), paper, claims, matrices, db_name=str(db))
+    markdown, page = rep.render(blocks)
+    try:
+        rep.write_atomic({out_path: markdown, html: page})
+    except OSError as exc:
+        fail(f"{exc.filename or out_path}: cannot write: {exc.strerror}")
+    out.print(f"{out_path}, {html}")
 
 
 @app.command()

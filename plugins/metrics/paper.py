@@ -72,6 +72,18 @@ def paper_value(raw: Any) -> Value | Missing:
     return Value(float(match.group(1)) if match else None, text)
 
 
+_LATEX = [(r"\uatom{}", "UA-ToM"), (r"\pm", "±"), (r"\times", "×"), (r"\%", "%"),
+          (r"\,", " "), ("~", " "), ("$", ""), ("{", ""), ("}", ""), ("--", "–")]
+
+
+def plain(quote: str) -> str:
+    """A LaTeX quote as plain text for the report (macros the paper's quotes use)."""
+    text = re.sub(r"\\ref\{([^}]*)\}", r"\1", quote)
+    for macro, shown in _LATEX:
+        text = text.replace(macro, shown)
+    return " ".join(text.split())
+
+
 def finite(x: Any) -> bool:
     return isinstance(x, int | float) and not isinstance(x, bool) and math.isfinite(x)
 
@@ -122,6 +134,7 @@ class Figure(Strict):
 
 
 class Protocol(Strict):
+    methods: int | None = None
     seeds: int | None = None
     episodes_per_seed: int | None = None
     horizon: int | None = None

@@ -31,15 +31,17 @@ methods:
 # The paper's protocol per matrix (null: the paper does not say). Sec. "Experimental Setup":
 # "240 episodes per seed across 12 transition types, totaling 1200 episodes over five seeds",
 # 200-step episodes; extended: "300-step episodes across ten seeds"; Sec. "Training objective":
-# "50 epochs"; Table tab:overcooked: "five seeds"; Table tab:ablation: "single-seed".
+# "50 epochs"; Table tab:overcooked: "five seeds"; Table tab:ablation: "single-seed" (ManiSkill).
+# methods: the rows of the matrix's table (paper-main: "ten detection methods").
 protocols:
-  paper-main: {seeds: 5, episodes_per_seed: 240, horizon: 200, train_episodes: null, epochs: 50}
-  paper-extended: {seeds: 10, episodes_per_seed: null, horizon: 300, train_episodes: null,
-                   epochs: 50}
-  paper-overcooked: {seeds: 5, episodes_per_seed: null, horizon: null, train_episodes: null,
-                     epochs: 50}
-  paper-ablation: {seeds: 1, episodes_per_seed: null, horizon: null, train_episodes: null,
-                   epochs: 50}
+  paper-main: {methods: 10, seeds: 5, episodes_per_seed: 240, horizon: 200,
+               train_episodes: null, epochs: 50}
+  paper-extended: {methods: 7, seeds: 10, episodes_per_seed: null, horizon: 300,
+                   train_episodes: null, epochs: 50}
+  paper-overcooked: {methods: 3, seeds: 5, episodes_per_seed: null, horizon: null,
+                     train_episodes: null, epochs: 50}
+  paper-ablation: {methods: 6, seeds: 1, episodes_per_seed: null, horizon: null,
+                   train_episodes: null, epochs: 50}
 
 tables:
   benefit:

@@ -1,0 +1,469 @@
+"""`regime report`: every table of the paper beside ours, the scale we ran at, and a verdict
+for each of the paper's claims, as REPRODUCTION.md and one self-contained HTML page.
+
+Our numbers come only from the results database, through the registered table builders
+(`regime table --table T --matrix M --tolerance K --ci` builds the same table); the paper's
+come only from paper.yaml; what each claim compares, and how, only from claims.yaml.
+"""
+
+from __future__ import annotations
+
+import os
+import tempfile
+from collections.abc import Iterable
+from dataclasses import dataclass, field
+from fnmatch import fnmatchcase
+from pathlib import Path
+from typing import Any
+
+import sqlite_utils
+
+from regime.core.registry import Registry
+from regime.core.tables import EmptyResult, Stat, Table, format_value
+
+from . import query as q
+from .claims import FAILS, HOLDS, NOT_COMPARABLE, Claim, Verdict, describe, judge
+from .document import Block, Bullets, Grid, Heading, Paragraph, to_html, to_markdown
+from .paper import (
+    Missing,
+    OursSpec,
+    Paper,
+    PaperTable,
+    Value,
+    finite,
+    paper_value,
+    parse_number,
+    plain,
+)
+
+DEFAULT_TOLERANCE = 3  # the tables' default: the paper's operational window (Sec. "Metrics")
+TITLE = "Reproducing UA-ToM: the paper's tables and claims beside ours"
+DASH = "–"
+
+
+# ----------------------------------------------------------------------------- our tables
+
+
+class OurTables:
+    """Our tables, each built once per (table, matrix, tolerance), and each matrix's cells.
+    `matrices` maps a paper matrix to the stored matrix read in its place."""
+
+    def __init__(self, db: sqlite_utils.Database, registry: Registry,
+                 matrices: dict[str, str] | None = None) -> None:
+        self.db = db
+        self.registry = registry
+        self.matrices = matrices or {}
+        self._tables: dict[tuple, Table | Missing] = {}
+        self._cells: dict[str | None, list[q.Cell]] = {}
+
+    def stored(self, matrix: str | None) -> str | None:
+        return self.matrices.get(matrix, matrix) if matrix is not None else None
+
+    def cells(self, matrix: str | None) -> list[q.Cell]:
+        name = self.stored(matrix)
+        if name is None:
+            return []
+        if name not in self._cells:
+            try:
+                self._cells[name] = q.load_cells(self.db, name)
+            except EmptyResult:
+                self._cells[name] = []
+        return self._cells[name]
+
+    def table(self, name: str, matrix: str | None, tolerance: int) -> Table | Missing:
+        key = (name, self.stored(matrix), tolerance)
+        if key not in self._tables:
+            if matrix is not None and not self.cells(matrix):
+                self._tables[key] = Missing(f"matrix {self.stored(matrix)!r} has no stored "
+                                            "episodes")
+            else:
+                try:
+                    builder = self.registry.get("table", name)
+                    self._tables[key] = builder(self.db, tolerance=tolerance, ci=True,
+                                                matrix=self.stored(matrix))
+                except EmptyResult as exc:
+                    self._tables[key] = Missing(str(exc))
+        return self._tables[key]
+
+    def command(self, spec: OursSpec, tolerance: int) -> str:
+        matrix = f" --matrix {self.stored(spec.matrix)}" if spec.matrix else ""
+        return f"regime table --table {spec.table}{matrix} --tolerance {tolerance} --ci"
+
+
+def our_value(value: Any, column: Any) -> Value | Missing:
+    """One cell of our table as a rule reads it and as the report prints it."""
+    if isinstance(value, Stat):
+        if not finite(value.mean):
+            return Missing("undefined")
+        return Value(float(value.mean), format_value(value, column))
+    if isinstance(value, str):
+        return Value(parse_number(value), value)
+    if finite(value):
+        return Value(float(value), format_value(value, column))
+    return Missing("undefined")
+
+
+def _label(row: dict[str, Any], key: str) -> str:
+    return str(row.get(key, "")).removesuffix(q.PRIVILEGED_MARK)
+
+
+class PaperView:
+    """The paper's numbers for one table: its transcribed rows and the figures its text
+    places in the table's cells. At another detection tolerance the paper gives none."""
+
+    def __init__(self, paper: Paper, table_id: str, tolerance: int | None = None) -> None:
+        self.spec = paper.all_tables()[table_id]
+        self.placed = paper.placed(table_id)
+        self.reason = None
+        paper_tolerance = self.spec.tolerance
+        if tolerance is not None and paper_tolerance is not None and tolerance != \
+                paper_tolerance:
+            self.reason = f"the paper gives no table at ±{tolerance}"
+
+    def rows(self) -> list[str]:
+        return list(dict.fromkeys([*self.spec.rows, *(r for r, _ in self.placed)]))
+
+    def columns(self) -> list[str]:
+        return list(dict.fromkeys([*self.spec.columns, *(c for _, c in self.placed)]))
+
+    def get(self, row: str, column: str) -> Value | Missing:
+        if self.reason:
+            return Missing(self.reason)
+        if row in self.spec.rows and column in self.spec.columns:
+            return paper_value(self.spec.rows[row][self.spec.columns.index(column)])
+        if (row, column) in self.placed:
+            return paper_value(self.placed[(row, column)])
+        return Missing("the paper gives no value")
+
+
+@dataclass
+class OurView:
+    """Our numbers for one paper table: our table's rows matched to the paper's row names
+    (paper.yaml `ours`), under one variant (a row filter such as {Mode: window})."""
+
+    spec: PaperTable
+    paper: Paper
+    table: Table | Missing
+    cells: list[q.Cell]
+    variant: dict[str, str] = field(default_factory=dict)
+    paper_rows: list[str] = field(default_factory=list)
+
+    def pattern(self, row: str) -> str | None:
+        ours = self.spec.ours
+        if row in ours.rows:
+            return ours.rows[row]
+        return self.paper.methods.get(row, row)
+
+    def _candidates(self) -> list[dict[str, Any]]:
+        if isinstance(self.table, Missing):
+            return []
+        return [r for r in self.table.rows
+                if all(str(r.get(k)) == v for k, v in self.variant.items())]
+
+    def match(self, row: str) -> dict[str, Any] | Missing:
+        if isinstance(self.table, Missing):
+            return self.table
+        pattern = self.pattern(row)
+        if pattern is None:
+            return Missing("no counterpart in our tables")
+        found = [r for r in self._candidates() if fnmatchcase(_label(r, self.spec.ours.key),
+                                                              pattern)]
+        if not found:
+            return Missing(f"no row {pattern!r} in our {self.spec.ours.table} table")
+        if len(found) > 1:
+            names = ", ".join(str(r.get(self.spec.ours.key)) for r in found)
+            return Missing(f"{len(found)} rows match {pattern!r} ({names})")
+        return found[0]
+
+    def rows(self) -> list[str]:
+        return self.paper_rows
+
+    def get(self, row: str, column: str) -> Value | Missing:
+        got = self.match(row)
+        if isinstance(got, Missing):
+            return got
+        name = self.spec.ours.columns.get(column, column)
+        columns = {c.name: c for c in self.table.columns}
+        if name not in columns:
+            return Missing(f"no column {name!r} in our {self.spec.ours.table} table")
+        return our_value(got.get(name), columns[name])
+
+    def unmatched(self) -> list[dict[str, Any]]:
+        """Our rows that no paper row maps to (shown as ours only)."""
+        taken = {id(m) for m in (self.match(r) for r in self.paper_rows) if isinstance(m, dict)}
+        return [r for r in self._candidates() if id(r) not in taken]
+
+    def row_cells(self, row: dict[str, Any]) -> list[q.Cell]:
+        label = _label(row, self.spec.ours.key)
+        return [c for c in self.cells if c.detector_label == label]
+
+    @property
+    def seeds(self) -> int | None:
+        return len({c.seed for c in self.cells}) if self.cells else None
+
+
+def views(tables: OurTables, paper: Paper, table_id: str, tolerance: int | None = None,
+          variant: dict[str, str] | None = None) -> tuple[OurView, PaperView]:
+    """Ours and the paper's numbers for one paper table, at `tolerance` (default the
+    paper's)."""
+    spec = paper.all_tables()[table_id]
+    tol = tolerance if tolerance is not None else spec.tolerance or DEFAULT_TOLERANCE
+    paper_view = PaperView(paper, table_id, tolerance)
+    ours = OurView(spec, paper, tables.table(spec.ours.table, spec.ours.matrix, tol),
+                   tables.cells(spec.ours.matrix), variant or {}, paper_view.rows())
+    return ours, paper_view
+
+
+@dataclass
+class Judged:
+    claim: Claim
+    ours: Verdict
+    paper: Verdict
+
+
+def judge_all(tables: OurTables, paper: Paper, claims: Iterable[Claim]) -> list[Judged]:
+    out = []
+    for claim in claims:
+        ours, paper_view = views(tables, paper, claim.table, claim.tolerance, claim.variant)
+        out.append(Judged(
+            claim,
+            judge(claim, ours, paper_view, paper, seeds=ours.seeds),
+            judge(claim, paper_view, paper_view, paper, paper_own=True),
+        ))
+    return out
+
+
+# ----------------------------------------------------------------------------- sections
+
+
+def _counts(cells: list[q.Cell]) -> tuple[str, str]:
+    if not cells:
+        return DASH, DASH
+    return str(len({c.seed for c in cells})), str(sum(len(c.episodes) for c in cells))
+
+
+def _spread(values: Iterable[Any]) -> tuple[float | None, str]:
+    """(the value when all agree, else None; its text, a range when they differ)."""
+    shown = sorted({v for v in values if v is not None})
+    if not shown:
+        return None, DASH
+    if len(shown) == 1:
+        return shown[0], f"{shown[0]:,}"
+    return None, f"{shown[0]:,}–{shown[-1]:,}"
+
+
+def scale_of(cells: list[q.Cell]) -> dict[str, tuple[float | None, str]]:
+    """What a matrix was run at, read from its stored cell specs and episodes."""
+    training = [c.spec["training"] for c in cells if "training" in c.spec]
+    per_method: dict[str, int] = {}
+    for c in cells:
+        per_method[c.detector_label] = per_method.get(c.detector_label, 0) + len(c.episodes)
+    return {
+        "methods": _spread([len(per_method)]),
+        "seeds": _spread([len({c.seed for c in cells})]),
+        "episodes_per_seed": _spread(len(c.episodes) for c in cells),
+        "episodes_per_method": _spread(per_method.values()),
+        "horizon": _spread(c.horizon for c in cells),
+        "train_episodes": _spread(t.get("train_episodes") for t in training),
+        "epochs": _spread(t.get("epochs") for t in training),
+    }
+
+
+SCALE_ROWS = {"methods": "Methods", "seeds": "Seeds",
+              "episodes_per_seed": "Test episodes per seed and method",
+              "episodes_per_method": "Test episodes per method", "horizon": "Horizon (steps)",
+              "train_episodes": "Training episodes per seed", "epochs": "Epochs"}
+
+
+def scale_section(tables: OurTables, paper: Paper) -> list[Block]:
+    rows = []
+    for matrix, protocol in paper.protocols.items():
+        cells = tables.cells(matrix)
+        stored = tables.stored(matrix)
+        name = matrix if stored == matrix else f"{matrix} (stored as {stored})"
+        if not cells:
+            rows.append([name, "not run", DASH, DASH, DASH])
+            continue
+        for key, (number, text) in scale_of(cells).items():
+            expected = getattr(protocol, key, None)
+            if key == "episodes_per_method" and protocol.seeds and protocol.episodes_per_seed:
+                expected = protocol.seeds * protocol.episodes_per_seed
+            share = f"{100 * number / expected:.0f}%" if number is not None and expected \
+                else DASH
+            rows.append([name, SCALE_ROWS[key],
+                         f"{expected:,}" if expected is not None else "not stated", text, share])
+    return [
+        Heading("Scale"),
+        Paragraph("What each paper matrix was run at here, read from its stored cell specs and "
+                  "episodes, beside the paper's protocol (paper.yaml `protocols`; Sec. "
+                  "\"Experimental Setup\"; methods: the rows of its table)."),
+        Grid(["Matrix", "Quantity", "Paper", "Ours", "Ours / paper"], rows),
+    ]
+
+
+def _row_cells(ours: OurView, matched: dict | Missing) -> tuple[str, str, str]:
+    if isinstance(matched, Missing):
+        return DASH, DASH, DASH
+    seeds, episodes = _counts(ours.row_cells(matched))
+    return str(matched.get(ours.spec.ours.key, "")), seeds, episodes
+
+
+def _variant_name(variant: dict[str, str]) -> str:
+    return " ".join(f"({v})" for v in variant.values())
+
+
+def table_section(tables: OurTables, paper: Paper, table_id: str) -> list[Block]:
+    spec = paper.all_tables()[table_id]
+    tolerance = spec.tolerance or DEFAULT_TOLERANCE
+    kind = "Figure" if table_id in paper.figure_tables else "Table"
+    blocks: list[Block] = [Heading(f"{kind} {spec.label}: {spec.title}", 3)]
+    first, paper_view = views(tables, paper, table_id, None, spec.ours.variants[0])
+    columns = paper_view.columns()
+    where = (f"matrix `{tables.stored(spec.ours.matrix)}`" if spec.ours.matrix
+             else "the stored latency benchmark")
+    line = (f"Paper: Sec. {spec.section}. Ours: `{tables.command(spec.ours, tolerance)}`, "
+            f"{where}")
+    if isinstance(first.table, Missing):
+        blocks.append(Paragraph(f"{line}: not available ({first.table.reason})."))
+    else:
+        seeds, episodes = _counts(first.cells)
+        counts = f", {seeds} seeds, {episodes} test episodes" if first.cells else ""
+        blocks.append(Paragraph(f"{line}{counts}."))
+    header = ["Paper row", "Ours", "Seeds", "Episodes"]
+    for column in columns:
+        header += [f"{column} (paper)", f"{column} (ours)"]
+    rows = []
+    extra: list[list[str]] = []
+    for variant in spec.ours.variants:
+        ours, _ = views(tables, paper, table_id, None, variant)
+        for row in paper_view.rows():
+            matched = ours.match(row)
+            label, seeds, episodes = _row_cells(ours, matched)
+            cells = [f"{row} {_variant_name(variant)}".strip(), label or DASH, seeds, episodes]
+            for column in columns:
+                got, mine = paper_view.get(row, column), ours.get(row, column)
+                cells += [got.text if isinstance(got, Value) else DASH,
+                          mine.text if isinstance(mine, Value) else DASH]
+            rows.append(cells)
+        for row in ours.unmatched():
+            label, seeds, episodes = _row_cells(ours, row)
+            cells = [f"(ours only) {_variant_name(variant)}".strip(), label, seeds, episodes]
+            for column in columns:
+                name = spec.ours.columns.get(column, column)
+                col = next((c for c in ours.table.columns if c.name == name), None)
+                mine = our_value(row.get(name), col) if col is not None else Missing("")
+                cells += [DASH, mine.text if isinstance(mine, Value) else DASH]
+            extra.append(cells)
+    notes = list(first.table.notes) if isinstance(first.table, Table) else []
+    blocks.append(Grid(header, rows + extra, notes))
+    return blocks
+
+
+def _short(verdict: Verdict) -> str:
+    return verdict.text if len(verdict.text) <= 400 else verdict.text[:397] + "..."
+
+
+def _own(verdict: Verdict) -> str:
+    """The paper's own verdict; 'no numbers' where the paper gives none to apply it to."""
+    return "no numbers" if verdict.status == NOT_COMPARABLE else verdict.status
+
+
+def verdict_section(judged: list[Judged]) -> list[Block]:
+    counts = {s: sum(j.ours.status == s for j in judged) for s in (HOLDS, FAILS, NOT_COMPARABLE)}
+    rows = [[str(i), j.claim.claim, j.ours.status, _short(j.ours), _own(j.paper)]
+            for i, j in enumerate(judged, 1)]
+    return [
+        Heading("Verdicts"),
+        Paragraph(f"{len(judged)} claims: **{counts[HOLDS]} hold**, **{counts[FAILS]} do not "
+                  f"hold**, **{counts[NOT_COMPARABLE]} not comparable** here. Each rule and "
+                  "tolerance is in `regime/plugins/metrics/claims.yaml` (docs/report.md); "
+                  "the last column applies the same rule to the paper's own numbers."),
+        Grid(["#", "Claim", "Here", "Numbers (ours)", "On the paper's own numbers"], rows),
+    ]
+
+
+def claims_section(judged: list[Judged], paper: Paper, tables: OurTables) -> list[Block]:
+    blocks: list[Block] = [Heading("Claims in detail")]
+    for i, j in enumerate(judged, 1):
+        claim = j.claim
+        spec = paper.all_tables()[claim.table]
+        tolerance = claim.tolerance or spec.tolerance or DEFAULT_TOLERANCE
+        items = [
+            f"Paper (Sec. {claim.section}): “{plain(claim.quote)}”",
+            f"Compared on {spec.label}, ours from `{tables.command(spec.ours, tolerance)}`"
+            + (f" rows {_variant_name(claim.variant)}" if claim.variant else ""),
+            "Holds when: " + "; and ".join(describe(claim, paper))
+            + (f"; at least {claim.min_seeds} seeds" if claim.min_seeds > 1 else ""),
+            f"Here: **{j.ours.status}**: {j.ours.text}",
+            f"On the paper's own numbers: {_own(j.paper)}: {j.paper.text}",
+        ]
+        blocks += [Heading(f"{i}. {claim.claim}", 3), Bullets(items)]
+    return blocks
+
+
+def provenance_section(db: sqlite_utils.Database, matrices: Iterable[str]) -> list[Block]:
+    names = set(matrices)
+    rows = []
+    for run in db.query("select * from runs order by id"):
+        if run.get("matrix") not in names:
+            continue
+        dirty = run.get("git_dirty")
+        rows.append([str(run["id"]), str(run.get("matrix")), (run.get("git_commit") or DASH)[:10],
+                     DASH if dirty is None else "yes" if dirty else "no",
+                     str(run.get("status") or DASH), str(run.get("command") or DASH)])
+    if not rows:
+        return []
+    blocks: list[Block] = [Heading("Runs"), Grid(["Run", "Matrix", "Commit", "Dirty tree",
+                                                  "Status", "Command"], rows)]
+    if any(r[3] == "yes" for r in rows):
+        blocks.append(Paragraph("Some results come from a dirty tree: their code is not exactly "
+                                "the commit shown."))
+    return blocks
+
+
+def build(db: sqlite_utils.Database, registry: Registry, paper: Paper, claims: list[Claim],
+          matrices: dict[str, str] | None = None, db_name: str = "results.db") -> list[Block]:
+    """The whole report as a document."""
+    tables = OurTables(db, registry, matrices)
+    judged = judge_all(tables, paper, claims)
+    blocks: list[Block] = [
+        Heading(TITLE, 1),
+        Paragraph(f"Generated by `regime report --db {db_name}`. Every number marked ours is "
+                  f"read from `{db_name}` through the table builders; every number marked "
+                  "paper is from `regime/plugins/metrics/paper.yaml`, transcribed from the "
+                  f"paper ({paper.source}) and checked against its .tex by the test suite. "
+                  "Ours: mean ± sd across seeds of per-seed means, [95% bootstrap CI over "
+                  "episodes, stratified by seed]; values without a CI are across-seed "
+                  "statistics (R, floor, CV), quantiles, per-seed rates or benchmark "
+                  "figures."),
+    ]
+    blocks += verdict_section(judged)
+    blocks += scale_section(tables, paper)
+    blocks.append(Heading("Tables"))
+    for table_id in paper.all_tables():
+        blocks += table_section(tables, paper, table_id)
+    blocks += claims_section(judged, paper, tables)
+    blocks += provenance_section(db, [tables.stored(m) for m in paper.protocols])
+    return blocks
+
+
+def write_atomic(outputs: dict[Path, str]) -> None:
+    """Write every file or none: each goes to a temporary file beside it first."""
+    temps: dict[Path, Path] = {}
+    try:
+        for path, text in outputs.items():
+            handle, temp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.")
+            with os.fdopen(handle, "w", encoding="utf-8") as f:
+                f.write(text)
+            temps[path] = Path(temp)
+        for path, temp in temps.items():
+            os.replace(temp, path)
+    finally:
+        for temp in temps.values():
+            temp.unlink(missing_ok=True)
+
+
+def render(blocks: list[Block]) -> tuple[str, str]:
+    """(Markdown, HTML) of the same document."""
+    return to_markdown(blocks), to_html(blocks, TITLE)
+
