@@ -246,16 +246,19 @@ def reproduce(
             out.print(f"figure {name}: skipped ({exc})")
 
 
-def _matrix_map(specs: list[str], known: Iterable[str]) -> dict[str, str]:
-    """--matrix PAPER=STORED options as a mapping; a malformed one is a UserError."""
+def _sources(specs: list[str], known: Iterable[str]) -> dict[str, Any]:
+    """--matrix PAPER=STORED[:CONDITION] options; a malformed one is a UserError."""
+    from regime.plugins.metrics.report import Source
+
     known = list(known)
     out = {}
     for spec in specs:
         name, sep, stored = spec.partition("=")
-        if not sep or not stored or name not in known:
-            raise UserError(f"--matrix: expected PAPER=STORED with PAPER one of "
+        matrix, _, condition = stored.partition(":")
+        if not sep or not matrix or name not in known:
+            raise UserError(f"--matrix: expected PAPER=STORED[:CONDITION] with PAPER one of "
                             f"{', '.join(known)}; got {spec!r}")
-        out[name] = stored
+        out[name] = Source(matrix, condition or None)
     return out
 
 
@@ -267,8 +270,8 @@ def report(
     html: Annotated[Path, typer.Option("--html", help="The same as one HTML page.")]
     = Path("REPRODUCTION.html"),
     matrix: Annotated[list[str] | None, typer.Option(
-        "--matrix", help="PAPER=STORED: read a paper matrix's tables from another stored "
-        "matrix (repeatable).")] = None,
+        "--matrix", help="PAPER=STORED[:CONDITION]: read a paper matrix's tables from another "
+        "stored matrix (and one of its conditions). Repeatable.")] = None,
 ) -> None:
     """Write the paper's tables beside ours, the scale run at and a verdict per claim."""
     from regime.core.store import Store, StoreError
@@ -279,7 +282,7 @@ def report(
     try:
         paper = load_paper()
         claims = load_claims()
-        matrices = _matrix_map(matrix or [], paper.protocols)
+        sources = _sources(matrix or [], paper.protocols)
         store = Store.open(db, create=False)
     except DataError as exc:
         fail(exc.problems)
@@ -288,7 +291,7 @@ def report(
     for path, option in ((out_path, "--out"), (html, "--html")):
         if not path.parent.is_dir():
             fail(f"{option}: {path.parent} is not a folder")
-    blocks = rep.build(store.db, _registry(), paper, claims, matrices, db_name=str(db))
+    blocks = rep.build(store.db, _registry(), paper, claims, sources, db_name=str(db))
     markdown, page = rep.render(blocks)
     try:
         rep.write_atomic({out_path: markdown, html: page})

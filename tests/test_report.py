@@ -229,8 +229,8 @@ def test_report_errors_are_one_line_and_write_nothing(tmp_path):
                         "--matrix", bad)
         assert result.exit_code == 2, bad
         assert result.stderr.strip() == (
-            "--matrix: expected PAPER=STORED with PAPER one of paper-main, paper-extended, "
-            f"paper-overcooked, paper-ablation; got {bad!r}")
+            "--matrix: expected PAPER=STORED[:CONDITION] with PAPER one of paper-main, "
+            f"paper-extended, paper-overcooked, paper-ablation; got {bad!r}")
     result = invoke("report", "--db", tmp_path / "empty.db", "--out", tmp_path / "no" / "R.md",
                     "--html", html)
     assert result.exit_code == 2 and result.stderr.strip() == \

@@ -44,38 +44,59 @@ DASH = "–"
 # ----------------------------------------------------------------------------- our tables
 
 
+@dataclass(frozen=True)
+class Source:
+    """Where a paper matrix's results are read: a stored matrix and, when that matrix holds
+    several conditions, the one condition (domain label) standing for the paper's."""
+
+    matrix: str
+    condition: str | None = None
+
+    def __str__(self) -> str:
+        return self.matrix + (f", condition {self.condition}" if self.condition else "")
+
+
 class OurTables:
     """Our tables, each built once per (table, matrix, tolerance), and each matrix's cells.
-    `matrices` maps a paper matrix to the stored matrix read in its place."""
+    `sources` says where a paper matrix is read when not from the stored matrix of its name."""
 
     def __init__(self, db: sqlite_utils.Database, registry: Registry,
-                 matrices: dict[str, str] | None = None) -> None:
+                 sources: dict[str, Source] | None = None) -> None:
         self.db = db
         self.registry = registry
-        self.matrices = matrices or {}
+        self.sources = sources or {}
         self._tables: dict[tuple, Table | Missing] = {}
-        self._cells: dict[str | None, list[q.Cell]] = {}
+        self._cells: dict[Source, list[q.Cell]] = {}
+
+    def source(self, matrix: str) -> Source:
+        return self.sources.get(matrix, Source(matrix))
 
     def stored(self, matrix: str | None) -> str | None:
-        return self.matrices.get(matrix, matrix) if matrix is not None else None
+        return self.source(matrix).matrix if matrix is not None else None
+
+    def condition(self, matrix: str | None) -> str | None:
+        return self.source(matrix).condition if matrix is not None else None
 
     def cells(self, matrix: str | None) -> list[q.Cell]:
-        name = self.stored(matrix)
-        if name is None:
+        if matrix is None:
             return []
-        if name not in self._cells:
+        source = self.source(matrix)
+        if source not in self._cells:
             try:
-                self._cells[name] = q.load_cells(self.db, name)
+                cells = q.load_cells(self.db, source.matrix)
             except EmptyResult:
-                self._cells[name] = []
-        return self._cells[name]
+                cells = []
+            self._cells[source] = [c for c in cells if source.condition in (None, c.condition)]
+        return self._cells[source]
 
     def table(self, name: str, matrix: str | None, tolerance: int) -> Table | Missing:
         key = (name, self.stored(matrix), tolerance)
         if key not in self._tables:
             if matrix is not None and not self.cells(matrix):
                 self._tables[key] = Missing(f"matrix {self.stored(matrix)!r} has no stored "
-                                            "episodes")
+                                            "episodes" + (f" of condition "
+                                                          f"{self.condition(matrix)!r}"
+                                                          if self.condition(matrix) else ""))
             else:
                 try:
                     builder = self.registry.get("table", name)
@@ -147,6 +168,7 @@ class OurView:
     cells: list[q.Cell]
     variant: dict[str, str] = field(default_factory=dict)
     paper_rows: list[str] = field(default_factory=list)
+    condition: str | None = None  # only this condition's rows, where the table has several
 
     def pattern(self, row: str) -> str | None:
         ours = self.spec.ours
@@ -157,8 +179,11 @@ class OurView:
     def _candidates(self) -> list[dict[str, Any]]:
         if isinstance(self.table, Missing):
             return []
+        where = dict(self.variant)
+        if self.condition is not None and "Domain" in self.table.column_names():
+            where["Domain"] = self.condition
         return [r for r in self.table.rows
-                if all(str(r.get(k)) == v for k, v in self.variant.items())]
+                if all(str(r.get(k)) == v for k, v in where.items())]
 
     def match(self, row: str) -> dict[str, Any] | Missing:
         if isinstance(self.table, Missing):
@@ -210,7 +235,8 @@ def views(tables: OurTables, paper: Paper, table_id: str, tolerance: int | None 
     tol = tolerance if tolerance is not None else spec.tolerance or DEFAULT_TOLERANCE
     paper_view = PaperView(paper, table_id, tolerance)
     ours = OurView(spec, paper, tables.table(spec.ours.table, spec.ours.matrix, tol),
-                   tables.cells(spec.ours.matrix), variant or {}, paper_view.rows())
+                   tables.cells(spec.ours.matrix), variant or {}, paper_view.rows(),
+                   tables.condition(spec.ours.matrix))
     return ours, paper_view
 
 
@@ -279,8 +305,8 @@ def scale_section(tables: OurTables, paper: Paper) -> list[Block]:
     rows = []
     for matrix, protocol in paper.protocols.items():
         cells = tables.cells(matrix)
-        stored = tables.stored(matrix)
-        name = matrix if stored == matrix else f"{matrix} (stored as {stored})"
+        source = tables.source(matrix)
+        name = matrix if source == Source(matrix) else f"{matrix} (stored as {source})"
         if not cells:
             rows.append([name, "not run", DASH, DASH, DASH])
             continue
@@ -319,7 +345,7 @@ def table_section(tables: OurTables, paper: Paper, table_id: str) -> list[Block]
     blocks: list[Block] = [Heading(f"{kind} {spec.label}: {spec.title}", 3)]
     first, paper_view = views(tables, paper, table_id, None, spec.ours.variants[0])
     columns = paper_view.columns()
-    where = (f"matrix `{tables.stored(spec.ours.matrix)}`" if spec.ours.matrix
+    where = (f"matrix {tables.source(spec.ours.matrix)}" if spec.ours.matrix
              else "the stored latency benchmark")
     line = (f"Paper: Sec. {spec.section}. Ours: `{tables.command(spec.ours, tolerance)}`, "
             f"{where}")
@@ -376,7 +402,7 @@ def verdict_section(judged: list[Judged]) -> list[Block]:
         Heading("Verdicts"),
         Paragraph(f"{len(judged)} claims: **{counts[HOLDS]} hold**, **{counts[FAILS]} do not "
                   f"hold**, **{counts[NOT_COMPARABLE]} not comparable** here. Each rule and "
-                  "tolerance is in `regime/plugins/metrics/claims.yaml` (docs/report.md); "
+                  "tolerance is in `plugins/metrics/claims.yaml` (docs/report.md); "
                   "the last column applies the same rule to the paper's own numbers."),
         Grid(["#", "Claim", "Here", "Numbers (ours)", "On the paper's own numbers"], rows),
     ]
@@ -422,15 +448,15 @@ def provenance_section(db: sqlite_utils.Database, matrices: Iterable[str]) -> li
 
 
 def build(db: sqlite_utils.Database, registry: Registry, paper: Paper, claims: list[Claim],
-          matrices: dict[str, str] | None = None, db_name: str = "results.db") -> list[Block]:
+          sources: dict[str, Source] | None = None, db_name: str = "results.db") -> list[Block]:
     """The whole report as a document."""
-    tables = OurTables(db, registry, matrices)
+    tables = OurTables(db, registry, sources)
     judged = judge_all(tables, paper, claims)
     blocks: list[Block] = [
         Heading(TITLE, 1),
         Paragraph(f"Generated by `regime report --db {db_name}`. Every number marked ours is "
                   f"read from `{db_name}` through the table builders; every number marked "
-                  "paper is from `regime/plugins/metrics/paper.yaml`, transcribed from the "
+                  "paper is from `plugins/metrics/paper.yaml`, transcribed from the "
                   f"paper ({paper.source}) and checked against its .tex by the test suite. "
                   "Ours: mean ± sd across seeds of per-seed means, [95% bootstrap CI over "
                   "episodes, stratified by seed]; values without a CI are across-seed "
