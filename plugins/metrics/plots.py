@@ -197,17 +197,14 @@ def aligned_stack(series: Iterable[tuple], window: tuple[int, int]):
     return taus, np.array(stack) if stack else None
 
 
-def nanmean_rows(stack: np.ndarray) -> np.ndarray:
-    """Mean over episodes (rows), NaN-aware; all-NaN columns stay NaN."""
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore", RuntimeWarning)
-        return np.nanmean(stack, axis=0)
-
-
 def _aligned(series: Iterable[tuple], window: tuple[int, int]):
     """Mean over episodes of each series at tau = t - t_s in [window), NaN-aware."""
     taus, stack = aligned_stack(series, window)
-    return taus, None if stack is None else nanmean_rows(stack)
+    if stack is None:
+        return taus, None
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)  # all-NaN columns stay NaN
+        return taus, np.nanmean(stack, axis=0)
 
 
 def _episode_index(cells: list[q.Cell]) -> dict[tuple[str, int], q.Episode]:
