@@ -18,12 +18,12 @@ from regime.core.episode import EpisodeTrace, run_episode
 from regime.core.interfaces import DomainInfo, Environment, Schedule
 from regime.core.matrix import content_hash
 from regime.core.seeding import derive_seed, rng
-
-DATASET_VERSION = 1  # bump when the stored layout or the episode loop changes
+from regime.core.versions import DATASET_VERSION, EPISODE_VERSION
 
 
 def cache_dir() -> Path:
-    """Where datasets and checkpoints are cached ($REGIME_CACHE, else ~/.cache/regime)."""
+    """Where datasets, checkpoints and planner caches live ($REGIME_CACHE, else
+    ~/.cache/regime); every file is named by a hash of what produced it (docs/plugins.md)."""
     root = Path(os.environ.get("REGIME_CACHE", Path.home() / ".cache" / "regime"))
     root.mkdir(parents=True, exist_ok=True)
     return root
@@ -143,10 +143,16 @@ def generate(
     split: str,
     n: int,
     on_episode: Callable[[], None] | None = None,
+    code: dict[str, Any] | None = None,
 ) -> EpisodeSet:
-    """n open-loop episodes of split 'train' or 'val' for a resolved domain spec, cached."""
+    """n open-loop episodes of split 'train' or 'val' for a resolved domain spec, cached.
+
+    `code` identifies the code that plays the domain (a cell's `code.domain`, from
+    core/matrix.py): with the pipeline versions it is part of the cache key, so a new
+    environment or partner version regenerates the set. The episodes' seeds derive from the
+    domain spec alone."""
     key = content_hash({"domain": domain, "seed": seed, "split": split, "n": n,
-                        "version": DATASET_VERSION})
+                        "version": [DATASET_VERSION, EPISODE_VERSION], "code": code})
     path = cache_dir() / "datasets" / f"{domain['name']}-{split}-{key}.npz"
     path.parent.mkdir(parents=True, exist_ok=True)
     if path.exists():

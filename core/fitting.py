@@ -20,7 +20,9 @@ class FitContext:
     cells, the evaluation domain's own frozen backbone, fitted on its unlabelled open-loop
     training episodes (the ego's feature extractor exists in the domain it acts in; no
     type or switch label of that domain is used); progress(stage, done, total) reports long
-    work to the runner's progress bars."""
+    work to the runner's progress bars; code: the identity of the code the fit depends on
+    (the cell's detector and backbone `code_version` and distribution versions, regime's
+    pipeline versions), part of every checkpoint key."""
 
     seed: int
     training: dict[str, Any]
@@ -29,3 +31,4 @@ class FitContext:
     train_domain: DomainInfo
     eval_backbone: Backbone | None = None
     progress: Callable[[str, int, int], None] = field(default=lambda stage, done, total: None)
+    code: dict[str, Any] = field(default_factory=dict)

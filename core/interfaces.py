@@ -138,6 +138,7 @@ class PartnerPolicy(ABC):
     name: ClassVar[str]
     domain: ClassVar[str]
     Config: ClassVar[type[PluginConfig]] = EmptyConfig
+    code_version: ClassVar[int] = 1  # bump when behaviour changes: part of every cell's identity
 
     def __init__(self, config: PluginConfig | None = None) -> None:
         self.config = config or self.Config()
@@ -160,6 +161,7 @@ class Environment(ABC):
 
     name: ClassVar[str]
     Config: ClassVar[type[PluginConfig]] = EmptyConfig
+    code_version: ClassVar[int] = 1  # bump when behaviour changes: part of every cell's identity
     info: DomainInfo
 
     def __init__(self, config: PluginConfig | None, partners: Mapping[str, PartnerPolicy]):
@@ -200,6 +202,7 @@ class Backbone(ABC):
 
     name: ClassVar[str]
     Config: ClassVar[type[PluginConfig]] = EmptyConfig
+    code_version: ClassVar[int] = 1  # bump when behaviour changes: part of every cell's identity
     out_dim: int
 
     def __init__(self, config: PluginConfig | None, domain: DomainInfo) -> None:
@@ -228,6 +231,11 @@ class Detector(ABC):
     privileged: ClassVar[bool] = False  # receives Truth at step time (Oracle, Ctx-Cond.)
     learned: ClassVar[bool] = False  # trains through regime.core.training on a Backbone
     calibrated: ClassVar[bool] = True  # alarm threshold chosen on validation episodes
+    code_version: ClassVar[int] = 1  # bump when behaviour changes: part of every cell's identity
+    # how tables treat its rows: "method" (compared), "oracle" (the control that knows the
+    # switch: first block) or "no-detection" (the control that never alarms: last block, the
+    # baseline of the benefit table); stored with each cell
+    role: ClassVar[Literal["method", "oracle", "no-detection"]] = "method"
     # steps after reset before an alarm counts (a detector needs some history)
     warmup: int = 0
 
@@ -262,6 +270,10 @@ class Adapter(ABC):
 
     name: ClassVar[str]
     Config: ClassVar[type[PluginConfig]] = EmptyConfig
+    code_version: ClassVar[int] = 1  # bump when behaviour changes: part of every cell's identity
+    # False for an adapter that never revises the ego's strategy: its cells' episodes are
+    # open loop (tables say so), whatever the detector alarms
+    adapts: ClassVar[bool] = True
 
     def __init__(self, config: PluginConfig | None, domain: DomainInfo) -> None:
         self.config = config or self.Config()
@@ -286,6 +298,7 @@ class Metric(ABC):
 
     name: ClassVar[str]
     domains: ClassVar[tuple[str, ...] | None] = None  # None: applies to every domain
+    code_version: ClassVar[int] = 1  # bump when behaviour changes: part of every cell's identity
 
     @abstractmethod
     def episode(self, episode: Any) -> dict[str, float]:

@@ -8,6 +8,8 @@ what was expected.
 from __future__ import annotations
 
 import hashlib
+import importlib.metadata as md
+import inspect
 import json
 from dataclasses import dataclass
 from itertools import permutations
@@ -18,6 +20,7 @@ import yaml
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
 
 from regime.core.registry import PluginError, Registry
+from regime.core.versions import pipeline
 
 
 class Strict(BaseModel):
@@ -85,6 +88,21 @@ class Traces(Strict):
     embeddings: int | None = Field(default=None, ge=0)
 
 
+class Output(Strict):
+    """A table or figure this matrix feeds: `regime reproduce` builds it from this matrix's
+    cells alone, at each tolerance, passing `params` to the builder (e.g. the ablation's
+    `reference`). Written as a bare name or as a mapping."""
+
+    name: str
+    tolerances: list[int] | None = None  # None: the matrix's first tolerance
+    params: dict[str, Any] = Field(default_factory=dict)
+
+    @model_validator(mode="before")
+    @classmethod
+    def _from_name(cls, value: Any) -> Any:
+        return {"name": value} if isinstance(value, str) else value
+
+
 class Matrix(Strict):
     name: str
     description: str = ""
@@ -101,6 +119,8 @@ class Matrix(Strict):
     calibration: Calibration = Calibration()
     traces: Traces = Traces()
     tolerances: list[int] = Field(default_factory=lambda: [3, 5])
+    tables: list[Output] = Field(default_factory=list)  # what `regime reproduce` builds
+    figures: list[Output] = Field(default_factory=list)
 
     @model_validator(mode="after")
     def _unique_labels(self) -> Matrix:
@@ -129,6 +149,7 @@ class Cell:
     seed: int
     episodes: int
     spec: dict[str, Any]  # everything that defines the results, as stored JSON
+    config: str  # configuration tag: the same for every seed of one configuration
 
 
 class MatrixError(Exception):
@@ -311,6 +332,19 @@ def validate_plugins(matrix: Matrix, registry: Registry, path: Path, root) -> li
         cls = get(field_name, ref.name, (field_name, "name"))
         if cls is not None:
             problems += _check_config(cls, ref.params, path, root, (field_name, "params"))
+    for field_name, kind in (("tables", "table"), ("figures", "plot")):
+        for i, output in enumerate(getattr(matrix, field_name)):
+            builder = get(kind, output.name, (field_name, i, "name"))
+            if builder is None or not output.params:
+                continue
+            accepted = inspect.signature(builder).parameters
+            if any(p.kind is p.VAR_KEYWORD for p in accepted.values()):
+                continue
+            for key in output.params:
+                if key not in accepted:
+                    loc = (field_name, i, "params", key)
+                    problems.append(f"{where(loc)}: {format_loc(loc)}: {kind} {output.name!r} "
+                                    f"takes no option {key!r}")
     return problems
 
 
@@ -320,6 +354,53 @@ def validate_plugins(matrix: Matrix, registry: Registry, path: Path, root) -> li
 def content_hash(obj: Any, length: int = 16) -> str:
     blob = json.dumps(obj, sort_keys=True, separators=(",", ":"), default=str)
     return hashlib.sha256(blob.encode()).hexdigest()[:length]
+
+
+def config_tag(spec: dict[str, Any]) -> str:
+    """A short tag of a cell's configuration: its spec without the seed, so every seed of
+    one configuration shares it and any other difference (params, code versions) changes it."""
+    return content_hash({k: v for k, v in spec.items() if k != "seed"}, length=7)
+
+
+def distribution_version(dist: str) -> str | None:
+    try:
+        return md.version(dist)
+    except (md.PackageNotFoundError, ValueError):
+        return None
+
+
+class _Identities:
+    """What identifies a component's code: its class's `code_version` and the name and
+    version of the distribution that provides it (memoised for one expansion)."""
+
+    def __init__(self, registry: Registry) -> None:
+        self.registry = registry
+        self.versions: dict[str, str | None] = {}
+
+    def __call__(self, kind: str, name: str, domain: str | None = None) -> dict[str, Any]:
+        component = self.registry.component(kind, name, domain)
+        cls = component.load()
+        dist = component.provider
+        if dist not in self.versions:
+            self.versions[dist] = distribution_version(dist)
+        return {"code_version": int(getattr(cls, "code_version", 1)), "dist": dist,
+                "version": self.versions[dist]}
+
+    def domain(self, domain: dict[str, Any]) -> dict[str, Any]:
+        """The code that plays a resolved domain's episodes: environment and partners."""
+        return {
+            "environment": self("domain", domain["name"]),
+            "partners": {p: self("partner", p, domain["name"]) for p in domain["partners"]},
+        }
+
+    def metrics(self, domain: dict[str, Any]) -> dict[str, Any]:
+        """The metrics the runner computes for a domain's episodes, by name."""
+        out = {}
+        for name in sorted(self.registry.names("metric")):
+            applies = self.registry.get("metric", name).domains
+            if applies is None or domain["name"] in applies:
+                out[name] = self("metric", name)
+        return out
 
 
 def resolve_domain(matrix: Matrix, entry: DomainEntry, registry: Registry) -> dict[str, Any]:
@@ -343,7 +424,14 @@ def resolve_domain(matrix: Matrix, entry: DomainEntry, registry: Registry) -> di
 
 
 def expand(matrix: Matrix, registry: Registry) -> list[Cell]:
-    """Cells in a stable order: domain x detector x seed."""
+    """Cells in a stable order: domain x detector x seed.
+
+    A cell's hash covers everything that determines its results: every resolved config and,
+    under "code", regime's pipeline versions (core/versions.py) and, for each component it
+    runs (environment, partners, detector, adapter, backbone, metrics), the class's
+    `code_version` and its distribution's name and version. Any change gives new cells.
+    """
+    identity = _Identities(registry)
     domains = {d.key: resolve_domain(matrix, d, registry) for d in matrix.domains}
     cells = []
     evaluated = {d.key for d in matrix.domains if d.evaluate}
@@ -369,13 +457,24 @@ def expand(matrix: Matrix, registry: Registry) -> list[Cell]:
                     ),
                 },
             }
-            if getattr(cls, "learned", False) or getattr(cls, "calibrated", True):
+            learned = bool(getattr(cls, "learned", False))
+            fits = learned or bool(getattr(cls, "calibrated", True))
+            code: dict[str, Any] = {
+                "pipeline": pipeline(dataset=fits, training=learned),
+                "domain": identity.domain(domain),
+                "detector": identity("detector", det.name),
+                "adapter": identity("adapter", adapter_ref.name),
+                "metrics": identity.metrics(domain),
+            }
+            if fits:
                 spec["calibration"] = matrix.calibration.model_dump(mode="json")
                 spec["training"] = {
                     **matrix.training.model_dump(mode="json"),
                     "domain": domains[det.train_on or dkey],
                 }
-            if getattr(cls, "learned", False):
+                if det.train_on and det.train_on != dkey:
+                    code["train_domain"] = identity.domain(domains[det.train_on])
+            if learned:
                 bcls = registry.get("backbone", matrix.backbone.name)
                 spec["backbone"] = {
                     "name": matrix.backbone.name,
@@ -383,6 +482,8 @@ def expand(matrix: Matrix, registry: Registry) -> list[Cell]:
                         mode="json"
                     ),
                 }
+                code["backbone"] = identity("backbone", matrix.backbone.name)
+            spec["code"] = code
             for seed in matrix.seeds:
                 cell_spec = {**spec, "seed": seed}
                 cells.append(
@@ -397,6 +498,7 @@ def expand(matrix: Matrix, registry: Registry) -> list[Cell]:
                         seed=seed,
                         episodes=matrix.episodes_per_seed,
                         spec=cell_spec,
+                        config=config_tag(cell_spec),
                     )
                 )
     return cells

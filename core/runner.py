@@ -8,6 +8,7 @@ results do not depend on the worker count or completion order.
 
 from __future__ import annotations
 
+import hashlib
 import importlib.metadata as md
 import platform
 import socket
@@ -30,11 +31,9 @@ from regime.core.fitting import FitContext
 from regime.core.matrix import Cell, Matrix, content_hash, expand, load_matrix
 from regime.core.registry import Registry, load_registry
 from regime.core.seeding import derive_seed
-from regime.core.store import Store, to_json, to_json_rounded
+from regime.core.store import Store, to_json, trace_row
 
 DEFAULT_THRESHOLD = 0.5  # for detectors that are not calibrated (Oracle, No-Detect)
-TRACE_DIGITS = 6  # significant digits kept in per-step traces (episode rows keep all)
-EMBEDDING_DIGITS = 4  # embeddings only feed separability statistics
 
 
 # ----------------------------------------------------------------------------- worker side
@@ -71,19 +70,27 @@ def _env(domain: dict[str, Any]):
     return _envs[key]
 
 
+def _train_code(spec: dict[str, Any]) -> dict[str, Any]:
+    """The identity of the code that plays the training domain (core/matrix.py: expand)."""
+    code = spec["code"]
+    return code.get("train_domain", code["domain"])
+
+
 def _splits(spec: dict[str, Any], seed: int) -> Splits:
     training = spec["training"]
     domain = training["domain"]
     env = _env(domain)
+    code = _train_code(spec)
     return Splits(
-        generate(env, domain, seed, "train", training["train_episodes"]),
-        generate(env, domain, seed, "val", training["val_episodes"]),
+        generate(env, domain, seed, "train", training["train_episodes"], code=code),
+        generate(env, domain, seed, "val", training["val_episodes"], code=code),
     )
 
 
-def dataset_task(domain: dict[str, Any], seed: int, split: str, n: int) -> str:
+def dataset_task(domain: dict[str, Any], seed: int, split: str, n: int,
+                 code: dict[str, Any]) -> str:
     """Generate (or find cached) one open-loop episode set; returns its cache key."""
-    return generate(_env(domain), domain, seed, split, n).key
+    return generate(_env(domain), domain, seed, split, n, code=code).key
 
 
 def _cross_domain(spec: dict[str, Any]) -> bool:
@@ -122,12 +129,13 @@ def _fitted_detector(
             backbone=backbone,
             cache_dir=cache_dir() / "checkpoints",
             train_domain=splits.train.domain,
+            code={k: spec["code"].get(k) for k in ("pipeline", "detector", "backbone")},
         )
         if report:
             context.progress = _fit_progress(cell)
         if backbone is not None and _cross_domain(spec):
             eval_data = generate(env, spec["domain"], cell.seed, "train",
-                                 spec["training"]["train_episodes"])
+                                 spec["training"]["train_episodes"], code=spec["code"]["domain"])
             context.eval_backbone = make_plugin("backbone", spec["backbone"], reg, env.info)
             context.eval_backbone.fit(eval_data, context)
         context.cache_dir.mkdir(parents=True, exist_ok=True)
@@ -162,11 +170,7 @@ def _live_cell(cell: Cell, threshold: float) -> dict[str, Any]:
         env = _env(cell.spec["domain"])
         detector, _, _ = _fitted_detector(cell)
         adapter = make_adapter(cell.spec["adapter"], reg, env.info)
-        metrics = []
-        for name in sorted(reg.names("metric")):
-            metric = reg.get("metric", name)()
-            if metric.domains is None or env.info.name in metric.domains:
-                metrics.append(metric)
+        metrics = [reg.get("metric", name)() for name in cell.spec["code"]["metrics"]]
         _cells[cell.hash] = {"env": env, "detector": detector, "adapter": adapter,
                              "metrics": metrics}
     live = _cells[cell.hash]
@@ -225,29 +229,26 @@ def episode_task(
 def trace_rows(
     cell_hash: str, trace: EpisodeTrace, keep_embedding: bool = True
 ) -> list[dict[str, Any]]:
+    """The episode's per-step records as one binary `traces` row (core/traces.py)."""
     alarms = set(trace.alarms)
-    rows = []
+    steps = []
     for t in range(trace.horizon):
         record, output = trace.records[t], trace.outputs[t]
-        rows.append(
+        steps.append(
             {
-                "cell_hash": cell_hash,
-                "idx": trace.index,
-                "t": t,
                 "partner_type": record.partner_type,
                 "switch_prob": float(output.switch_prob),
                 "alarm": int(t in alarms),
-                "type_probs": to_json_rounded(output.type_probs, TRACE_DIGITS),
-                "action_pred": to_json_rounded(output.action_pred, TRACE_DIGITS),
-                "partner_action": to_json_rounded(record.partner_action, TRACE_DIGITS),
-                "strategy": to_json_rounded(trace.strategies[t], TRACE_DIGITS),
-                "signals": to_json_rounded(record.signals, TRACE_DIGITS),
-                "internals": to_json_rounded(output.internals, TRACE_DIGITS),
-                "embedding": to_json_rounded(output.embedding if keep_embedding else None,
-                                             EMBEDDING_DIGITS),
+                "type_probs": output.type_probs,
+                "action_pred": output.action_pred,
+                "partner_action": record.partner_action,
+                "strategy": trace.strategies[t],
+                "signals": record.signals,
+                "internals": output.internals,
+                "embedding": output.embedding,
             }
         )
-    return rows
+    return [trace_row(cell_hash, trace.index, steps, keep_embedding)]
 
 
 # ----------------------------------------------------------------------------- parent side
@@ -263,18 +264,32 @@ class RunSummary:
     matrix: Matrix
 
 
-def provenance(matrix_path: Path, matrix: Matrix, command: str) -> dict[str, Any]:
+def _git(*args: str) -> bytes | None:
+    """Output of a git command in regime's source tree, or None without git or a repo."""
     root = Path(__file__).resolve().parent.parent
+    try:
+        out = subprocess.run(["git", "-C", str(root), *args], capture_output=True, timeout=30)
+    except (OSError, subprocess.SubprocessError):
+        return None
+    return out.stdout if out.returncode == 0 else None
 
-    def git(*args: str) -> str:
-        try:
-            out = subprocess.run(
-                ["git", "-C", str(root), *args], capture_output=True, text=True, timeout=10
-            )
-            return out.stdout.strip() if out.returncode == 0 else ""
-        except (OSError, subprocess.SubprocessError):
-            return ""
 
+def git_state() -> dict[str, Any]:
+    """The source tree results come from: commit, whether tracked files differ from it, and
+    a hash of that difference (`git diff HEAD --binary`; empty when clean), so two runs
+    from the same dirty tree can be told apart from runs of different edits."""
+    commit = _git("rev-parse", "HEAD")
+    if commit is None:
+        return {"git_commit": "", "git_dirty": None, "git_diff_hash": ""}
+    diff = _git("diff", "HEAD", "--binary") or b""
+    return {
+        "git_commit": commit.decode().strip(),
+        "git_dirty": int(bool(diff)),
+        "git_diff_hash": hashlib.sha256(diff).hexdigest()[:16] if diff else "",
+    }
+
+
+def provenance(matrix_path: Path, matrix: Matrix, command: str) -> dict[str, Any]:
     versions = {}
     for dist in ("regime", "torch", "numpy", "mani-skill", "sapien", "overcooked-ai", "pluggy",
                  "pydantic", "sqlite-utils", "mambapy"):
@@ -290,8 +305,7 @@ def provenance(matrix_path: Path, matrix: Matrix, command: str) -> dict[str, Any
         "matrix_path": str(matrix_path),
         "matrix_json": to_json(matrix.model_dump(mode="json")),
         "command": command,
-        "git_commit": git("rev-parse", "HEAD"),
-        "git_dirty": int(bool(git("status", "--porcelain", "--untracked-files=no"))),
+        **git_state(),
         "host": socket.gethostname(),
         "python": platform.python_version(),
         "versions_json": to_json(versions),
@@ -395,11 +409,15 @@ def run_matrix(
             "seed": cell.seed,
             "episodes": max(cell.episodes, (existing or {}).get("episodes") or 0),
             "spec": to_json(cell.spec),
+            "config": cell.config,
+            "role": registry.get("detector", cell.detector).role,
+            "adapts": int(registry.get("adapter", cell.spec["adapter"]["name"]).adapts),
             "run_id": run_id,
         }
         if existing is None:
             row["status"] = "pending"
         store.upsert_cell(row)
+    store.register_cells(run_id, [(c.hash, c.episodes) for c in cells])
 
     def task(name: str, total: int):
         return progress.add_task(name, total=total) if progress is not None else None
@@ -429,13 +447,14 @@ def run_matrix(
         for cell in to_prepare:
             if "training" in cell.spec:
                 tr = cell.spec["training"]
+                code = _train_code(cell.spec)
                 for split, n in (("train", tr["train_episodes"]), ("val", tr["val_episodes"])):
-                    key = content_hash([tr["domain"], cell.seed, split, n])
-                    datasets[key] = (tr["domain"], cell.seed, split, n)
+                    job = (tr["domain"], cell.seed, split, n, code)
+                    datasets[content_hash(job)] = job
                 if "backbone" in cell.spec and _cross_domain(cell.spec):
                     n = tr["train_episodes"]  # the evaluation domain's backbone data
-                    key = content_hash([cell.spec["domain"], cell.seed, "train", n])
-                    datasets[key] = (cell.spec["domain"], cell.seed, "train", n)
+                    job = (cell.spec["domain"], cell.seed, "train", n, cell.spec["code"]["domain"])
+                    datasets[content_hash(job)] = job
         t_data = task("datasets", len(datasets))
         executor.map(dataset_task, datasets.values(), lambda job, key: advance(t_data))
 

@@ -70,23 +70,28 @@ def seed_means(values: Sequence[float], strata: Sequence[object]) -> dict[object
 
 
 def reliability(rates: Sequence[float]) -> float:
-    """R = min_c D_c / max_c D_c (paper eq. "reliability"); NaN when every D_c is 0."""
+    """R = min_c D_c / max_c D_c (paper eq. "reliability"); NaN when every D_c is 0 or there
+    is only one condition (R = 1 would read as a measured agreement)."""
     r = np.asarray(rates, dtype=float)
-    if r.size == 0 or np.max(r) == 0:
+    if r.size < 2 or np.max(r) == 0:
         return float("nan")
     return float(np.min(r) / np.max(r))
 
 
 def spread(rates: Sequence[float]) -> float:
-    """Standard deviation across seeds; exactly 0 when every seed agrees."""
+    """Standard deviation across seeds; exactly 0 when every seed agrees, NaN (undefined,
+    shown as a dash) for fewer than two seeds."""
     r = np.asarray(rates, dtype=float)
-    if r.size == 0 or np.all(r == r[0]):
+    if r.size < 2:
+        return float("nan")
+    if np.all(r == r[0]):
         return 0.0
     return float(np.std(r, ddof=SEED_DDOF))
 
 
 def coefficient_of_variation(rates: Sequence[float]) -> float:
-    """sigma / mu across seeds; 0 for identical non-zero seeds, NaN when the mean is 0."""
+    """sigma / mu across seeds; 0 for identical non-zero seeds, NaN when the mean is 0 or
+    there is one seed."""
     r = np.asarray(rates, dtype=float)
     mean = float(np.mean(r)) if r.size else 0.0
     return spread(r) / mean if mean else float("nan")

@@ -3,13 +3,21 @@
 Schema changes live only in MIGRATIONS below (sqlite-utils Migrations, idempotent). One
 process writes (the runner's parent); each episode with its metrics and traces is one
 transaction, and primary keys make a re-run of the same cell and episode a no-op.
+
+Each run records the cells its matrix expanded (`run_cells`). A cell is *current* when the
+latest run of some matrix (the highest `runs.id` of that matrix name, whatever its status)
+expanded it, and *superseded* otherwise: its matrix has since been run with another
+definition (other params, code versions, detectors...). Tables show current cells unless
+asked; `regime prune` deletes superseded ones. Per-step traces are one binary record per
+episode (core/traces.py), decoded by `read_traces`.
 """
 
 from __future__ import annotations
 
 import json
 import sqlite3
-from collections.abc import Iterable
+from collections.abc import Iterable, Iterator
+from dataclasses import dataclass
 from datetime import UTC, datetime
 from pathlib import Path
 from typing import Any
@@ -18,6 +26,8 @@ import numpy as np
 import sqlite_utils
 from sqlite_utils import Migrations
 from sqlite_utils.db import NotFoundError
+
+from regime.core import traces as trace_codec
 
 MIGRATIONS = Migrations("regime")
 
@@ -32,24 +42,6 @@ def now() -> str:
 
 def to_json(value: Any) -> str:
     return json.dumps(value, default=_plain, separators=(",", ":"))
-
-
-def to_json_rounded(value: Any, digits: int) -> str:
-    """JSON with floats cut to `digits` significant digits: per-step traces are for figures
-    and analysis, and full double precision would make them most of the file."""
-    return to_json(_rounded(value, digits))
-
-
-def _rounded(value: Any, digits: int) -> Any:
-    if isinstance(value, np.ndarray | np.generic):
-        value = value.tolist()
-    if isinstance(value, float):
-        return float(f"{value:.{digits}g}")
-    if isinstance(value, dict):
-        return {k: _rounded(v, digits) for k, v in value.items()}
-    if isinstance(value, list | tuple):
-        return [_rounded(v, digits) for v in value]
-    return value
 
 
 def _plain(value: Any) -> Any:
@@ -167,6 +159,135 @@ def m001_initial(db: sqlite_utils.Database) -> None:
     db["episode_metrics"].create_index(["name"])
 
 
+LEGACY_ROLES = {"oracle": "oracle", "no-detect": "no-detection"}  # before m002: by plugin name
+
+
+@MIGRATIONS()
+def m002_identity_provenance_traces(db: sqlite_utils.Database) -> None:
+    """Which cells each run expanded, configuration tags and table roles, a hash of each
+    run's diff, benchmark provenance, and per-step traces as one binary record per episode.
+    Old traces are re-encoded (their JSON values were rounded; float32 holds them)."""
+    from regime.core.matrix import config_tag
+
+    db["runs"].add_column("git_diff_hash", str)
+    db["cells"].add_column("config", str)
+    db["cells"].add_column("role", str)
+    db["cells"].add_column("adapts", int)
+    for row in list(db.query("select hash, detector, spec from cells")):
+        spec = json.loads(row["spec"]) if row["spec"] else {}
+        db["cells"].update(row["hash"], {"config": config_tag(spec), "adapts": 1,
+                                         "role": LEGACY_ROLES.get(row["detector"], "method")})
+    db["run_cells"].create(
+        {"run_id": int, "cell_hash": str, "episodes": int},
+        pk=("run_id", "cell_hash"),
+        foreign_keys=[("run_id", "runs", "id"), ("cell_hash", "cells", "hash")],
+    )
+    db.execute("insert into run_cells (run_id, cell_hash, episodes) "
+               "select run_id, hash, episodes from cells where run_id is not null")
+    db["run_cells"].create_index(["cell_hash"])
+    for column, kind in (("matrix", str), ("git_commit", str), ("git_dirty", int),
+                         ("git_diff_hash", str)):
+        db["benchmarks"].add_column(column, kind)
+    db.execute("drop index if exists idx_episodes_cell_hash")  # the primary key covers it
+    db.execute("drop index if exists idx_episode_metrics_name")  # never searched by name
+    db.execute("alter table traces rename to traces_m001")
+    _create_traces(db)
+    old = db.execute("select cell_hash, idx, t, partner_type, switch_prob, alarm, type_probs, "
+                     "action_pred, partner_action, strategy, signals, internals, embedding "
+                     "from traces_m001 order by cell_hash, idx, t")
+    episode: list[dict[str, Any]] = []
+    for row in old:
+        if episode and (row[0], row[1]) != (episode[0]["cell_hash"], episode[0]["idx"]):
+            _insert_legacy_trace(db, episode)
+            episode = []
+        episode.append({
+            "cell_hash": row[0], "idx": row[1], "partner_type": row[3],
+            "switch_prob": row[4], "alarm": row[5], "type_probs": _loads(row[6]),
+            "action_pred": _loads(row[7]), "partner_action": _loads(row[8]),
+            "strategy": _loads(row[9]), "signals": _loads(row[10]),
+            "internals": _loads(row[11]), "embedding": _loads(row[12]),
+        })
+    if episode:
+        _insert_legacy_trace(db, episode)
+    db["traces_m001"].drop()
+
+
+def _create_traces(db: sqlite_utils.Database) -> None:
+    db["traces"].create(
+        {"cell_hash": str, "idx": int, "steps": int, "layout": str, "data": bytes},
+        pk=("cell_hash", "idx"),
+        foreign_keys=[("cell_hash", "cells", "hash")],
+    )
+
+
+def _loads(text: str | None) -> Any:
+    return None if text is None else json.loads(text)
+
+
+def _insert_legacy_trace(db: sqlite_utils.Database, steps: list[dict[str, Any]]) -> None:
+    layout, data = trace_codec.encode(steps, keep_embedding=True)
+    db["traces"].insert({"cell_hash": steps[0]["cell_hash"], "idx": steps[0]["idx"],
+                         "steps": len(steps), "layout": layout, "data": data})
+
+
+def trace_row(cell_hash: str, idx: int, steps: list[dict[str, Any]],
+              keep_embedding: bool = True) -> dict[str, Any]:
+    """The `traces` row of one episode's per-step records (core/traces.py: encode)."""
+    layout, data = trace_codec.encode(steps, keep_embedding)
+    return {"cell_hash": cell_hash, "idx": idx, "steps": len(steps), "layout": layout,
+            "data": data}
+
+
+def read_traces(db: sqlite_utils.Database, cells: Iterable[str] | None = None
+                ) -> Iterator[trace_codec.Trace]:
+    """Decoded traces, ordered by cell and episode; only those of `cells` when given."""
+    if "traces" not in db.table_names():
+        return
+    wanted = None if cells is None else set(cells)
+    for row in db.execute("select cell_hash, idx, layout, data from traces "
+                          "order by cell_hash, idx"):
+        if wanted is None or row[0] in wanted:
+            yield trace_codec.decode(row[0], row[1], row[2], row[3])
+
+
+@dataclass(frozen=True)
+class Membership:
+    """A cell as one matrix defines it: the episodes that definition asks for, and whether
+    it is the matrix's current definition (its latest run expanded the cell)."""
+
+    matrix: str
+    cell_hash: str
+    episodes: int
+    current: bool
+
+
+def memberships(db: sqlite_utils.Database, superseded: bool = False) -> list[Membership]:
+    """Which matrix defines which cell. Current definitions only, or with `superseded` also
+    every earlier run's (episodes: the most any of that matrix's runs asked for)."""
+    if "run_cells" not in db.table_names():
+        return []
+    latest = {r[0]: r[1] for r in db.execute("select matrix, max(id) from runs group by matrix")}
+    out: dict[tuple[str, str], Membership] = {}
+    rows = db.execute("select r.matrix, rc.run_id, rc.cell_hash, rc.episodes from run_cells rc "
+                      "join runs r on r.id = rc.run_id order by rc.run_id")
+    for matrix, run_id, cell_hash, episodes in rows:
+        current = latest.get(matrix) == run_id
+        if not (current or superseded):
+            continue
+        before = out.get((matrix, cell_hash))
+        if before is not None:
+            episodes = max(int(episodes or 0), before.episodes)
+            current = current or before.current
+        out[(matrix, cell_hash)] = Membership(matrix, cell_hash, int(episodes or 0), current)
+    return list(out.values())
+
+
+def superseded_cells(db: sqlite_utils.Database) -> set[str]:
+    """Stored cells that no matrix's latest run expanded."""
+    current = {m.cell_hash for m in memberships(db)}
+    return {r[0] for r in db.execute("select hash from cells")} - current
+
+
 class Store:
     """A migrated regime database."""
 
@@ -194,9 +315,14 @@ class Store:
         store = cls(db, path)
         if create:
             db.enable_wal()
-            MIGRATIONS.apply(db)
         elif "cells" not in db.table_names():
             raise StoreError(f"{path}: not a regime results database (no cells table)")
+        if create or MIGRATIONS.pending(db):  # an older regime's db is upgraded in place
+            try:
+                MIGRATIONS.apply(db)
+            except Exception as exc:  # any failure: rolled back, reported in one line
+                raise StoreError(f"{path}: cannot upgrade to this regime's schema "
+                                 f"({type(exc).__name__}: {exc})") from None
         return store
 
     @classmethod
@@ -216,6 +342,14 @@ class Store:
     def end_run(self, run_id: int, status: str) -> None:
         with self.db.atomic():
             self.db["runs"].update(run_id, {"ended_at": now(), "status": status})
+
+    def register_cells(self, run_id: int, cells: Iterable[tuple[str, int]]) -> None:
+        """Record the cells (hash, episodes asked for) a run's matrix expanded: its current
+        definition (see the module docstring)."""
+        with self.db.atomic():
+            self.db["run_cells"].insert_all(
+                {"run_id": run_id, "cell_hash": h, "episodes": n} for h, n in cells
+            )
 
     # ------------------------------------------------------------------ cells
 
@@ -267,3 +401,23 @@ class Store:
     def write_benchmarks(self, rows: Iterable[dict[str, Any]]) -> None:
         with self.db.atomic():
             self.db["benchmarks"].insert_all({"created_at": now(), **r} for r in rows)
+
+    # ------------------------------------------------------------------ pruning
+
+    def delete_cells(self, hashes: Iterable[str]) -> dict[str, int]:
+        """Delete cells with their episodes, metrics, traces and run records, in one
+        transaction; returns the rows deleted per table."""
+        hashes = list(hashes)
+        counts = {}
+        with self.db.atomic():
+            for table, key in (("traces", "cell_hash"), ("episode_metrics", "cell_hash"),
+                               ("episodes", "cell_hash"), ("run_cells", "cell_hash"),
+                               ("cells", "hash")):
+                total = 0
+                for start in range(0, len(hashes), 500):
+                    chunk = hashes[start:start + 500]
+                    marks = ",".join("?" * len(chunk))
+                    total += self.db.execute(
+                        f"delete from {table} where {key} in ({marks})", chunk).rowcount
+                counts[table] = total
+        return counts

@@ -1,9 +1,10 @@
-"""A generic results table and its renderers: rich, markdown, csv, latex (booktabs), json.
+r"""A generic results table and its renderers: rich, markdown, csv, latex (booktabs), json.
 
 Table builders (plugins) return a Table; the CLI picks the renderer. Values are str, int,
 float, None (shown as a dash) or Stat (a mean with an optional spread and 95% CI). JSON rows
 are objects keyed by column name; a Stat becomes {"mean", "sd", "ci"} there, and extra
-`<name> sd` / `<name> ci_low` / `<name> ci_high` columns in CSV.
+`<name> sd` / `<name> ci_low` / `<name> ci_high` columns in CSV. A spread that is undefined
+(NaN: one seed) shows as "± –" (LaTeX "$\pm$ --"), null in JSON and an empty CSV field.
 """
 
 from __future__ import annotations
@@ -27,7 +28,7 @@ class Stat:
     """A mean, its spread (sd across seeds unless said otherwise) and a bootstrap CI."""
 
     mean: float
-    sd: float | None = None
+    sd: float | None = None  # None: no spread shown; NaN: undefined (one seed), shown "± –"
     low: float | None = None
     high: float | None = None
 
@@ -95,7 +96,7 @@ def format_value(value: Any, column: Column, pm: str = " ± ") -> str:
         if _missing(value.mean):
             return DASH
         text = _fmt_number(value.mean, column.digits)
-        if value.sd is not None and not _missing(value.sd):
+        if value.sd is not None:
             text += pm + _fmt_number(value.sd, column.digits)
         if value.low is not None and not _missing(value.low):
             text += f" [{_fmt_number(value.low, column.digits)}, "
@@ -218,9 +219,12 @@ def _latex_value(value: Any, column: Column) -> str:
         if _missing(value.mean):
             return "--"
         text = _fmt_number(value.mean, column.digits)
-        if value.sd is not None and not _missing(value.sd):
-            text += r" \pm " + _fmt_number(value.sd, column.digits)
-        text = f"${text}$"
+        if value.sd is not None and _missing(value.sd):
+            text = f"${text} \\pm$ --"
+        elif value.sd is not None:
+            text = f"${text} \\pm {_fmt_number(value.sd, column.digits)}$"
+        else:
+            text = f"${text}$"
         if value.low is not None and not _missing(value.low):
             lo, hi = (_fmt_number(v, column.digits) for v in (value.low, value.high))
             text += rf" {{\scriptsize [{lo}, {hi}]}}"

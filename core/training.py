@@ -64,9 +64,7 @@ from regime.core.interfaces import (
 )
 from regime.core.matrix import content_hash
 from regime.core.seeding import derive_seed
-
-TRAINING_VERSION = 1  # bump when this pipeline's behaviour changes (invalidates checkpoints)
-
+from regime.core.versions import TRAINING_VERSION  # part of every checkpoint key
 
 # --------------------------------------------------------------------------- scans
 
@@ -592,6 +590,7 @@ class LearnedDetector(Detector):
                 "backbone": getattr(self.backbone, "cache_key", type(self.backbone).__name__),
                 "train_domain": fit.train_domain.name,
                 "code": [self.code_version, TRAINING_VERSION],
+                "identity": fit.code,
             }
         )
 

@@ -11,7 +11,7 @@ import pytest
 
 from regime.core import tables as T
 from regime.core.registry import load_registry
-from regime.core.store import Store, to_json
+from regime.core.store import Store, to_json, trace_row
 
 HORIZON = 50
 T_S = 20
@@ -35,6 +35,7 @@ DETECTOR_OF = {"ua-tom -ssm": "ua-tom"}
 POST_COLLISIONS = {"oracle": 1.0, "ua-tom": 1.0, "gru": 2.0, "no-detect": 3.0,
                    "ua-tom -ssm": 2.0}
 TRANSITIONS = ["helper->blocker", "blocker->helper"]
+ROLES = {"oracle": "oracle", "no-detect": "no-detection"}
 
 
 def make_store(extra_domain: bool = False) -> Store:
@@ -56,8 +57,9 @@ def make_store(extra_domain: bool = False) -> Store:
                 "detector": detector, "detector_label": det_label, "seed": seed,
                 "episodes": 4, "spec": to_json(spec), "threshold": 0.5, "warmup": 0,
                 "params": 1000, "privileged": int(detector == "oracle"), "status": "done",
-                "run_id": run,
+                "run_id": run, "role": ROLES.get(detector, "method"),
             })
+            store.register_cells(run, [(cell, 4)])
             for idx, alarms in enumerate(episodes):
                 before, after = TRANSITIONS[idx % 2].split("->")
                 episode = {
@@ -74,7 +76,8 @@ def make_store(extra_domain: bool = False) -> Store:
                                "crt": 2 * post, "type_accuracy_post": 0.5 + 0.5 * (idx % 2)}
                 else:
                     metrics = {"soups_before": 1.0, "soups_after": float(idx % 3)}
-                store.write_episode(episode, metrics, _traces(cell, idx, after, detector, seed)
+                steps = _traces(after, detector, seed, idx)
+                store.write_episode(episode, metrics, [trace_row(cell, idx, steps)]
                                     if idx < 2 else [])
     store.write_benchmarks([
         {"kind": "latency", "name": "ua-tom", "host": "h", "params": 992_000, "mean_ms": 0.4,
@@ -86,7 +89,7 @@ def make_store(extra_domain: bool = False) -> Store:
     return store
 
 
-def _traces(cell, idx, after, detector, seed):
+def _traces(after, detector, seed, idx):
     """Embeddings separated by type, a distance dip after t_s, UA-ToM-like internals."""
     gen = np.random.default_rng(seed * 10 + idx)
     before = "blocker" if after == "helper" else "helper"
@@ -96,15 +99,14 @@ def _traces(cell, idx, after, detector, seed):
         ptype = before if t < T_S else after
         after_switch = t > T_S
         rows.append({
-            "cell_hash": cell, "idx": idx, "t": t, "partner_type": ptype,
-            "switch_prob": 0.0, "alarm": 0,
-            "type_probs": to_json([1.0, 0.0] if (t <= T_S) else [0.0, 1.0]),
-            "action_pred": "null", "partner_action": "null", "strategy": "{}",
-            "signals": to_json({"ee_distance": 0.05 if after_switch and t % 7 == 0 else 0.3}),
-            "internals": to_json({"belief_update": 1e-3 if t == T_S + 1 else 1e-4,
-                                  "delta": 0.78} if detector == "ua-tom" else {}),
-            "embedding": to_json(gen.normal(centre[ptype], 0.5, size=3))
-            if detector != "no-detect" else "null",
+            "partner_type": ptype, "switch_prob": 0.0, "alarm": 0,
+            "type_probs": [1.0, 0.0] if (t <= T_S) else [0.0, 1.0],
+            "action_pred": None, "partner_action": None, "strategy": {},
+            "signals": {"ee_distance": 0.05 if after_switch and t % 7 == 0 else 0.3},
+            "internals": {"belief_update": 1e-3 if t == T_S + 1 else 1e-4,
+                          "delta": 0.78} if detector == "ua-tom" else {},
+            "embedding": gen.normal(centre[ptype], 0.5, size=3)
+            if detector != "no-detect" else None,
         })
     return rows
 
@@ -294,8 +296,8 @@ def test_ablation_reference_is_the_configuration_with_nothing_switched_off():
         "full": [cell("full", {"selective_ssm": True, "d_model": 32})],
         "no SSM, no memory": [cell("x", {"selective_ssm": False, "contrastive_memory": False})],
     }
-    assert ablation_reference(by_label) == "full"
-    assert ablation_reference({"ua-tom": [], **by_label}) == "ua-tom"
+    assert ablation_reference("ua-tom", by_label) == "full"
+    assert ablation_reference("ua-tom", {"ua-tom": [], **by_label}) == "ua-tom"
 
 
 def test_docs_describe_every_table_plot_and_metric_value(registry):

@@ -27,8 +27,6 @@ from regime.core.matrix import content_hash
 from regime.core.seeding import derive_seed
 from regime.core.training import data_key, load_state, optimise, save_state
 
-VERSION = 3  # part of the cache key
-
 
 class StateBackboneConfig(PluginConfig):
     hidden: int = Field(default=128, ge=1)
@@ -58,6 +56,7 @@ class StateEncoder(nn.Module):
 class StateBackbone(Backbone):
     name = "state-mlp"
     Config = StateBackboneConfig
+    code_version = 3  # part of the cache key and of every learned cell's identity
 
     def __init__(self, config: PluginConfig | None, domain: DomainInfo) -> None:
         super().__init__(config, domain)
@@ -66,7 +65,7 @@ class StateBackbone(Backbone):
         self.fitted = False
         self.cache_key = content_hash(
             {"backbone": self.name, "config": self.config.model_dump(), "domain": domain.name,
-             "version": VERSION, "fitted": False}
+             "version": self.code_version, "fitted": False}
         )
 
     def module(self) -> nn.Module:
@@ -83,7 +82,8 @@ class StateBackbone(Backbone):
         cfg = self.config
         self.cache_key = content_hash(
             {"backbone": self.name, "config": cfg.model_dump(), "domain": self.domain.name,
-             "data": data_key(data), "seed": fit.seed, "version": VERSION}
+             "data": data_key(data), "seed": fit.seed, "version": self.code_version,
+             "identity": fit.code.get("backbone")}
         )
         path = Path(fit.cache_dir) / f"backbone-{self.name}-{self.cache_key}.pt"
         if path.exists():

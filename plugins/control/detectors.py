@@ -22,6 +22,7 @@ class Oracle(Detector):
     Config = OracleConfig
     privileged = True
     calibrated = False
+    role = "oracle"
 
     def reset(self, context: EpisodeContext) -> None:
         self.types = context.domain.partner_types
@@ -44,6 +45,7 @@ class NoDetect(Detector):
 
     name = "no-detect"
     calibrated = False
+    role = "no-detection"
 
     def reset(self, context: EpisodeContext) -> None:
         k = len(context.domain.partner_types)

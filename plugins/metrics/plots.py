@@ -1,13 +1,14 @@
-"""The paper's figures from the store: build(db, out_dir, tolerance) -> [PNG, PDF paths].
+"""The paper's figures from the store: build(db, out_dir, tolerance, matrix, superseded)
+-> [PNG, PDF paths].
 
-Episode-level figures (heatmap, crt, teaser) read every stored episode; time-resolved ones
-(adaptation, dynamics) read the per-step traces the runner keeps for the first episodes of
-each cell, aligned on each episode's t_s.
+Cells are chosen as for tables (plugins/metrics/query.py: the matrices' current definitions,
+one matrix's with `matrix`). Episode-level figures (heatmap, crt, teaser) read every episode
+in scope; time-resolved ones (adaptation, dynamics) read the per-step traces the runner keeps
+for the first episodes of each cell (core/store.py read_traces), aligned on each episode's t_s.
 """
 
 from __future__ import annotations
 
-import json
 import re
 import warnings
 from collections.abc import Iterable
@@ -17,7 +18,9 @@ from typing import Any
 import numpy as np
 import sqlite_utils
 
+from regime.core.store import read_traces
 from regime.core.tables import EmptyResult
+from regime.core.traces import Trace
 
 from . import query as q
 from .episode_metrics import COLLISION_M, entries
@@ -69,14 +72,15 @@ def _stem(name: str, condition: str, several: bool) -> str:
 # ----------------------------------------------------------------------------- heatmap
 
 
-def heatmap(db: sqlite_utils.Database, out_dir: Path, tolerance: int = 3) -> list[Path]:
+def heatmap(db: sqlite_utils.Database, out_dir: Path, tolerance: int = 3,
+            matrix: str | None = None, superseded: bool = False) -> list[Path]:
     """Hard detection (%) per method x transition at +-k, rows sorted by mean."""
     plt = _pyplot()
-    conditions = q.group(q.load_cells(db), lambda c: c.condition)
+    conditions = q.group(q.load_cells(db, matrix, superseded), lambda c: c.condition)
     paths: list[Path] = []
     for condition, cells in conditions.items():
         methods = {m: cs for m, cs in q.ordered_methods(cells).items()
-                   if cs[0].detector != q.NO_DETECT}
+                   if cs[0].role != q.NO_DETECTION}
         if not methods:
             continue
         transitions = sorted({e.transition for c in cells for e in c.episodes})
@@ -116,10 +120,11 @@ def _bars(ax: Any, labels: list[str], stats_: list[Any], color: Any = None) -> N
     ax.set_xticks(range(len(labels)), labels, rotation=30, ha="right")
 
 
-def crt(db: sqlite_utils.Database, out_dir: Path, tolerance: int = 3) -> list[Path]:
+def crt(db: sqlite_utils.Database, out_dir: Path, tolerance: int = 3,
+        matrix: str | None = None, superseded: bool = False) -> list[Path]:
     """Close-range time per method with 95% bootstrap CIs (stratified by seed)."""
     plt = _pyplot()
-    cells = q.load_cells(db)
+    cells = q.load_cells(db, matrix, superseded)
     conditions = {k: v for k, v in q.group(cells, lambda c: c.condition).items()
                   if q.has_metric(v, "crt")}
     if not conditions:
@@ -137,12 +142,13 @@ def crt(db: sqlite_utils.Database, out_dir: Path, tolerance: int = 3) -> list[Pa
     return paths
 
 
-def teaser(db: sqlite_utils.Database, out_dir: Path, tolerance: int = 3) -> list[Path]:
+def teaser(db: sqlite_utils.Database, out_dir: Path, tolerance: int = 3,
+           matrix: str | None = None, superseded: bool = False) -> list[Path]:
     """Post-switch collisions without detection and with each detector (95% CIs); the dashed
     line is the mean across detectors (the `benefit` table's "Detection" row)."""
     plt = _pyplot()
     name = "post_switch_collisions"
-    cells = q.load_cells(db)
+    cells = q.load_cells(db, matrix, superseded)
     conditions = {k: v for k, v in q.group(cells, lambda c: c.condition).items()
                   if q.has_metric(v, name)}
     if not conditions:
@@ -152,11 +158,11 @@ def teaser(db: sqlite_utils.Database, out_dir: Path, tolerance: int = 3) -> list
         methods = q.ordered_methods(ccells)
         stats_ = {m: q.metric_stat(cs, name, ci=True) for m, cs in methods.items()}
         labels = [m for m in methods if stats_[m] is not None]
-        colors = ["tab:red" if methods[m][0].detector == q.NO_DETECT else "tab:blue"
+        colors = ["tab:red" if methods[m][0].role == q.NO_DETECTION else "tab:blue"
                   for m in labels]
         fig, ax = plt.subplots(figsize=(1.5 + 0.6 * len(labels), 3.2))
         _bars(ax, labels, [stats_[m] for m in labels], color=colors)
-        detecting = [stats_[m].mean for m in labels if methods[m][0].detector != q.NO_DETECT]
+        detecting = [stats_[m].mean for m in labels if methods[m][0].role != q.NO_DETECTION]
         if detecting:
             ax.axhline(float(np.mean(detecting)), color="tab:blue", ls="--", lw=1,
                        label="mean with detection")
@@ -170,14 +176,13 @@ def teaser(db: sqlite_utils.Database, out_dir: Path, tolerance: int = 3) -> list
 # ----------------------------------------------------------------------------- traces
 
 
-def _traces(db: sqlite_utils.Database, columns: str) -> dict[str, dict[int, list[dict]]]:
-    """Traced steps per cell and episode, in time order."""
-    if "traces" not in db.table_names():
-        return {}
-    out: dict[str, dict[int, list[dict]]] = {}
-    for row in db.query(f"select cell_hash, idx, t, {columns} from traces order by "
-                        "cell_hash, idx, t"):
-        out.setdefault(row["cell_hash"], {}).setdefault(row["idx"], []).append(row)
+def _traces(db: sqlite_utils.Database, cells: list[q.Cell]) -> dict[str, dict[int, Trace]]:
+    """Decoded traces of the episodes in scope, per cell and episode."""
+    shown = {(c.hash, e.idx) for c in cells for e in c.episodes}
+    out: dict[str, dict[int, Trace]] = {}
+    for trace in read_traces(db, {c.hash for c in cells}):
+        if (trace.cell_hash, trace.idx) in shown:
+            out.setdefault(trace.cell_hash, {})[trace.idx] = trace
     return out
 
 
@@ -203,12 +208,13 @@ def _episode_index(cells: list[q.Cell]) -> dict[tuple[str, int], q.Episode]:
     return {(c.hash, e.idx): e for c in cells for e in c.episodes}
 
 
-def adaptation(db: sqlite_utils.Database, out_dir: Path, tolerance: int = 3) -> list[Path]:
+def adaptation(db: sqlite_utils.Database, out_dir: Path, tolerance: int = 3,
+               matrix: str | None = None, superseded: bool = False) -> list[Path]:
     """(A) post-switch collision rate over time since t_s; (B) its cumulative, per method."""
     plt = _pyplot()
-    cells = q.load_cells(db)
+    cells = q.load_cells(db, matrix, superseded)
     episodes = _episode_index(cells)
-    traces = _traces(db, "signals")
+    traces = _traces(db, cells)
     conditions = q.group(cells, lambda c: c.condition)
     paths: list[Path] = []
     for condition, ccells in conditions.items():
@@ -216,10 +222,9 @@ def adaptation(db: sqlite_utils.Database, out_dir: Path, tolerance: int = 3) -> 
         for method, mcells in q.ordered_methods(ccells).items():
             series = []
             for c in mcells:
-                for idx, steps in traces.get(c.hash, {}).items():
-                    d = np.array([json.loads(s["signals"] or "{}").get("ee_distance", np.nan)
-                                  for s in steps], dtype=float)
-                    if np.all(np.isnan(d)):
+                for idx, trace in traces.get(c.hash, {}).items():
+                    d = trace.arrays.get("signals/ee_distance")
+                    if d is None or np.all(np.isnan(d)):
                         continue
                     events = np.zeros(len(d))
                     events[entries(d < COLLISION_M)] = 1.0
@@ -249,22 +254,28 @@ def adaptation(db: sqlite_utils.Database, out_dir: Path, tolerance: int = 3) -> 
     return paths
 
 
-def _scalar(internals: dict[str, Any], keys: tuple[str, ...]) -> float:
+def _scalar(trace: Trace, keys: tuple[str, ...]) -> np.ndarray:
+    """Per step, the first of `keys` the detector reports in its internals (mean over a
+    vector value), NaN where it reports none."""
+    internals = trace.group("internals")
     for key in keys:
-        if key in internals and internals[key] is not None:
-            return float(np.mean(internals[key]))
-    return np.nan
+        if key in internals:
+            values = internals[key].reshape(trace.steps, -1).astype(float)
+            with warnings.catch_warnings():
+                warnings.simplefilter("ignore", RuntimeWarning)  # all-NaN steps stay NaN
+                return np.nanmean(values, axis=1)
+    return np.full(trace.steps, np.nan)
 
 
-def _vector(row: dict[str, Any]) -> np.ndarray | None:
-    internals = json.loads(row["internals"] or "{}")
-    for key in BELIEF_KEYS:
-        if key in internals and internals[key] is not None:
-            return np.asarray(internals[key], dtype=float).ravel()
-    for column in ("embedding", "type_probs"):
-        value = json.loads(row[column] or "null")
-        if value is not None:
-            return np.asarray(value, dtype=float).ravel()
+def _vectors(trace: Trace) -> list[np.ndarray] | None:
+    """The belief at each step: internals `belief` if reported, else the embedding, else
+    the type distribution."""
+    internals = trace.group("internals")
+    candidates = [internals.get(k) for k in BELIEF_KEYS]
+    candidates += [trace.arrays.get("embedding"), trace.arrays.get("type_probs")]
+    for values in candidates:
+        if values is not None and np.isfinite(values).all():
+            return list(values.reshape(trace.steps, -1).astype(float))
     return None
 
 
@@ -281,29 +292,28 @@ def belief_change(vectors: list[np.ndarray], t_s: int) -> np.ndarray:
     return change / scale if scale > 0 else np.full(len(change), np.nan)
 
 
-def dynamics(db: sqlite_utils.Database, out_dir: Path, tolerance: int = 3) -> list[Path]:
+def dynamics(db: sqlite_utils.Database, out_dir: Path, tolerance: int = 3,
+             matrix: str | None = None, superseded: bool = False) -> list[Path]:
     """||b_t - b_{t-1}||, belief change against the Oracle's step, and Delta_t around t_s."""
     plt = _pyplot()
-    cells = q.load_cells(db)
+    cells = q.load_cells(db, matrix, superseded)
     episodes = _episode_index(cells)
-    traces = _traces(db, "internals, embedding, type_probs")
+    traces = _traces(db, cells)
     conditions = q.group(cells, lambda c: c.condition)
     paths: list[Path] = []
     for condition, ccells in conditions.items():
         panels: dict[str, dict[str, tuple]] = {"update": {}, "change": {}, "delta": {}}
         for method, mcells in q.ordered_methods(ccells).items():
-            if mcells[0].detector == q.NO_DETECT:
+            if mcells[0].role == q.NO_DETECTION:
                 continue
             upd, dlt, chg = [], [], []
             for c in mcells:
-                for idx, steps in traces.get(c.hash, {}).items():
+                for idx, trace in traces.get(c.hash, {}).items():
                     t_s = episodes[(c.hash, idx)].switch_time
-                    internals = [json.loads(s["internals"] or "{}") for s in steps]
-                    upd.append((np.array([_scalar(i, BELIEF_UPDATE_KEYS) for i in internals]),
-                                t_s))
-                    dlt.append((np.array([_scalar(i, DELTA_KEYS) for i in internals]), t_s))
-                    vectors = [_vector(s) for s in steps]
-                    if all(v is not None for v in vectors) and t_s + SETTLED[0] < len(vectors):
+                    upd.append((_scalar(trace, BELIEF_UPDATE_KEYS), t_s))
+                    dlt.append((_scalar(trace, DELTA_KEYS), t_s))
+                    vectors = _vectors(trace)
+                    if vectors is not None and t_s + SETTLED[0] < len(vectors):
                         chg.append((belief_change(vectors, t_s), t_s))
             for key, series in (("update", upd), ("delta", dlt), ("change", chg)):
                 taus, mean = _aligned(series, WINDOW)

@@ -1,9 +1,18 @@
 """Reading stored results into cells and episodes, and the aggregation every table shares.
 
+Scope: by default the cells of every matrix's current definition (the cells its latest run
+expanded, with the episodes that definition asks for; core/store.py), or one matrix's;
+superseded cells only when asked. A cell that several matrices define appears under each.
+
+One row, one configuration: a row pools the seeds of one configuration only. Where cells of
+one condition share a label but not a configuration (possible with superseded cells), each
+configuration is its own row, the label followed by its configuration tag ("gru #1a2b3c4").
+
 Aggregation rule (one for every table): a method's value is the mean over seeds of the
 per-seed mean over episodes; "±" is the standard deviation of those per-seed means
-(regime.core.stats.SEED_DDOF); the optional 95% CI is the seeded bootstrap over episodes
-stratified by seed (regime.core.stats.stratified_bootstrap) of that same statistic.
+(regime.core.stats.SEED_DDOF), undefined ("–") over one seed; the optional 95% CI is the
+seeded bootstrap over episodes stratified by seed (regime.core.stats.stratified_bootstrap)
+of that same statistic.
 """
 
 from __future__ import annotations
@@ -18,11 +27,14 @@ import sqlite_utils
 
 from regime.core import stats
 from regime.core.detection import Detection, score_episode, switch_f1
+from regime.core.matrix import config_tag
+from regime.core.store import memberships
 from regime.core.tables import EmptyResult, Stat
 
-# Control conditions of the paper (Sec. "Baselines"), recognised by detector plugin name.
+# Control conditions of the paper (Sec. "Baselines"), recognised by the role their detector
+# declares (Detector.role), stored with each cell.
 ORACLE = "oracle"
-NO_DETECT = "no-detect"
+NO_DETECTION = "no-detection"
 PRIVILEGED_MARK = "†"
 PRIVILEGED_NOTE = "† privileged: receives ground truth at step time."
 
@@ -38,6 +50,7 @@ class Episode:
     warmup: int
     alarms: list[int]
     metrics: dict[str, float] = field(default_factory=dict)
+    run_id: int | None = None  # the run that wrote it (provenance)
 
     def detection(self, tolerance: int) -> Detection:
         return score_episode(
@@ -57,6 +70,11 @@ class Cell:
     spec: dict[str, Any]
     privileged: bool
     params: int | None
+    role: str = "method"  # Detector.role: "method", "oracle" or "no-detection"
+    config: str = ""  # configuration tag (core/matrix.py config_tag)
+    current: bool = True  # False: superseded (no matrix's latest run defines it)
+    adapts: bool = True  # False: its adapter never changes the ego's strategy (open loop)
+    variant: str = ""  # the tag shown after the label where one label has several configs
     condition: str = ""  # the domain label, made unique across horizons
     episodes: list[Episode] = field(default_factory=list)
 
@@ -70,9 +88,10 @@ class Cell:
 
     @property
     def method(self) -> str:
-        """The row label: the detector's label, marked when it is privileged."""
-        mark = PRIVILEGED_MARK if self.privileged and self.detector != ORACLE else ""
-        return self.detector_label + mark
+        """The row label: the detector's label, marked when it is privileged, and followed by
+        its configuration tag where the label alone names several configurations."""
+        mark = PRIVILEGED_MARK if self.privileged and self.role != ORACLE else ""
+        return self.detector_label + mark + (f" #{self.variant}" if self.variant else "")
 
 
 def loads(text: str | None, default: Any) -> Any:
@@ -83,60 +102,138 @@ def loads(text: str | None, default: Any) -> Any:
     return default if value is None else value
 
 
-def load_cells(db: sqlite_utils.Database, matrix: str | None = None) -> list[Cell]:
-    """Every cell with at least one stored episode, in storage order, episodes attached."""
+def load_cells(db: sqlite_utils.Database, matrix: str | None = None,
+               superseded: bool = False) -> list[Cell]:
+    """Every cell of the scope (see the module docstring) with at least one episode, one
+    per defining matrix, in matrix then storage order, episodes attached."""
     if "cells" not in db.table_names():
         raise EmptyResult("no results stored yet (run `regime run MATRIX.yaml`)")
-    where, args = ("where matrix = ?", [matrix]) if matrix else ("", [])
-    cells: dict[str, Cell] = {}
-    for row in db.query(f"select * from cells {where} order by rowid", args):
-        cells[row["hash"]] = Cell(
+    rows = {row["hash"]: row for row in db.query("select * from cells order by rowid")}
+    order = {h: i for i, h in enumerate(rows)}
+    first_run = {r[0]: r[1] for r in db.execute("select matrix, min(id) from runs group by matrix")}
+    members = memberships(db, superseded)
+    if superseded:  # cells no run records (written by hand) count as superseded ones
+        defined = {m.cell_hash for m in members}
+        members += [_orphan(row) for h, row in rows.items() if h not in defined]
+    members = [m for m in members if m.cell_hash in rows and (matrix is None or m.matrix == matrix)]
+    members.sort(key=lambda m: (first_run.get(m.matrix, 0), m.matrix, order[m.cell_hash]))
+    episodes = _episodes(db, {m.cell_hash for m in members})
+    out = []
+    for m in members:
+        row = rows[m.cell_hash]
+        spec = loads(row["spec"], {})
+        kept = [e for e in episodes.get(m.cell_hash, []) if not m.episodes or e.idx < m.episodes]
+        if not kept:
+            continue
+        out.append(Cell(
             hash=row["hash"],
-            matrix=row["matrix"] or "",
+            matrix=m.matrix,
             domain=row["domain"],
             domain_label=row["domain_label"] or row["domain"],
             detector=row["detector"],
             detector_label=row["detector_label"] or row["detector"],
             seed=int(row["seed"]),
-            spec=loads(row["spec"], {}),
+            spec=spec,
             privileged=bool(row["privileged"]),
             params=row["params"],
-        )
+            role=row.get("role") or "method",
+            config=row.get("config") or config_tag(spec),
+            current=m.current,
+            adapts=row.get("adapts") is None or bool(row["adapts"]),
+            episodes=kept,
+        ))
+    if not out:
+        scope = f" for matrix {matrix!r}" if matrix else ""
+        kind = "stored" if superseded else "current"
+        raise EmptyResult(f"no {kind} episodes{scope}" + ("" if superseded else
+                          " (superseded cells are shown with --all)"))
+    _name_conditions(out)
+    _tag_variants(out)
+    return out
+
+
+def _orphan(row: dict[str, Any]) -> Any:
+    from regime.core.store import Membership
+
+    return Membership(row["matrix"] or "", row["hash"], 0, False)
+
+
+def _episodes(db: sqlite_utils.Database, hashes: set[str]) -> dict[str, list[Episode]]:
     metrics: dict[tuple[str, int], dict[str, float]] = {}
     for row in db.query("select cell_hash, idx, name, value from episode_metrics"):
-        if row["cell_hash"] in cells and row["value"] is not None:
+        if row["cell_hash"] in hashes and row["value"] is not None:
             metrics.setdefault((row["cell_hash"], row["idx"]), {})[row["name"]] = row["value"]
+    out: dict[str, list[Episode]] = {}
     for row in db.query("select * from episodes order by cell_hash, idx"):
-        cell = cells.get(row["cell_hash"])
-        if cell is None:
+        if row["cell_hash"] not in hashes:
             continue
-        cell.episodes.append(
-            Episode(
-                idx=int(row["idx"]),
-                seed=cell.seed,
-                transition=row["transition"],
-                switch_time=int(row["switch_time"]),
-                change_times=[int(c) for c in loads(row["change_times"], [row["switch_time"]])],
-                horizon=int(row["horizon"]),
-                warmup=int(row["warmup"] or 0),
-                alarms=[int(a) for a in loads(row["alarms"], [])],
-                metrics=metrics.get((row["cell_hash"], row["idx"]), {}),
-            )
-        )
-    out = [c for c in cells.values() if c.episodes]
+        out.setdefault(row["cell_hash"], []).append(Episode(
+            idx=int(row["idx"]),
+            seed=0,  # set per cell below: the stratum is the cell's seed
+            transition=row["transition"],
+            switch_time=int(row["switch_time"]),
+            change_times=[int(c) for c in loads(row["change_times"], [row["switch_time"]])],
+            horizon=int(row["horizon"]),
+            warmup=int(row["warmup"] or 0),
+            alarms=[int(a) for a in loads(row["alarms"], [])],
+            metrics=metrics.get((row["cell_hash"], row["idx"]), {}),
+            run_id=row["run_id"],
+        ))
+    seeds = {r[0]: int(r[1]) for r in db.execute("select hash, seed from cells")}
+    for cell_hash, eps in out.items():
+        for e in eps:
+            e.seed = seeds[cell_hash]
+    return out
+
+
+def _name_conditions(cells: list[Cell]) -> None:
     variants: dict[str, set[tuple[int, str]]] = {}
     matrices: dict[str, set[str]] = {}
-    for c in out:
+    for c in cells:
         variants.setdefault(c.domain_label, set()).add((c.horizon, c.protocol))
         matrices.setdefault(c.domain_label, set()).add(c.matrix)
-    for c in out:
+    for c in cells:
         c.condition = condition_name(c, variants[c.domain_label])
         if len(matrices[c.domain_label]) > 1:  # never pool different matrices silently
             c.condition = f"{c.matrix}: {c.condition}"
-    if not out:
-        scope = f" for matrix {matrix!r}" if matrix else ""
-        raise EmptyResult(f"no stored episodes{scope}")
-    return out
+
+
+def _tag_variants(cells: list[Cell]) -> None:
+    """Where one label has several configurations in a condition, each shows its tag."""
+    configs: dict[tuple[str, str], set[str]] = {}
+    for c in cells:
+        configs.setdefault((c.condition, c.detector_label), set()).add(c.config)
+    for c in cells:
+        c.variant = c.config if len(configs[(c.condition, c.detector_label)]) > 1 else ""
+
+
+def provenance_notes(db: sqlite_utils.Database, cells: Iterable[Cell]) -> list[str]:
+    """Footnotes for shown episodes that no clean commit produced: written by a run whose
+    tracked files differed from its commit (with that diff's hash), or that recorded none."""
+    per_run: dict[int | None, set[tuple[str, int]]] = {}
+    for c in cells:
+        for e in c.episodes:
+            per_run.setdefault(e.run_id, set()).add((c.hash, e.idx))
+    total = len(set().union(*per_run.values())) if per_run else 0
+    runs = {r["id"]: r for r in db.query("select * from runs")} if "runs" in db.table_names() \
+        else {}
+    dirty, unknown = [], 0
+    for run_id, episodes in sorted(per_run.items(), key=lambda kv: kv[0] or 0):
+        run = runs.get(run_id)
+        if run is None or not run.get("git_commit"):
+            unknown += len(episodes)
+        elif run.get("git_dirty"):
+            diff = run.get("git_diff_hash") or "?"
+            dirty.append((len(episodes), f"run {run_id} ({run['git_commit'][:7]} + diff {diff})"))
+    notes = []
+    if dirty:
+        n = sum(k for k, _ in dirty)
+        notes.append(f"‡ Dirty tree: {n} of {total} episodes come from uncommitted changes to "
+                     f"tracked files: {', '.join(name for _, name in dirty)}.")
+    if unknown:
+        notes.append(f"‡ {unknown} of {total} episodes come from runs that recorded no git "
+                     "commit.")
+    return notes
 
 
 def condition_name(cell: Cell, variants: set[tuple[int, str]]) -> str:
@@ -161,8 +258,9 @@ def group(cells: Iterable[Cell], key: Callable[[Cell], Any]) -> dict[Any, list[C
 
 
 def rank(cell: Cell) -> int:
-    """Row block of a method: Oracle first, No-Detect last, the detectors between."""
-    return 0 if cell.detector == ORACLE else 2 if cell.detector == NO_DETECT else 1
+    """Row block of a method by its role: the Oracle first, no detection last, methods
+    between."""
+    return 0 if cell.role == ORACLE else 2 if cell.role == NO_DETECTION else 1
 
 
 def ordered_methods(cells: Sequence[Cell]) -> dict[str, list[Cell]]:

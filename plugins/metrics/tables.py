@@ -1,8 +1,12 @@
-"""The paper's tables, built from the store: build(db, tolerance, ci, matrix) -> Table.
+"""The paper's tables, built from the store: build(db, tolerance, ci, matrix, superseded)
+-> Table.
 
 Every detection figure is recomputed from stored alarm times at `tolerance` (core/detection.py);
-every "m ± s" is the mean and sd over seeds of per-seed means (query.summarise). With more
-than one condition (domain label) in the db, rows carry a Domain column.
+every "m ± s" is the mean and sd over seeds of per-seed means (query.summarise). Cells are
+those of the matrices' current definitions (of `matrix` alone when given; superseded ones too
+with `superseded`), one row per configuration (query.py). With more than one condition
+(domain label) in scope, rows carry a Domain column. Results not traceable to a clean commit
+are footnoted.
 """
 
 from __future__ import annotations
@@ -14,13 +18,13 @@ import numpy as np
 import sqlite_utils
 
 from regime.core import stats
+from regime.core.store import read_traces
 from regime.core.tables import Column, EmptyResult, Stat, Table
 
 from . import query as q
 from .query import Cell
 
 CONTROL_BUDGET_MS = 50.0  # paper Sec. "Metrics": a 50 ms control loop
-ABLATED_DETECTOR = "ua-tom"  # the ablation table's rows: every label of this detector
 
 
 def _conditions(cells: Sequence[Cell], need: Callable[[list[Cell]], bool] | None = None):
@@ -46,7 +50,7 @@ def _method_rows(
         for block, r in entries:
             rows.append(r)
             blocks.append((condition, block))
-    privileged = any(c.privileged and c.detector != q.ORACLE
+    privileged = any(c.privileged and c.role != q.ORACLE
                      for cells in conditions.values() for c in cells)
     return rows, q.block_rules(blocks), privileged
 
@@ -58,8 +62,12 @@ def _lead(conditions: dict[str, list[Cell]]) -> list[Column]:
     return cols
 
 
-def _notes(privileged: bool, *extra: str) -> list[str]:
-    return [n for n in extra if n] + ([q.PRIVILEGED_NOTE] if privileged else [])
+def _notes(db: sqlite_utils.Database, cells: Any, privileged: bool, *extra: str) -> list[str]:
+    """The table's own notes, the privileged mark's, then provenance footnotes."""
+    if isinstance(cells, dict):
+        cells = [c for cs in cells.values() for c in cs]
+    return ([n for n in extra if n] + ([q.PRIVILEGED_NOTE] if privileged else [])
+            + q.provenance_notes(db, cells))
 
 
 def _desc(stat: Stat | None) -> float:
@@ -70,9 +78,9 @@ def _desc(stat: Stat | None) -> float:
 
 
 def perseed(db: sqlite_utils.Database, tolerance: int = 3, ci: bool = False,
-            matrix: str | None = None) -> Table:
+            matrix: str | None = None, superseded: bool = False) -> Table:
     """Hard detection rate (%) per seed at +-k, its mean, and R = min/max over seeds."""
-    conditions = _conditions(q.load_cells(db, matrix))
+    conditions = _conditions(q.load_cells(db, matrix, superseded))
     seeds = sorted({c.seed for cells in conditions.values() for c in cells})
 
     def row(_method, cells):
@@ -94,8 +102,8 @@ def perseed(db: sqlite_utils.Database, tolerance: int = 3, ci: bool = False,
         label="tab:perseed",
         caption=f"Hard detection rate (%) per seed at ±{tolerance} step tolerance. "
         "R = min/max over seeds.",
-        notes=_notes(privileged, "CI: 95% bootstrap over episodes, stratified by seed." if ci
-                     else ""),
+        notes=_notes(db, conditions, privileged,
+                     "CI: 95% bootstrap over episodes, stratified by seed." if ci else ""),
     )
 
 
@@ -103,17 +111,19 @@ def perseed(db: sqlite_utils.Database, tolerance: int = 3, ci: bool = False,
 
 
 def benefit(db: sqlite_utils.Database, tolerance: int = 3, ci: bool = False,
-            matrix: str | None = None) -> Table:
+            matrix: str | None = None,
+            superseded: bool = False) -> Table:
     """Post-switch collisions without detection vs the mean across detection methods."""
     name = "post_switch_collisions"
-    conditions = _conditions(q.load_cells(db, matrix), lambda cs: q.has_metric(cs, name))
+    conditions = _conditions(q.load_cells(db, matrix, superseded),
+                             lambda cs: q.has_metric(cs, name))
     if not conditions:
         raise EmptyResult("no post-switch collision metrics stored (a domain with ee_distance)")
     rows = []
     for condition, cells in conditions.items():
         lead = {"Domain": condition} if len(conditions) > 1 else {}
-        off = [c for c in cells if c.detector == q.NO_DETECT]
-        on = [c for c in cells if c.detector != q.NO_DETECT]
+        off = [c for c in cells if c.role == q.NO_DETECTION]
+        on = [c for c in cells if c.role != q.NO_DETECTION]
         without = q.metric_stat(off, name, ci) if off else None
         # one stratum per (method, seed): each method weighs equally in the mean across methods
         v, s = [], []
@@ -151,7 +161,7 @@ def benefit(db: sqlite_utils.Database, tolerance: int = 3, ci: bool = False,
         rows=rows,
         rules=tuple(sorted(set(rules))),
         label="tab:benefit",
-        notes=["± : sd across seeds of per-seed means."],
+        notes=_notes(db, conditions, False, "± : sd across seeds of per-seed means."),
     )
 
 
@@ -159,9 +169,10 @@ def benefit(db: sqlite_utils.Database, tolerance: int = 3, ci: bool = False,
 
 
 def full(db: sqlite_utils.Database, tolerance: int = 3, ci: bool = False,
-         matrix: str | None = None) -> Table:
+         matrix: str | None = None,
+         superseded: bool = False) -> Table:
     """Latency (mean, median, P75, over detected), false alarms, collisions per method."""
-    conditions = _conditions(q.load_cells(db, matrix))
+    conditions = _conditions(q.load_cells(db, matrix, superseded))
 
     def row(_method, cells):
         lat_v, lat_s = q.per_episode(cells, lambda e: e.detection(tolerance).latency)
@@ -199,6 +210,8 @@ def full(db: sqlite_utils.Database, tolerance: int = 3, ci: bool = False,
         rules=rules,
         label="tab:full",
         notes=_notes(
+            db,
+            conditions,
             privileged,
             "Latency = t_det - t_s; an episode without detection is censored at the horizon "
             "(horizon - t_s). Median and P75 over all episodes; 'detected' excludes censored "
@@ -212,9 +225,11 @@ def full(db: sqlite_utils.Database, tolerance: int = 3, ci: bool = False,
 
 
 def adaptation(db: sqlite_utils.Database, tolerance: int = 3, ci: bool = False,
-               matrix: str | None = None) -> Table:
+               matrix: str | None = None,
+               superseded: bool = False) -> Table:
     """Detection %, post-switch collisions, close-range time and total collisions."""
-    conditions = _conditions(q.load_cells(db, matrix), lambda cs: q.has_metric(cs, "crt"))
+    conditions = _conditions(q.load_cells(db, matrix, superseded),
+                             lambda cs: q.has_metric(cs, "crt"))
     if not conditions:
         raise EmptyResult("no close-range time stored (a domain with ee_distance)")
 
@@ -239,15 +254,16 @@ def adaptation(db: sqlite_utils.Database, tolerance: int = 3, ci: bool = False,
         rows=rows,
         rules=rules,
         label="tab:adaptation",
-        notes=_notes(privileged, "CRT = close-range time (post-switch steps at < 0.15 m)."),
+        notes=_notes(db, conditions, privileged,
+                     "CRT = close-range time (post-switch steps at < 0.15 m)."),
     )
 
 
 # ----------------------------------------------------------------------------- overcooked
 
 
-def _overcooked_conditions(db, matrix) -> dict[str, list[Cell]]:
-    cells = [c for c in q.load_cells(db, matrix) if c.domain == "overcooked"]
+def _overcooked_conditions(db, matrix, superseded) -> dict[str, list[Cell]]:
+    cells = [c for c in q.load_cells(db, matrix, superseded) if c.domain == "overcooked"]
     if not cells:
         raise EmptyResult("no Overcooked episodes stored")
 
@@ -258,9 +274,10 @@ def _overcooked_conditions(db, matrix) -> dict[str, list[Cell]]:
 
 
 def overcooked(db: sqlite_utils.Database, tolerance: int = 3, ci: bool = False,
-               matrix: str | None = None) -> Table:
+               matrix: str | None = None,
+               superseded: bool = False) -> Table:
     """Detection floor (mu - sigma, %) and CV across seeds per layout x protocol variant."""
-    conditions = _overcooked_conditions(db, matrix)
+    conditions = _overcooked_conditions(db, matrix, superseded)
     methods: dict[str, dict[str, list[Cell]]] = {}
     for condition, cells in conditions.items():
         for method, mcells in q.ordered_methods(cells).items():
@@ -284,15 +301,16 @@ def overcooked(db: sqlite_utils.Database, tolerance: int = 3, ci: bool = False,
         columns=cols,
         rows=rows,
         label="tab:overcooked",
-        notes=["Floor = mean - sd of the per-seed detection rate (%); CV = sd / mean across "
-               "seeds."],
+        notes=_notes(db, conditions, False, "Floor = mean - sd of the per-seed detection rate "
+                     "(%); CV = sd / mean across seeds."),
     )
 
 
 def cooking(db: sqlite_utils.Database, tolerance: int = 3, ci: bool = False,
-            matrix: str | None = None) -> Table:
+            matrix: str | None = None,
+            superseded: bool = False) -> Table:
     """Overcooked: detection and soups delivered before / after the change per condition."""
-    conditions = _overcooked_conditions(db, matrix)
+    conditions = _overcooked_conditions(db, matrix, superseded)
 
     def row(_method, cells):
         return {
@@ -312,7 +330,8 @@ def cooking(db: sqlite_utils.Database, tolerance: int = 3, ci: bool = False,
         rows=rows,
         rules=rules,
         label="tab:cooking",
-        notes=_notes(privileged, "Before: t <= t_s; after: t > t_s (t_s = the scored change)."),
+        notes=_notes(db, conditions, privileged,
+                     "Before: t <= t_s; after: t > t_s (t_s = the scored change)."),
     )
 
 
@@ -322,25 +341,30 @@ MIN_TYPES = 2  # separability needs embeddings of at least two partner types
 
 
 def separability(db: sqlite_utils.Database, tolerance: int = 3, ci: bool = False,
-                 matrix: str | None = None) -> Table:
+                 matrix: str | None = None,
+                 superseded: bool = False) -> Table:
     """Bhattacharyya distances of per-type Gaussian fits of embeddings, and silhouette."""
-    cells = {c.hash: c for c in q.load_cells(db, matrix)}
+    loaded = q.load_cells(db, matrix, superseded)
+    cells = q.group(loaded, lambda c: c.hash)  # a cell several matrices define is in each
     data: dict[tuple[str, str], tuple[list, list]] = {}
-    for row in db.query(
-        "select cell_hash, t, partner_type, embedding from traces "
-        "where embedding is not null and embedding != 'null' order by cell_hash, idx, t"
-    ):
-        cell = cells.get(row["cell_hash"])
-        if cell is None or row["t"] < cell.episodes[0].warmup:
+    for trace in read_traces(db, cells):
+        embedding = trace.arrays.get("embedding")
+        if embedding is None:
             continue
-        xs, ys = data.setdefault((cell.condition, cell.method), ([], []))
-        xs.append(np.asarray(q.loads(row["embedding"], []), dtype=float).ravel())
-        ys.append(row["partner_type"])
-    results = []
+        for cell in cells[trace.cell_hash]:
+            if trace.idx not in {e.idx for e in cell.episodes}:
+                continue
+            keep = np.arange(trace.steps) >= cell.episodes[0].warmup
+            keep &= np.all(np.isfinite(embedding.reshape(trace.steps, -1)), axis=1)
+            xs, ys = data.setdefault((cell.condition, cell.method), ([], []))
+            xs.append(embedding.reshape(trace.steps, -1)[keep].astype(float))
+            ys += [t for t, k in zip(trace.partner_type, keep, strict=True) if k]
+    results, shown = [], []
     for (condition, method), (xs, ys) in data.items():
-        if len(set(ys)) < MIN_TYPES or len({len(x) for x in xs}) != 1:
+        if len(set(ys)) < MIN_TYPES or len({x.shape[1] for x in xs}) != 1:
             continue
-        sep = stats.separability(np.stack(xs), ys)
+        sep = stats.separability(np.concatenate(xs), ys)
+        shown += [c for c in loaded if (c.condition, c.method) == (condition, method)]
         results.append({
             "Domain": condition,
             "Method": method,
@@ -348,11 +372,11 @@ def separability(db: sqlite_utils.Database, tolerance: int = 3, ci: bool = False
             "Mean Dist.": sep.mean_distance,
             "Silhouette": sep.silhouette,
             "Hardest Pair": "–".join(sep.hardest_pair),
-            "Points": len(xs),
+            "Points": len(ys),
         })
     if not results:
         raise EmptyResult("no traced embeddings of two or more partner types")
-    order = list(dict.fromkeys(c.condition for c in cells.values()))  # storage order
+    order = list(dict.fromkeys(c.condition for c in loaded))  # storage order
     results.sort(key=lambda r: (order.index(r["Domain"]), -r["Mean Dist."]))
     several = len({r["Domain"] for r in results}) > 1
     cols = [Column("Domain", align="l")] if several else []
@@ -364,20 +388,22 @@ def separability(db: sqlite_utils.Database, tolerance: int = 3, ci: bool = False
         columns=cols,
         rows=results,
         label="tab:separability",
-        notes=["Bhattacharyya distance between per-type Gaussian fits of traced embeddings "
-               "(steps at or after warm-up, labelled by the true type); hardest pair = the "
-               "closest types; silhouette from scikit-learn."],
+        notes=_notes(db, shown, False,
+                     "Bhattacharyya distance between per-type Gaussian fits of traced embeddings "
+                     "(steps at or after warm-up, labelled by the true type); hardest pair = the "
+                     "closest types; silhouette from scikit-learn."),
     )
 
 
 # ----------------------------------------------------------------------------- ablation
 
 
-def ablation_reference(by_label: dict[str, list[Cell]]) -> str:
-    """The full model: the label equal to the detector's name, else the configuration with
-    the fewest components switched off (boolean params set to false), first on ties."""
-    if ABLATED_DETECTOR in by_label:
-        return ABLATED_DETECTOR
+def ablation_reference(detector: str, by_label: dict[str, list[Cell]]) -> str:
+    """The full model when no reference is named: the configuration labelled with the
+    detector plugin's own name, else the one with the fewest components switched off
+    (boolean params set to false), first on ties."""
+    if detector in by_label:
+        return detector
 
     def switched_off(label: str) -> int:
         params = by_label[label][0].spec.get("detector", {}).get("params", {})
@@ -386,19 +412,42 @@ def ablation_reference(by_label: dict[str, list[Cell]]) -> str:
     return min(by_label, key=switched_off)
 
 
+def _ablated(cells: list[Cell], reference: str | None) -> tuple[str, str | None]:
+    """(detector plugin, reference row label or None) of the ablation."""
+    if reference is not None:
+        hits = [c for c in cells if reference in (c.method, c.detector_label)]
+        if not hits:
+            known = ", ".join(dict.fromkeys(repr(c.method) for c in cells))
+            raise EmptyResult(f"ablation: reference {reference!r} is not a configuration in "
+                              f"scope; known: {known}")
+        return hits[0].detector, hits[0].method
+    configs = {d: len({c.method for c in cs}) for d, cs in q.group(cells, lambda c: c.detector)
+               .items()}
+    most = max(configs.values())
+    candidates = [d for d, n in configs.items() if n == most]
+    if most < 2 or len(candidates) > 1:
+        raise EmptyResult("ablation: no single detector with several configurations in scope; "
+                          "name the full model (reference=LABEL, or --matrix the ablation's)")
+    return candidates[0], None
+
+
 def ablation(db: sqlite_utils.Database, tolerance: int = 3, ci: bool = False,
-             matrix: str | None = None) -> Table:
-    """Open-loop switch F1 and latency of each UA-ToM configuration, Δ to the full model."""
-    cells = [c for c in q.load_cells(db, matrix) if c.detector == ABLATED_DETECTOR]
-    if not cells:
-        raise EmptyResult(f"no {ABLATED_DETECTOR} episodes stored")
+             matrix: str | None = None, superseded: bool = False,
+             reference: str | None = None) -> Table:
+    """Switch F1 and latency of each configuration of one detector, Δ to its reference in
+    each condition. `reference` (a row label; a matrix's `tables:` entry can give it) is
+    the full model, and the rows are every configuration of its detector plugin. Without
+    it, the detector with the most configurations in scope is ablated (ablation_reference)."""
+    detector, reference = _ablated(q.load_cells(db, matrix, superseded), reference)
+    cells = [c for c in q.load_cells(db, matrix, superseded) if c.detector == detector]
     conditions = q.group(cells, lambda c: c.condition)
-    by_label = q.group(cells, lambda c: c.detector_label)
+    by_label = q.group(cells, lambda c: c.method)
     labels = list(by_label)
-    reference = ablation_reference(by_label)
+    reference = reference or ablation_reference(detector, by_label)
+    loops = {cond: _loop(ccells) for cond, ccells in conditions.items()}
     table: dict[str, dict[str, Any]] = {label: {"Configuration": label} for label in labels}
     for condition, ccells in conditions.items():
-        in_condition = q.group(ccells, lambda c: c.detector_label)
+        in_condition = q.group(ccells, lambda c: c.method)
         for label, lcells in in_condition.items():
             lat_v, lat_s = q.per_episode(lcells, lambda e: e.detection(tolerance).latency)
             table[label][f"{condition} F1"] = q.f1_stat(lcells, tolerance)
@@ -415,38 +464,54 @@ def ablation(db: sqlite_utils.Database, tolerance: int = 3, ci: bool = False,
             if lat is not None and ref_lat is not None:
                 table[label][f"{condition} ΔLat."] = f"{lat.mean - ref_lat.mean:+.1f}"
     rows = [table[reference]] + [table[label] for label in labels if label != reference]
+    same_loop = len(set(loops.values())) == 1
     cols = [Column("Configuration", align="l")]
     for condition in conditions:
+        f1_header = f"{condition} F1" + ("" if same_loop else f" ({loops[condition]})")
         cols += [
-            Column(f"{condition} F1", header=f"{condition} F1", digits=3, align="c"),
+            Column(f"{condition} F1", header=f1_header, digits=3, align="c"),
             Column(f"{condition} ΔF1", header="Δ", align="r"),
             Column(f"{condition} Lat.", header=f"{condition} Lat.", digits=1, align="c"),
             Column(f"{condition} ΔLat.", header="Δ", align="r"),
         ]
+    what = f"{next(iter(loops.values()))} switch F1" if same_loop else "switch F1"
     return Table(
-        title=f"Ablation of {ABLATED_DETECTOR}: switch F1 and latency at ±{tolerance}",
+        title=f"Ablation of {detector}: {what} and latency at ±{tolerance}",
         columns=cols,
         rows=rows,
         rules=(1,) if len(rows) > 1 else (),
         label="tab:ablation",
-        notes=[f"Reference: {reference!r}. F1: alarms matched one-to-one to true changes "
-               f"within ±{tolerance}, pooled per seed, mean ± sd over seeds."],
+        notes=_notes(db, cells, False,
+                     f"Reference: {reference!r} in each condition. F1: alarms matched one-to-one "
+                     f"to true changes within ±{tolerance}, pooled per seed, mean ± sd over "
+                     "seeds; open-loop: the ego never adapts (a never-adapting adapter), "
+                     "closed-loop: it adapts on alarms. Latency is that of the same episodes."),
     )
+
+
+def _loop(cells: list[Cell]) -> str:
+    adapts = {c.adapts for c in cells}
+    return "open-loop" if adapts == {False} else "closed-loop" if adapts == {True} else "mixed"
 
 
 # ----------------------------------------------------------------------------- inference
 
 
 def inference(db: sqlite_utils.Database, tolerance: int = 3, ci: bool = False,
-              matrix: str | None = None) -> Table:
-    """Per-step latency of each detector from the latest stored latency benchmark."""
+              matrix: str | None = None,
+              superseded: bool = False) -> Table:
+    """Per-step latency of each detector from the latest stored latency benchmark; with
+    `matrix`, the latest of those run for that matrix or for none in particular."""
     if "benchmarks" not in db.table_names():
         raise EmptyResult("no benchmarks stored (run `regime bench latency`)")
     latest: dict[tuple[str, str], dict[str, Any]] = {}
     for row in db.query("select * from benchmarks where kind = 'latency' order by id"):
-        latest[(row["name"], row["mode"] or "")] = row
+        if matrix is None or row.get("matrix") in (None, "", matrix):
+            latest[(row["name"], row["mode"] or "")] = row
     if not latest:
         raise EmptyResult("no latency benchmark stored (run `regime bench latency`)")
+    dirty = sorted({r["git_commit"][:7] for r in latest.values()
+                    if r.get("git_dirty") and r.get("git_commit")})
     rows = []
     for (name, mode), row in sorted(latest.items(), key=lambda kv: kv[1]["mean_ms"] or np.inf):
         mean = row["mean_ms"]
@@ -466,4 +531,6 @@ def inference(db: sqlite_utils.Database, tolerance: int = 3, ci: bool = False,
                  Column("Budget"), Column("Host", align="l")],
         rows=rows,
         label="tab:inference",
+        notes=[f"‡ Dirty tree: measured with uncommitted changes to tracked files "
+               f"(commit {', '.join(dirty)})."] if dirty else [],
     )

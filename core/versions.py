@@ -1,0 +1,21 @@
+"""Versions of regime's own pipeline stages, in one place.
+
+Each is part of the identity of every cell (and of every cache file) its stage produces:
+bump one when that stage's behaviour changes and exactly the cells it touches rerun. Plugins
+version themselves with their class's `code_version` and their distribution's version.
+"""
+
+DATASET_VERSION = 1  # open-loop episode sets: generation and stored layout (core/dataset.py)
+TRAINING_VERSION = 1  # the one training loop (core/training.py)
+EPISODE_VERSION = 1  # the episode loop, alarm rule, calibration and per-episode rows
+
+
+def pipeline(dataset: bool, training: bool) -> dict[str, int]:
+    """The pipeline versions a cell depends on: every cell plays episodes; cells that fit
+    or calibrate read open-loop datasets; learned cells also train."""
+    out = {"episode": EPISODE_VERSION}
+    if dataset:
+        out["dataset"] = DATASET_VERSION
+    if training:
+        out["training"] = TRAINING_VERSION
+    return out
