@@ -102,6 +102,38 @@ def run(
                      summary.matrix.name)
 
 
+def _parse_params(items: list[str] | None) -> dict[str, Any]:
+    """KEY=VALUE options (values read as YAML scalars: 3, true, "Full UA-ToM")."""
+    import yaml
+
+    params = {}
+    for item in items or []:
+        key, sep, value = item.partition("=")
+        if not sep or not key:
+            fail(f"--param {item!r}: expected KEY=VALUE")
+        try:
+            params[key] = yaml.safe_load(value)
+        except yaml.YAMLError:
+            params[key] = value
+    return params
+
+
+def _builder_options(builder: Any, what: str, superseded: bool,
+                     params: dict[str, Any]) -> dict[str, Any]:
+    """Keyword arguments for a table or figure builder; an option it does not take is a
+    one-line error."""
+    import inspect
+
+    options = {**params, **({"superseded": True} if superseded else {})}
+    accepted = inspect.signature(builder).parameters
+    if not any(p.kind is p.VAR_KEYWORD for p in accepted.values()):
+        for key in options:
+            if key not in accepted:
+                flag = "--all" if key == "superseded" else f"--param {key}"
+                fail(f"{flag}: {what} takes no option {key!r}")
+    return options
+
+
 @app.command()
 def validate(matrix: Annotated[Path, typer.Argument(help="Experiment matrix (YAML).")]) -> None:
     """Check MATRIX and the plugins it names without running anything."""
@@ -125,7 +157,8 @@ class Format(StrEnum):
     json = "json"
 
 
-def _print_table(db: Path, name: str, tolerance: int, ci: bool, fmt: str, matrix: str | None):
+def _print_table(db: Path, name: str, tolerance: int, ci: bool, fmt: str, matrix: str | None,
+                 superseded: bool = False, params: dict[str, Any] | None = None):
     from regime.core import tables
     from regime.core.registry import PluginError
     from regime.core.store import Store, StoreError
@@ -138,8 +171,9 @@ def _print_table(db: Path, name: str, tolerance: int, ci: bool, fmt: str, matrix
         builder = _registry().get("table", name)
     except PluginError as exc:
         fail(f"--table: {exc}")
+    options = _builder_options(builder, f"table {name!r}", superseded, params or {})
     try:
-        result = builder(store.db, tolerance=tolerance, ci=ci, matrix=matrix)
+        result = builder(store.db, tolerance=tolerance, ci=ci, matrix=matrix, **options)
     except tables.EmptyResult as exc:
         fail(f"{db}: {exc}")
     if fmt == "rich":
@@ -157,9 +191,18 @@ def table(
     latex: Annotated[bool, typer.Option("--latex", help="Same as --format latex.")] = False,
     ci: Annotated[bool, typer.Option(help="Show bootstrap 95% confidence intervals.")] = False,
     matrix: Annotated[str | None, typer.Option(help="Only this matrix's cells.")] = None,
+    all_cells: Annotated[bool, typer.Option(
+        "--all", help="Include superseded cells (each configuration is its own row).")] = False,
+    param: Annotated[list[str] | None, typer.Option(
+        help="KEY=VALUE option of the table, e.g. reference=\"Full UA-ToM\". Repeatable.")]
+    = None,
 ) -> None:
-    """Query stored results into one of the paper's tables (recomputed at any tolerance)."""
-    _print_table(db, table, tolerance, ci, "latex" if latex else format.value, matrix)
+    """Query stored results into one of the paper's tables (recomputed at any tolerance).
+
+    By default a table shows the cells of every matrix's current definition (what its
+    latest run expanded); --matrix shows one matrix's."""
+    _print_table(db, table, tolerance, ci, "latex" if latex else format.value, matrix,
+                 all_cells, _parse_params(param))
 
 
 @app.command()
@@ -168,6 +211,10 @@ def plot(
     out_dir: Annotated[Path, typer.Option("--out", help="Output folder.")] = Path("figures"),
     db: Annotated[Path, typer.Option(help="Results database.")] = Path("results.db"),
     tolerance: Annotated[int, typer.Option(min=0)] = 3,
+    matrix: Annotated[str | None, typer.Option(help="Only this matrix's cells.")] = None,
+    all_cells: Annotated[bool, typer.Option("--all", help="Include superseded cells.")] = False,
+    param: Annotated[list[str] | None, typer.Option(help="KEY=VALUE option. Repeatable.")]
+    = None,
 ) -> None:
     """Draw one of the paper's figures from stored results (PNG and PDF)."""
     from regime.core import tables
@@ -178,10 +225,11 @@ def plot(
         builder = _registry().get("plot", name)
     except PluginError as exc:
         fail(f"plot: {exc}")
+    options = _builder_options(builder, f"figure {name!r}", all_cells, _parse_params(param))
     try:
         store = Store.open(db, create=False)
         out_dir.mkdir(parents=True, exist_ok=True)
-        paths = builder(store.db, out_dir, tolerance=tolerance)
+        paths = builder(store.db, out_dir, tolerance=tolerance, matrix=matrix, **options)
     except StoreError as exc:
         fail(str(exc))
     except tables.EmptyResult as exc:
@@ -194,6 +242,10 @@ PAPER_MATRICES = ["paper-main.yaml", "paper-extended.yaml", "paper-overcooked.ya
                   "paper-ablation.yaml"]
 
 
+def _experiments() -> Path:
+    return Path(__file__).resolve().parent / "experiments"
+
+
 @app.command()
 def reproduce(
     matrices: Annotated[list[Path] | None, typer.Argument(help="Default: experiments/paper-*.")]
@@ -202,19 +254,23 @@ def reproduce(
     workers: Annotated[int, typer.Option(min=1, help="Worker processes.")] = 1,
     out_dir: Annotated[Path, typer.Option("--out", help="Tables and figures go here.")]
     = Path("paper"),
+    latency_steps: Annotated[int, typer.Option(min=10, help="Steps per latency benchmark.")]
+    = 500,
 ) -> None:
-    """Run the paper's matrices, then write every table (markdown, LaTeX) and figure."""
+    """Run the matrices, then build each table and figure a matrix lists (`tables:`,
+    `figures:`) from that matrix's cells alone, into OUT/MATRIX/tables and OUT/MATRIX/figures.
+    A matrix that lists the `inference` table gets its detectors' latency benchmark, stored
+    in the db, first."""
     from regime.core import tables
     from regime.core.matrix import MatrixError, load_matrix
     from regime.core.store import Store
 
-    root = Path(__file__).resolve().parent / "experiments"
-    paths = matrices or [root / name for name in PAPER_MATRICES]
+    paths = matrices or [_experiments() / name for name in PAPER_MATRICES]
     registry = _registry()
-    problems = []
+    problems, specs = [], []
     for path in paths:  # validate every matrix before running any
         try:
-            load_matrix(path, registry)
+            specs.append(load_matrix(path, registry))
         except MatrixError as exc:
             problems += exc.problems
     if problems:
@@ -224,25 +280,140 @@ def reproduce(
         out.print(f"{path.name}: {summary.episodes_run} episodes run, "
                   f"{summary.episodes_skipped} already stored")
     store = Store.open(db, create=False)
-    (out_dir / "tables").mkdir(parents=True, exist_ok=True)
-    (out_dir / "figures").mkdir(parents=True, exist_ok=True)
-    for name in sorted(registry.names("table")):
-        for tolerance in (3, 5) if name == "perseed" else (3,):
-            stem = f"{name}-{tolerance}" if name == "perseed" else name
-            try:
-                result = registry.get("table", name)(store.db, tolerance=tolerance, ci=True)
-            except tables.EmptyResult as exc:
-                out.print(f"table {stem}: skipped ({exc})")
-                continue
-            for fmt, ext in (("markdown", "md"), ("latex", "tex")):
-                (out_dir / "tables" / f"{stem}.{ext}").write_text(tables.render(result, fmt))
-            out.print(f"table {stem}: {out_dir / 'tables'}/{stem}.md, .tex")
-    for name in sorted(registry.names("plot")):
-        try:
-            for written in registry.get("plot", name)(store.db, out_dir / "figures", tolerance=3):
-                out.print(f"figure {name}: {written}")
-        except tables.EmptyResult as exc:
-            out.print(f"figure {name}: skipped ({exc})")
+    for spec in specs:
+        if any(t.name == "inference" for t in spec.tables):
+            names = list(dict.fromkeys(d.name for d in spec.detectors))
+            evaluated = next(d.name for d in spec.domains if d.evaluate)
+            _store_latency(store, _latency_rows(registry, names, evaluated, latency_steps),
+                           spec.name)
+            out.print(f"{spec.name}: latency benchmark of {len(names)} detectors stored")
+    failed = []
+    for spec in specs:
+        if not spec.tables and not spec.figures:
+            out.print(f"{spec.name}: lists no tables or figures")
+        for entry in spec.tables:
+            builder = registry.get("table", entry.name)
+            tolerances = entry.tolerances or spec.tolerances[:1]
+            folder = out_dir / spec.name / "tables"
+            folder.mkdir(parents=True, exist_ok=True)
+            for tolerance in tolerances:
+                stem = entry.name if len(tolerances) == 1 else f"{entry.name}-{tolerance}"
+                try:
+                    result = builder(store.db, tolerance=tolerance, ci=True, matrix=spec.name,
+                                     **entry.params)
+                except tables.EmptyResult as exc:
+                    failed.append(f"{spec.name}: table {stem}: {exc}")
+                    continue
+                for fmt, ext in (("markdown", "md"), ("latex", "tex")):
+                    (folder / f"{stem}.{ext}").write_text(tables.render(result, fmt))
+                out.print(f"{spec.name}: table {stem} -> {folder}/{stem}.md, .tex")
+        for entry in spec.figures:
+            builder = registry.get("plot", entry.name)
+            folder = out_dir / spec.name / "figures"
+            for tolerance in entry.tolerances or spec.tolerances[:1]:
+                try:
+                    written = builder(store.db, folder, tolerance=tolerance, matrix=spec.name,
+                                      **entry.params)
+                except tables.EmptyResult as exc:
+                    failed.append(f"{spec.name}: figure {entry.name}: {exc}")
+                    continue
+                out.print(f"{spec.name}: figure {entry.name} -> {len(written)} files in {folder}")
+    if failed:
+        fail(failed, code=1)
+
+
+def _latency_rows(registry: Any, names: list[str], domain: str, steps: int) -> list[dict]:
+    from regime.core import bench
+
+    return bench.latency(registry, names, domain, steps)
+
+
+def _store_latency(store: Any, rows: list[dict[str, Any]], matrix: str | None) -> None:
+    """Latency figures into the db's benchmarks, with the tree they were measured on."""
+    import socket
+
+    from regime.core.runner import git_state
+
+    state = git_state()
+    store.write_benchmarks(
+        {"kind": "latency", "name": r["detector"], "host": socket.gethostname(),
+         "params": r.get("params"), "mean_ms": r.get("mean_ms"), "p99_ms": r.get("p99_ms"),
+         "mode": r.get("mode"), "figures": json.dumps(r), "matrix": matrix, **state}
+        for r in rows
+    )
+
+
+@app.command()
+def cells(
+    db: Annotated[Path, typer.Option(help="Results database.")] = Path("results.db"),
+    matrix: Annotated[str | None, typer.Option(help="Only cells this matrix defined.")] = None,
+    as_json: Annotated[bool, typer.Option("--json", help="Print JSON.")] = False,
+) -> None:
+    """List stored cells: matrix, labels, configuration tag, status, episodes, last run,
+    provenance and whether the cell is superseded (no matrix's latest run expanded it)."""
+    from regime.core.store import Store, StoreError, cell_listing
+
+    try:
+        store = Store.open(db, create=False)
+    except StoreError as exc:
+        fail(str(exc))
+    rows = [r for r in cell_listing(store.db) if matrix is None or matrix in r["matrices"]]
+    if as_json:
+        print(json.dumps(rows, indent=2))
+        return
+    grid = RichTable(title=f"cells in {db}")
+    for column in ("matrix", "domain", "detector", "config", "seed", "status", "episodes", "run",
+                   "provenance", "superseded"):
+        grid.add_column(column)
+    for r in rows:
+        grid.add_row(", ".join(r["matrices"]) or r["matrix"], r["domain_label"],
+                     r["detector_label"], r["config"], str(r["seed"]), r["status"] or "",
+                     f"{r['episodes_stored']}/{r['episodes']}", str(r["run_id"] or ""),
+                     r["provenance"], "yes" if r["superseded"] else "")
+    out.print(grid)
+    superseded = sum(r["superseded"] for r in rows)
+    out.print(f"{len(rows)} cells, {superseded} superseded")
+
+
+@app.command()
+def prune(
+    db: Annotated[Path, typer.Option(help="Results database.")] = Path("results.db"),
+    superseded: Annotated[bool, typer.Option(
+        "--superseded/--no-superseded", help="Delete superseded cells.")] = True,
+    failed: Annotated[bool, typer.Option("--failed/--no-failed", help="Delete failed cells.")]
+    = True,
+    yes: Annotated[bool, typer.Option("--yes", help="Do not ask for confirmation.")] = False,
+) -> None:
+    """Delete superseded and/or failed cells with their episodes, metrics and traces, in one
+    transaction, after showing what goes."""
+    from regime.core.store import FAILED, Store, StoreError, cell_listing
+
+    try:
+        store = Store.open(db, create=False)
+    except StoreError as exc:
+        fail(str(exc))
+    doomed = [r for r in cell_listing(store.db)
+              if (superseded and r["superseded"]) or (failed and r["status"] == FAILED)]
+    if not doomed:
+        out.print("nothing to prune")
+        return
+    grid = RichTable(title=f"to delete from {db}")
+    for column in ("why", "matrix", "domain", "detector", "config", "seed", "episodes"):
+        grid.add_column(column)
+    for r in doomed:
+        why = "superseded" if r["superseded"] else r["status"]
+        grid.add_row(why, r["matrix"], r["domain_label"], r["detector_label"], r["config"],
+                     str(r["seed"]), str(r["episodes_stored"]))
+    out.print(grid)
+    episodes = sum(r["episodes_stored"] for r in doomed)
+    if not yes and not typer.confirm(f"Delete {len(doomed)} cells and {episodes} episodes?"):
+        fail("nothing deleted", code=1)
+    before = db.stat().st_size
+    counts = store.delete_cells(r["hash"] for r in doomed)
+    store.db.vacuum()
+    out.print(f"deleted {counts['cells']} cells, {counts['episodes']} episodes, "
+              f"{counts['episode_metrics']} metric values, {counts['traces']} traces; "
+              f"{db}: {before / 1e6:.1f} MB -> {db.stat().st_size / 1e6:.1f} MB")
 
 
 @app.command()
@@ -324,17 +495,77 @@ def bench_latency(
     names = detectors or sorted(registry.names("detector"))
     rows = bench.latency(registry, names, domain, steps)
     if db is not None:
-        import socket
-
-        Store.open(db).write_benchmarks(
-            {"kind": "latency", "name": r["detector"], "host": socket.gethostname(),
-             "params": r.get("params"), "mean_ms": r.get("mean_ms"), "p99_ms": r.get("p99_ms"),
-             "mode": r.get("mode"), "figures": json.dumps(r)}
-            for r in rows
-        )
+        _store_latency(Store.open(db), rows, None)
     _print_figures(rows, format, f"bench latency ({domain} shapes, batch 1, one thread)",
                    ["detector", "mode", "params", "mean_ms", "p99_ms", "budget_pct",
                     "window_speedup", "error"])
+
+
+@bench_app.command("store")
+def bench_store(
+    db: Annotated[Path, typer.Option(help="Measure the rows stored here.")] = Path("results.db"),
+    matrices: Annotated[list[Path] | None, typer.Argument(
+        help="Matrices to project (default: experiments/paper-*.yaml).")] = None,
+    limit_mb: Annotated[float, typer.Option(help="Exit 1 above this projection.")] = 150.0,
+    format: Annotated[str, typer.Option("--format")] = "rich",
+) -> None:
+    """Bytes per stored cell, episode and traced step (measured on DB's rows), and the
+    projected size of the matrices run in full."""
+    from regime.core import store_bench
+    from regime.core.matrix import MatrixError, load_matrix
+    from regime.core.store import StoreError
+
+    registry = _registry()
+    paths = matrices or [_experiments() / name for name in PAPER_MATRICES]
+    try:
+        specs = [load_matrix(p, registry) for p in paths]
+    except MatrixError as exc:
+        fail(exc.problems)
+    if not db.exists():
+        fail(f"{db}: no such database (run `regime run MATRIX.yaml` first)")
+    try:
+        sizes = store_bench.measure(db)
+    except StoreError as exc:
+        fail(str(exc))
+    if not sizes.traced:
+        fail(f"{db}: no traced episodes to measure")
+    measured = [{"domain": d, "detector": det, "steps": n, "bytes_per_step": round(full, 1),
+                 "without_embedding": round(bare, 1)}
+                for (d, det), (full, bare, n) in sorted(sizes.traced.items())]
+    measured += [{"domain": d, "detector": "(per episode)", "bytes_per_step": None,
+                  "steps": None, "without_embedding": None, "bytes": round(b, 1)}
+                 for d, b in sorted(sizes.episode.items())]
+    _print_figures(measured, format, f"bytes per traced step, measured on {db}",
+                   ["domain", "detector", "steps", "bytes_per_step", "without_embedding",
+                    "bytes"])
+    projected, total = [], 0.0
+    for path, spec in zip(paths, specs, strict=True):
+        p = store_bench.project(spec, registry, sizes)
+        total += p["trace_bytes"] + p["row_bytes"]
+        projected.append({
+            "matrix": path.name, "cells": p["cells"], "episodes": p["episodes"],
+            "traced_steps": p["traced_steps"],
+            "traces_mb": round(p["trace_bytes"] / 1e6, 1),
+            "rows_mb": round(p["row_bytes"] / 1e6, 1),
+            "total_mb": round((p["trace_bytes"] + p["row_bytes"]) / 1e6, 1),
+            "note": _projection_note(p),
+        })
+    _print_figures(projected, format, "projected size of each matrix run in full")
+    verdict = "under" if total <= limit_mb * 1e6 else "OVER"
+    if format != "json":
+        out.print(f"projected total: {total / 1e6:.1f} MB ({verdict} the {limit_mb:.0f} MB limit)")
+    if total > limit_mb * 1e6:
+        raise typer.Exit(1)
+
+
+def _projection_note(projection: dict[str, Any]) -> str:
+    notes = []
+    if projection["missing"]:
+        notes.append(f"domains not measured: {', '.join(sorted(projection['missing']))}")
+    if projection["estimated"]:
+        notes.append("estimated from the domain's largest trace: "
+                     + ", ".join(sorted(projection["estimated"])))
+    return "; ".join(notes)
 
 
 @bench_app.command("train")

@@ -397,6 +397,7 @@ def run_matrix(
         db_path = Path.cwd() / db_path
     store = Store.open(db_path)
     run_id = store.start_run(**provenance(matrix_path, matrix, command or " ".join(sys.argv)))
+    rows = []
     for cell in cells:
         existing = store.cell(cell.hash)
         row = {
@@ -416,8 +417,8 @@ def run_matrix(
         }
         if existing is None:
             row["status"] = "pending"
-        store.upsert_cell(row)
-    store.register_cells(run_id, [(c.hash, c.episodes) for c in cells])
+        rows.append(row)
+    store.define_cells(run_id, rows, [c.episodes for c in cells])
 
     def task(name: str, total: int):
         return progress.add_task(name, total=total) if progress is not None else None

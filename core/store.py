@@ -5,8 +5,8 @@ process writes (the runner's parent); each episode with its metrics and traces i
 transaction, and primary keys make a re-run of the same cell and episode a no-op.
 
 Each run records the cells its matrix expanded (`run_cells`). A cell is *current* when the
-latest run of some matrix (the highest `runs.id` of that matrix name, whatever its status)
-expanded it, and *superseded* otherwise: its matrix has since been run with another
+latest run of some matrix (the highest `runs.id` of that matrix name that recorded its cells,
+whatever its status after that) expanded it, and *superseded* otherwise: its matrix has since been run with another
 definition (other params, code versions, detectors...). Tables show current cells unless
 asked; `regime prune` deletes superseded ones. Per-step traces are one binary record per
 episode (core/traces.py), decoded by `read_traces`.
@@ -266,7 +266,9 @@ def memberships(db: sqlite_utils.Database, superseded: bool = False) -> list[Mem
     every earlier run's (episodes: the most any of that matrix's runs asked for)."""
     if "run_cells" not in db.table_names():
         return []
-    latest = {r[0]: r[1] for r in db.execute("select matrix, max(id) from runs group by matrix")}
+    latest = {r[0]: r[1] for r in db.execute(
+        "select r.matrix, max(r.id) from runs r where r.id in (select run_id from run_cells) "
+        "group by r.matrix")}
     out: dict[tuple[str, str], Membership] = {}
     rows = db.execute("select r.matrix, rc.run_id, rc.cell_hash, rc.episodes from run_cells rc "
                       "join runs r on r.id = rc.run_id order by rc.run_id")
@@ -280,6 +282,46 @@ def memberships(db: sqlite_utils.Database, superseded: bool = False) -> list[Mem
             current = current or before.current
         out[(matrix, cell_hash)] = Membership(matrix, cell_hash, int(episodes or 0), current)
     return list(out.values())
+
+
+FAILED = "failed"  # a cell's status when its preparation or an episode failed
+
+
+def cell_listing(db: sqlite_utils.Database) -> list[dict[str, Any]]:
+    """Every stored cell with the matrices whose latest run defines it, episodes stored and
+    asked for, its last run, provenance of the runs that wrote it, and whether it is
+    superseded; in storage order."""
+    current: dict[str, list[Membership]] = {}
+    for m in memberships(db):
+        current.setdefault(m.cell_hash, []).append(m)
+    stored = dict(db.execute("select cell_hash, count(*) from episodes group by cell_hash")
+                  .fetchall())
+    runs = {r["id"]: r for r in db.query("select id, git_commit, git_dirty, git_diff_hash "
+                                         "from runs")}
+    writers: dict[str, set[int]] = {}
+    for cell_hash, run_id in db.execute("select distinct cell_hash, run_id from episodes"):
+        writers.setdefault(cell_hash, set()).add(run_id)
+    out = []
+    for row in db.query("select hash, matrix, domain_label, detector_label, config, seed, "
+                        "status, episodes, run_id from cells order by rowid"):
+        members = current.get(row["hash"], [])
+        ids = sorted((writers.get(row["hash"], set()) | {row["run_id"]}) - {None})
+        dirty = [i for i in ids if (runs.get(i) or {}).get("git_dirty")]
+        last = runs.get(row["run_id"]) or {}
+        commit = (last.get("git_commit") or "")[:7] or "no commit"
+        out.append({
+            **row,
+            "matrices": [m.matrix for m in members],
+            "episodes": max([m.episodes for m in members] or [row["episodes"] or 0]),
+            "episodes_stored": int(stored.get(row["hash"], 0)),
+            "superseded": not members,
+            "runs": ids,
+            "dirty_runs": dirty,
+            "diff_hashes": sorted({runs[i]["git_diff_hash"] for i in dirty
+                                   if runs[i].get("git_diff_hash")}),
+            "provenance": commit + (" +dirty" if dirty else ""),
+        })
+    return out
 
 
 def superseded_cells(db: sqlite_utils.Database) -> set[str]:
@@ -343,12 +385,16 @@ class Store:
         with self.db.atomic():
             self.db["runs"].update(run_id, {"ended_at": now(), "status": status})
 
-    def register_cells(self, run_id: int, cells: Iterable[tuple[str, int]]) -> None:
-        """Record the cells (hash, episodes asked for) a run's matrix expanded: its current
-        definition (see the module docstring)."""
+    def define_cells(self, run_id: int, rows: list[dict[str, Any]], episodes: list[int]) -> None:
+        """In one transaction, upsert the cells a run's matrix expanded and record them with
+        the episodes asked for: the matrix's current definition (module docstring). A run
+        that fails before this supersedes nothing."""
         with self.db.atomic():
+            for row in rows:
+                self.upsert_cell(row)
             self.db["run_cells"].insert_all(
-                {"run_id": run_id, "cell_hash": h, "episodes": n} for h, n in cells
+                {"run_id": run_id, "cell_hash": row["hash"], "episodes": n}
+                for row, n in zip(rows, episodes, strict=True)
             )
 
     # ------------------------------------------------------------------ cells

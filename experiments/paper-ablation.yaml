@@ -1,6 +1,6 @@
 # Cross-domain ablation (Table "Ablation"): each UA-ToM pathway removed in turn. ManiSkill is
 # scored by open-loop switch F1 (single seed, as in the paper), Overcooked Cramped Room by
-# closed-loop latency. `regime table --table ablation` reads the labels.
+# closed-loop latency. The ablation table's deltas are to "Full UA-ToM" in each domain.
 name: paper-ablation
 description: UA-ToM ablations on ManiSkill (F1) and Overcooked Cramped Room (latency)
 seeds: [0]
@@ -18,3 +18,5 @@ detectors:
   - {name: ua-tom, label: "- Selective SSM", params: {selective_ssm: false}}
   - {name: ua-tom, label: "- Contrastive Memory", params: {contrastive_memory: false}}
   - {name: ua-tom, label: "- Integration Layer", params: {integration_layer: false}}
+tables:
+  - {name: ablation, params: {reference: Full UA-ToM}}

@@ -1,8 +1,8 @@
 # The paper's main ManiSkill protocol (Sec. "Experimental Setup"): ten methods, five seeds,
 # 240 episodes per seed balanced over the 12 ordered transitions (20 each), 200-step episodes,
-# one switch at t_s ~ U[30, 100]. Feeds Tables "benefit", "perseed", "full", "separability",
-# "inference" and Figures "teaser", "heatmap", "dynamics" (24 traced episodes per cell, the
-# paper's dynamics figure averages 24).
+# one switch at t_s ~ U[30, 100]. Feeds the tables and figures listed at the end (24 traced
+# episodes per cell, the paper's dynamics figure averages 24); `regime reproduce` builds them
+# from this matrix's cells alone.
 # Full size: 12,000 test episodes plus training data; hours on 2 CPU cores (use --workers).
 name: paper-main
 description: ManiSkill shared workspace, 10 methods x 5 seeds x 240 episodes
@@ -29,3 +29,10 @@ detectors:
   - name: btom
   - name: oracle
   - name: no-detect
+tables:
+  - {name: perseed, tolerances: [3, 5]}
+  - benefit
+  - full
+  - separability
+  - inference              # reproduce runs the latency benchmark of these detectors first
+figures: [teaser, heatmap, dynamics]

@@ -2,7 +2,7 @@
 # "Detection reliability across Overcooked layouts"): two layouts x two protocol variants
 # (v1: warm-up then divergence at t_div ~ U[30, 50]; v2: a later mid-episode switch; see
 # docs/fidelity.md), UA-ToM vs Transformer vs GRU, five seeds. Table "overcooked" (floor and CV)
-# and "cooking" (soups before and after the change).
+# and "cooking" (soups before and after the change), listed at the end.
 name: paper-overcooked
 description: Overcooked cramped room and asymmetric advantages, v1 and v2, five seeds
 seeds: [0, 1, 2, 3, 4]
@@ -22,3 +22,5 @@ detectors:
   - name: gru
   - name: oracle
   - name: no-detect
+tables: [overcooked, cooking]
+figures: [heatmap]

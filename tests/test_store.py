@@ -204,13 +204,17 @@ def test_a_corrupt_old_db_is_one_clear_error(tmp_path):
 def test_superseded_cells_and_transactional_deletion(tmp_path):
     store = Store.open(tmp_path / "r.db")
     runs = [store.start_run(matrix=m) for m in ("a", "a", "b")]
+    def define(run, cells, n):
+        store.define_cells(run, [{"hash": c, "matrix": "a", "status": "done"} for c in cells],
+                           [n] * len(cells))
+
+    define(runs[0], ["old", "kept"], 4)
+    define(runs[1], ["kept", "new"], 8)
+    define(runs[2], ["other"], 2)
+    store.start_run(matrix="a")  # a run that failed before defining its cells changes nothing
     for cell in ("old", "kept", "new", "other"):
-        store.upsert_cell({"hash": cell, "matrix": "a", "status": "done"})
         store.write_episode({**episode_row(), "cell_hash": cell}, {"m": 1.0},
                             [trace_row(cell, 0, steps())])
-    store.register_cells(runs[0], [("old", 4), ("kept", 4)])
-    store.register_cells(runs[1], [("kept", 8), ("new", 8)])
-    store.register_cells(runs[2], [("other", 2)])
     assert superseded_cells(store.db) == {"old"}
     current = {(m.matrix, m.cell_hash): m.episodes for m in memberships(store.db)}
     assert current == {("a", "kept"): 8, ("a", "new"): 8, ("b", "other"): 2}

@@ -52,14 +52,13 @@ def make_store(extra_domain: bool = False) -> Store:
             spec = {"domain": {"name": domain, "label": label, "horizon": HORIZON,
                                "protocol": protocol},
                     "detector": {"name": detector, "label": det_label, "params": {}}}
-            store.upsert_cell({
+            store.define_cells(run, [{
                 "hash": cell, "matrix": "toy", "domain": domain, "domain_label": label,
                 "detector": detector, "detector_label": det_label, "seed": seed,
                 "episodes": 4, "spec": to_json(spec), "threshold": 0.5, "warmup": 0,
                 "params": 1000, "privileged": int(detector == "oracle"), "status": "done",
                 "run_id": run, "role": ROLES.get(detector, "method"),
-            })
-            store.register_cells(run, [(cell, 4)])
+            }], [4])
             for idx, alarms in enumerate(episodes):
                 before, after = TRANSITIONS[idx % 2].split("->")
                 episode = {

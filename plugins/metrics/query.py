@@ -217,19 +217,22 @@ def provenance_notes(db: sqlite_utils.Database, cells: Iterable[Cell]) -> list[s
     total = len(set().union(*per_run.values())) if per_run else 0
     runs = {r["id"]: r for r in db.query("select * from runs")} if "runs" in db.table_names() \
         else {}
-    dirty, unknown = [], 0
+    trees: dict[tuple[str, str], list[int]] = {}  # (commit, diff hash) -> runs
+    dirty = unknown = 0
     for run_id, episodes in sorted(per_run.items(), key=lambda kv: kv[0] or 0):
         run = runs.get(run_id)
         if run is None or not run.get("git_commit"):
             unknown += len(episodes)
         elif run.get("git_dirty"):
-            diff = run.get("git_diff_hash") or "?"
-            dirty.append((len(episodes), f"run {run_id} ({run['git_commit'][:7]} + diff {diff})"))
+            dirty += len(episodes)
+            tree = (run["git_commit"][:7], (run.get("git_diff_hash") or "?")[:8])
+            trees.setdefault(tree, []).append(run_id)
     notes = []
     if dirty:
-        n = sum(k for k, _ in dirty)
-        notes.append(f"‡ Dirty tree: {n} of {total} episodes come from uncommitted changes to "
-                     f"tracked files: {', '.join(name for _, name in dirty)}.")
+        where = "; ".join(f"run{'s' if len(ids) > 1 else ''} {', '.join(map(str, ids))}: "
+                          f"{commit} + diff {diff}" for (commit, diff), ids in trees.items())
+        notes.append(f"‡ Dirty tree: {dirty} of {total} episodes come from uncommitted changes "
+                     f"to tracked files ({where}).")
     if unknown:
         notes.append(f"‡ {unknown} of {total} episodes come from runs that recorded no git "
                      "commit.")
