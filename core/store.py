@@ -189,7 +189,14 @@ def m002_identity_provenance_traces(db: sqlite_utils.Database) -> None:
                          ("git_diff_hash", str)):
         db["benchmarks"].add_column(column, kind)
     db.execute("drop index if exists idx_episodes_cell_hash")  # the primary key covers it
-    db.execute("drop index if exists idx_episode_metrics_name")  # never searched by name
+    # metric values: keyed rows stored once (WITHOUT ROWID), not again in an index
+    db.execute("create table episode_metrics_m002 (cell_hash TEXT, idx INTEGER, name TEXT, "
+               "value FLOAT, PRIMARY KEY (cell_hash, idx, name), "
+               "FOREIGN KEY (cell_hash) REFERENCES cells(hash)) WITHOUT ROWID")
+    db.execute("insert into episode_metrics_m002 select cell_hash, idx, name, value "
+               "from episode_metrics")
+    db.execute("drop table episode_metrics")
+    db.execute("alter table episode_metrics_m002 rename to episode_metrics")
     db.execute("alter table traces rename to traces_m001")
     _create_traces(db)
     old = db.execute("select cell_hash, idx, t, partner_type, switch_prob, alarm, type_probs, "

@@ -34,11 +34,11 @@ class Sizes:
     traced: dict[tuple[str, str], tuple[float, float, int]] = field(default_factory=dict)
 
 
-def _file_size(path: Path) -> int:
-    conn = sqlite3.connect(path)
-    conn.execute("vacuum")
-    conn.close()
-    return path.stat().st_size
+def _size(db: Any) -> int:
+    """Bytes the database occupies once VACUUMed (pages in use, WAL included)."""
+    db.vacuum()
+    return db.execute("pragma page_count").fetchone()[0] * db.execute(
+        "pragma page_size").fetchone()[0]
 
 
 def _copy_rows(src: Any, dst: Any, table: str, where: str, args: list[Any]) -> int:
@@ -63,9 +63,9 @@ def measure(db_path: Path) -> Sizes:
             marks = ",".join("?" * len(hashes))
             path = Path(tmp) / f"{domain}.db"
             target = Store.open(path).db
-            empty = _file_size(path)
+            empty = _size(target)
             _copy_rows(source, target, "cells", f"hash in ({marks})", hashes)
-            with_cells = _file_size(path)
+            with_cells = _size(target)
             sizes.cell[domain] = (with_cells - empty) / len(hashes)
             episodes = list(source.query(
                 f"select cell_hash, idx from episodes where cell_hash in ({marks}) "
@@ -76,7 +76,7 @@ def measure(db_path: Path) -> Sizes:
                 args = [v for e in part for v in (e["cell_hash"], e["idx"])]
                 _copy_rows(source, target, "episodes", keys, args)
                 _copy_rows(source, target, "episode_metrics", keys, args)
-            with_episodes = _file_size(path)
+            with_episodes = _size(target)
             if episodes:
                 sizes.episode[domain] = (with_episodes - with_cells) / len(episodes)
             raw: dict[str, list[int]] = defaultdict(lambda: [0, 0, 0])  # full, bare, steps
@@ -96,7 +96,7 @@ def measure(db_path: Path) -> Sizes:
                 entry[2] += trace.steps
                 written += len(row[0]) + len(row[1])
             if written:
-                overhead = (_file_size(path) - with_episodes) / written  # pages, keys, index
+                overhead = (_size(target) - with_episodes) / written  # pages, keys, index
                 for detector, (full, bare_bytes, steps) in raw.items():
                     sizes.traced[(domain, detector)] = (overhead * full / steps,
                                                         overhead * bare_bytes / steps, steps)

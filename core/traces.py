@@ -7,8 +7,11 @@ arrays' bytes, each byte-shuffled, then zlib-compressed as one stream). Fields:
 - `switch_prob` float32, `alarm` uint8;
 - `type_probs`, `action_pred`, `partner_action`: float32 (steps, ...);
 - `strategy/<name>`, `signals/<name>`, `internals/<name>`: float32 (steps, ...), one per key;
-- `embedding`: float16 (steps, d), the bulk of a trace; it feeds only separability
-  statistics and belief-change curves. An embedding outside float16's range stays float32.
+- `embedding`: the bulk of a trace, stored as float16 deviations from the episode's float32
+  mean per dimension (`embedding@center`), so the rounding error of each value is at most
+  2^-11 of its distance from that mean: dimensions that barely vary keep their spread (the
+  separability table fits covariances). Decoded as float32 (center + deviation). Deviations
+  outside float16's range stay float32.
 
 A value missing at a step (None, or a key a step did not report) decodes as NaN; a field
 absent at every step is not stored. A field whose values are not numbers of one shape is kept
@@ -69,9 +72,9 @@ def _numeric(value: Any) -> np.ndarray | None:
     return None
 
 
-def _stack(values: Sequence[Any], half: bool) -> tuple[np.ndarray | None, bool]:
-    """(array, exact): values stacked over steps with NaN where missing; exact is False when
-    they cannot be (non-numeric or ragged), and None when every value is missing."""
+def _stack(values: Sequence[Any]) -> tuple[np.ndarray | None, bool]:
+    """(array, exact): float32 values stacked over steps with NaN where missing; exact is
+    False when they cannot be (non-numeric or ragged), the array None when all are missing."""
     arrays = [None if v is None else _numeric(v) for v in values]
     if any(a is None and v is not None for a, v in zip(arrays, values, strict=True)):
         return None, False
@@ -85,10 +88,20 @@ def _stack(values: Sequence[Any], half: bool) -> tuple[np.ndarray | None, bool]:
     for t, a in enumerate(arrays):
         if a is not None:
             out[t] = a
-    finite = out[np.isfinite(out)]
-    if half and (finite.size == 0 or np.max(np.abs(finite)) <= HALF_MAX):
-        return out.astype(np.float16), True
     return out.astype(np.float32), True
+
+
+def _halved(name: str, array: np.ndarray) -> dict[str, np.ndarray]:
+    """A field as float16 deviations from its float32 per-dimension mean over steps."""
+    with np.errstate(invalid="ignore"):
+        finite = np.where(np.isfinite(array), array, 0.0)
+        count = np.isfinite(array).sum(axis=0)
+        center = (finite.sum(axis=0) / np.maximum(count, 1)).astype(np.float32)
+    deviation = array - center
+    bounded = deviation[np.isfinite(deviation)]
+    if bounded.size and np.max(np.abs(bounded)) > HALF_MAX:
+        return {name: array}
+    return {name: deviation.astype(np.float16), f"{name}@center": center}
 
 
 def _plain(value: Any) -> Any:
@@ -125,11 +138,11 @@ def encode(steps: Sequence[Mapping[str, Any]], keep_embedding: bool = True) -> t
             columns[f"{group}/{key}"] = [(s.get(group) or {}).get(key) for s in steps]
     extra: dict[str, list[Any]] = {}
     for name, values in columns.items():
-        array, exact = _stack(values, half=name in HALF_FIELDS)
+        array, exact = _stack(values)
         if not exact:
             extra[name] = [_plain(v) for v in values]
         elif array is not None:
-            arrays[name] = array
+            arrays.update(_halved(name, array) if name in HALF_FIELDS else {name: array})
     fields, chunks = [], []
     for name, array in arrays.items():
         array = np.ascontiguousarray(array)
@@ -159,6 +172,9 @@ def decode(cell_hash: str, idx: int, layout_text: str, data: bytes) -> Trace:
         offset += size
     if offset != len(raw):
         raise ValueError(f"trace {cell_hash}/{idx}: {len(raw) - offset} bytes left over")
+    for name in [n for n in arrays if n.endswith("@center")]:
+        field = name[: -len("@center")]
+        arrays[field] = arrays[field].astype(np.float32) + arrays.pop(name)
     types = layout["types"]
     partner_type = [types[i] for i in arrays.pop("partner_type")]
     return Trace(cell_hash, idx, partner_type, arrays, layout.get("json", {}))

@@ -3,8 +3,10 @@
 # the per-seed hard-detection table. Two seeds x 24 test episodes (each ordered transition
 # twice); learned detectors train on 96 open-loop episodes for 30 epochs (the paper: 240 and
 # 50, see experiments/paper-main.yaml). About 5 minutes on 2 CPU cores with --workers 2.
+# It writes its own db, so running it never changes the committed results.db.
 name: quickstart
 description: ManiSkill, no-detect / oracle / GRU / UA-ToM, two seeds
+db: results/quickstart.db
 seeds: [0, 1]
 episodes_per_seed: 24
 horizon: 200

@@ -25,3 +25,8 @@ def test_the_paper_matrices_are_shipped():
     names = {p.stem for p in EXPERIMENTS}
     assert {"quickstart", "showcase", "paper-main", "paper-extended", "paper-overcooked",
             "paper-ablation", "smoke-maniskill", "smoke-overcooked"} <= names
+
+
+def test_the_readme_main_job_leaves_the_committed_results_db_alone(registry):
+    path = next(p for p in EXPERIMENTS if p.stem == "quickstart")
+    assert Path(load_matrix(path, registry).db).name != "results.db"

@@ -128,11 +128,14 @@ def test_traces_round_trip_at_their_stored_precision():
     assert trace.group("signals")["d"].dtype == np.float32
     emb = trace.arrays["embedding"]
     assert emb.dtype == np.float32 and emb[9, 0] == 1e6
+    assert ["embedding", "<f4", [50, 5]] in json.loads(layout)["fields"]
     layout16, data16 = codec.encode(steps(50))
+    assert ["embedding", "<f2", [50, 5]] in json.loads(layout16)["fields"]
     emb16 = codec.decode("abc", 0, layout16, data16).arrays["embedding"]
-    assert emb16.dtype == np.float16
     expected = np.array([s["embedding"] for s in steps(50)])
-    np.testing.assert_allclose(emb16, expected, rtol=2 ** -10, atol=2 ** -24)
+    # float16 deviations from the per-dimension mean: error within 2^-11 of the deviation
+    bound = np.abs(expected - expected.mean(axis=0)) * 2 ** -11 + 1e-7
+    assert np.all(np.abs(emb16 - expected) <= bound)
     without = codec.decode("abc", 0, *codec.encode(steps(50), keep_embedding=False))
     assert "embedding" not in without.arrays
 
@@ -226,3 +229,28 @@ def test_superseded_cells_and_transactional_deletion(tmp_path):
                       "cells": 1}
     assert superseded_cells(store.db) == set()
     assert store.db["episodes"].count == 3
+
+
+def test_float16_embeddings_keep_separability_statistics():
+    """Embeddings are stored as float16 deviations: the separability table must not move. A
+    hard case: 64 dimensions whose spreads span three orders of magnitude, with type offsets
+    up to 150 times the smallest spread, on a large constant offset (which plain float16
+    would round the spread of away)."""
+    from regime.core.stats import separability
+
+    gen = np.random.default_rng(1)
+    scales = np.logspace(-3, 0, 64)
+    types = ["a", "b", "c", "d"]
+    x = 10 + np.concatenate([gen.normal(0.05 * i, scales, size=(300, 64)) for i in range(4)])
+    labels = [t for t in types for _ in range(300)]
+    stored = [{"partner_type": y, "switch_prob": 0.0, "alarm": 0, "embedding": e}
+              for y, e in zip(labels, x, strict=True)]
+    layout, data = codec.encode(stored)
+    assert ["embedding", "<f2", [1200, 64]] in json.loads(layout)["fields"]
+    decoded = codec.decode("c", 0, layout, data).arrays["embedding"]
+    exact, half = separability(x, labels), separability(decoded.astype(float), labels)
+    # within 0.1%: far below the estimate's own sampling error at 300 points per type in 64-D
+    assert half.min_distance == pytest.approx(exact.min_distance, rel=1e-3)
+    assert half.mean_distance == pytest.approx(exact.mean_distance, rel=1e-3)
+    assert half.silhouette == pytest.approx(exact.silhouette, abs=1e-4)
+    assert half.hardest_pair == exact.hardest_pair

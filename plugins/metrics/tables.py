@@ -290,8 +290,12 @@ def overcooked(db: sqlite_utils.Database, tolerance: int = 3, ci: bool = False,
             row[f"{condition} floor"] = 100 * stats.detection_floor(rates) if rates else None
             row[f"{condition} CV"] = stats.coefficient_of_variation(rates) if rates else None
         rows.append(row)
-    rows.sort(key=lambda r: -np.nanmean([v for k, v in r.items() if k.endswith("floor")
-                                        and v is not None] or [np.nan]))
+    def mean_floor(row: dict[str, Any]) -> float:
+        floors = [v for k, v in row.items() if k.endswith("floor") and v is not None
+                  and np.isfinite(v)]
+        return -float(np.mean(floors)) if floors else np.inf  # undefined floors sort last
+
+    rows.sort(key=mean_floor)
     cols = [Column("Method", align="l")]
     for condition in conditions:
         cols += [Column(f"{condition} floor", header=f"{condition} Fl.", digits=0),
