@@ -6,10 +6,10 @@ transaction, and primary keys make a re-run of the same cell and episode a no-op
 
 Each run records the cells its matrix expanded (`run_cells`). A cell is *current* when the
 latest run of some matrix (the highest `runs.id` of that matrix name that recorded its cells,
-whatever its status after that) expanded it, and *superseded* otherwise: its matrix has since been run with another
-definition (other params, code versions, detectors...). Tables show current cells unless
-asked; `regime prune` deletes superseded ones. Per-step traces are one binary record per
-episode (core/traces.py), decoded by `read_traces`.
+whatever its status after that) expanded it, and *superseded* otherwise: its matrix has
+since been run with another definition (other params, code versions, detectors...). Tables
+show current cells unless asked; `regime prune` deletes superseded ones. Per-step traces
+are one binary record per episode (core/traces.py), decoded by `read_traces`.
 """
 
 from __future__ import annotations

@@ -311,3 +311,37 @@ def test_docs_describe_every_table_plot_and_metric_value(registry):
     stored = {r["name"] for r in make_store().db.query("select distinct name from episode_metrics")}
     for name in stored | {"pre_switch_collisions", "close_range_total", "type_accuracy"}:
         assert f"`{name}`" in doc, f"docs/metrics.md does not define {name}"
+
+
+@pytest.mark.parametrize("fmt", list(T.RENDERERS))
+def test_a_spread_over_one_seed_is_a_dash_in_every_renderer(fmt):
+    table = T.Table("t", [T.Column("Method", align="l"), T.Column("v", digits=2)],
+                    [{"Method": "m", "v": T.Stat(12.5, float("nan"))}])
+    text = T.render(table, fmt)
+    assert "0.00" not in text
+    expected = {"rich": "12.50 ± –", "markdown": "12.50 ± –", "latex": r"$12.50 \pm$ --",
+                "json": '"sd": null', "csv": "12.5,\n"}
+    assert expected[fmt] in text
+
+
+def test_one_seed_tables_show_no_spread_or_reliability(registry):
+    store = make_store()
+    store.db.execute("delete from episodes where cell_hash like '%-1'")
+    rows = rows_by(build(registry, "perseed", store.db))
+    assert np.isnan(rows["ua-tom"]["R"])  # R over one seed would read 1.0
+    full = rows_by(build(registry, "full", store.db))
+    assert np.isnan(full["ua-tom"]["Latency"].sd)
+    assert "± –" in T.render(build(registry, "full", store.db), "markdown")
+
+
+def test_provenance_footnotes_name_dirty_and_unrecorded_trees(registry):
+    store = make_store()
+    db = store.db
+    notes = build(registry, "perseed", db).notes
+    assert any("40 of 40 episodes come from runs that recorded no git commit" in n
+               for n in notes)
+    db["runs"].update(1, {"git_commit": "a" * 40, "git_dirty": 0})
+    assert not [n for n in build(registry, "perseed", db).notes if "‡" in n]
+    db["runs"].update(1, {"git_dirty": 1, "git_diff_hash": "feedbeef12345678"})
+    (note,) = [n for n in build(registry, "perseed", db).notes if "‡" in n]
+    assert "40 of 40 episodes" in note and "aaaaaaa + diff feedbeef" in note

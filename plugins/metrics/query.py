@@ -239,6 +239,15 @@ def provenance_notes(db: sqlite_utils.Database, cells: Iterable[Cell]) -> list[s
     return notes
 
 
+def superseded_notes(cells: Iterable[Cell]) -> list[str]:
+    """A footnote naming the shown configurations that are superseded (only with --all)."""
+    stale = dict.fromkeys(c.method for c in cells if not c.current)
+    if not stale:
+        return []
+    return [f"Superseded configurations (no matrix's latest run defines them): "
+            f"{', '.join(stale)}."]
+
+
 def condition_name(cell: Cell, variants: set[tuple[int, str]]) -> str:
     """The domain label, plus the horizon and protocol where the label alone is ambiguous."""
     parts = [cell.domain_label]

@@ -67,7 +67,7 @@ def _notes(db: sqlite_utils.Database, cells: Any, privileged: bool, *extra: str)
     if isinstance(cells, dict):
         cells = [c for cs in cells.values() for c in cs]
     return ([n for n in extra if n] + ([q.PRIVILEGED_NOTE] if privileged else [])
-            + q.provenance_notes(db, cells))
+            + q.superseded_notes(cells) + q.provenance_notes(db, cells))
 
 
 def _desc(stat: Stat | None) -> float:
