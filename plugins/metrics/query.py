@@ -225,7 +225,7 @@ def provenance_notes(db: sqlite_utils.Database, cells: Iterable[Cell]) -> list[s
             unknown += len(episodes)
         elif run.get("git_dirty"):
             dirty += len(episodes)
-            tree = (run["git_commit"][:7], (run.get("git_diff_hash") or "?")[:8])
+            tree = (run["git_commit"][:7], (run.get("git_diff_hash") or "unrecorded")[:10])
             trees.setdefault(tree, []).append(run_id)
     notes = []
     if dirty:
