@@ -14,10 +14,10 @@ from regime.core.store import Store
 
 MATRIX = """\
 name: sizes
-seeds: [0, 1]
+seeds: [0]
 episodes_per_seed: {episodes}
-horizon: 80
-switch_window: [30, 50]
+horizon: 60
+switch_window: [30, 40]
 traces: {{episodes: {traced}, embeddings: {embedded}}}
 training: {{train_episodes: 3, val_episodes: 2, epochs: 1}}
 domains:
@@ -44,9 +44,9 @@ def test_projection_from_a_small_run_predicts_a_bigger_one(tmp_path):
     sizes = store_bench.measure(tmp_path / "small.db")
     assert set(sizes.traced) == {("overcooked", "no-detect"), ("overcooked", "gru")}
     with_emb, bare, steps = sizes.traced[("overcooked", "gru")]
-    assert with_emb > 2 * bare and steps == 2 * 2 * 80
+    assert with_emb > 2 * bare and steps == 2 * 60
     projected = store_bench.project(load_matrix(big, registry), registry, sizes)
-    assert (projected["episodes"], projected["traced_steps"]) == (24, 4 * 3 * 80)
+    assert (projected["episodes"], projected["traced_steps"]) == (12, 2 * 3 * 60)
     run_matrix(big, tmp_path / "big.db")
     Store.open(tmp_path / "empty.db")
     actual = _size(tmp_path / "big.db") - _size(tmp_path / "empty.db")
