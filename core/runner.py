@@ -264,24 +264,26 @@ class RunSummary:
     matrix: Matrix
 
 
-def _git(*args: str) -> bytes | None:
-    """Output of a git command in regime's source tree, or None without git or a repo."""
-    root = Path(__file__).resolve().parent.parent
+def _git(root: Path, *args: str) -> bytes | None:
+    """Output of a git command in `root`, or None without git or a repository."""
     try:
-        out = subprocess.run(["git", "-C", str(root), *args], capture_output=True, timeout=30)
+        out = subprocess.run(["git", "-C", str(root), *args], capture_output=True, timeout=60)
     except (OSError, subprocess.SubprocessError):
         return None
     return out.stdout if out.returncode == 0 else None
 
 
-def git_state() -> dict[str, Any]:
-    """The source tree results come from: commit, whether tracked files differ from it, and
-    a hash of that difference (`git diff HEAD --binary`; empty when clean), so two runs
-    from the same dirty tree can be told apart from runs of different edits."""
-    commit = _git("rev-parse", "HEAD")
+def git_state(root: Path | None = None) -> dict[str, Any]:
+    """The source tree results come from (regime's own by default): commit, whether tracked
+    files differ from it, and a hash of that difference (`git diff HEAD --binary`; empty when
+    clean), so runs from one dirty tree can be told from runs of other edits. Results
+    databases (*.db) are outputs, not code: a run writing into a tracked results.db does
+    not make the next run dirty."""
+    root = root or Path(__file__).resolve().parent.parent
+    commit = _git(root, "rev-parse", "HEAD")
     if commit is None:
         return {"git_commit": "", "git_dirty": None, "git_diff_hash": ""}
-    diff = _git("diff", "HEAD", "--binary") or b""
+    diff = _git(root, "diff", "HEAD", "--binary", "--", ".", ":(exclude)*.db") or b""
     return {
         "git_commit": commit.decode().strip(),
         "git_dirty": int(bool(diff)),

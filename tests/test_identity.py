@@ -196,3 +196,30 @@ def test_a_rerun_on_a_fresh_db_and_cache_writes_identical_rows(tmp_path, monkeyp
     assert rows[0]["traces"] and rows[0]["episode_metrics"]
     assert any(c["threshold"] is not None and c["detector"] == "gru" for c in rows[0]["cells"])
     assert rows[0] == rows[1]
+
+
+def test_git_state_hashes_code_changes_and_ignores_results_dbs(tmp_path):
+    import subprocess
+
+    from regime.core.runner import git_state
+
+    def git(*args):
+        subprocess.run(["git", "-C", str(tmp_path), *args], check=True, capture_output=True)
+
+    git("init", "-q")
+    (tmp_path / "code.py").write_text("x = 1\n")
+    (tmp_path / "results.db").write_bytes(b"rows")
+    git("add", ".")
+    git("-c", "user.name=t", "-c", "user.email=t@t", "commit", "-qm", "init")
+    clean = git_state(tmp_path)
+    assert len(clean["git_commit"]) == 40 and clean["git_dirty"] == 0
+    assert clean["git_diff_hash"] == ""
+    (tmp_path / "results.db").write_bytes(b"more rows")  # a run's output, not code
+    assert git_state(tmp_path)["git_dirty"] == 0
+    (tmp_path / "code.py").write_text("x = 2\n")
+    dirty = git_state(tmp_path)
+    assert dirty["git_dirty"] == 1 and len(dirty["git_diff_hash"]) == 16
+    assert git_state(tmp_path) == dirty  # the same edit, the same hash
+    (tmp_path / "code.py").write_text("x = 3\n")
+    assert git_state(tmp_path)["git_diff_hash"] != dirty["git_diff_hash"]
+    assert git_state(tmp_path / "missing")["git_commit"] == ""
