@@ -223,3 +223,45 @@ def test_git_state_hashes_code_changes_and_ignores_results_dbs(tmp_path):
     (tmp_path / "code.py").write_text("x = 3\n")
     assert git_state(tmp_path)["git_diff_hash"] != dirty["git_diff_hash"]
     assert git_state(tmp_path / "missing")["git_commit"] == ""
+
+
+FROZEN = """
+from regime import Adapter, hookimpl
+
+
+class Frozen(Adapter):
+    name = "frozen"
+    adapts = False
+
+    def reset(self, initial_type):
+        self.strategy = {self.domain.strategy_of_type[initial_type]: 1.0}
+        return self.strategy
+
+    def step(self, belief, alarm):
+        return self.strategy
+
+
+@hookimpl
+def regime_register_adapters(register):
+    register("frozen", Frozen)
+"""
+
+
+def test_roles_and_open_loop_are_declared_and_stored_with_cells(tmp_path, fake_dist):
+    """Tables find controls by Detector.role and call F1 open-loop by Adapter.adapts, both
+    stored with each cell; no table knows a plugin by name."""
+    from regime.plugins.metrics.tables import ablation
+
+    fake_dist("regime-frozen", {"regime_frozen": FROZEN}, {"frozen": "regime_frozen"})
+    text = MATRIX.replace("  - name: oracle\n", "  - name: oracle\n  - {name: oracle, label: "
+                          "late, params: {delay: 3}}\n") + "adapter: {name: frozen}\n"
+    path = tmp_path / "open.yaml"
+    path.write_text(text)
+    run_matrix(path, tmp_path / "r.db")
+    db = sqlite_utils.Database(tmp_path / "r.db")
+    stored = {(c["detector_label"], c["role"], c["adapts"]) for c in db["cells"].rows}
+    assert stored == {("no-detect", "no-detection", 0), ("oracle", "oracle", 0),
+                      ("late", "oracle", 0)}
+    table = ablation(db, reference="oracle")
+    assert table.title.startswith("Ablation of oracle: open-loop switch F1")
+    assert [r["Configuration"] for r in table.rows] == ["oracle", "late"]

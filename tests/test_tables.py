@@ -345,3 +345,13 @@ def test_provenance_footnotes_name_dirty_and_unrecorded_trees(registry):
     db["runs"].update(1, {"git_dirty": 1, "git_diff_hash": "feedbeef12345678"})
     (note,) = [n for n in build(registry, "perseed", db).notes if "‡" in n]
     assert "40 of 40 episodes" in note and "aaaaaaa + diff feedbeef" in note
+
+
+def test_ablation_says_which_conditions_are_open_loop(registry):
+    db = make_store(extra_domain=True).db
+    db.execute("update cells set adapts = 0 where domain = 'maniskill'")
+    table = build(registry, "ablation", db, tolerance=3)
+    headers = {c.name: c.title for c in table.columns}
+    assert headers["maniskill F1"] == "maniskill F1 (open-loop)"
+    assert headers["cramped v1 F1"] == "cramped v1 F1 (closed-loop)"
+    assert table.title.startswith("Ablation of ua-tom: switch F1")
