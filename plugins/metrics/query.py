@@ -28,7 +28,7 @@ import sqlite_utils
 from regime.core import stats
 from regime.core.detection import Detection, score_episode, switch_f1
 from regime.core.matrix import config_tag
-from regime.core.store import memberships
+from regime.core.store import Membership, memberships
 from regime.core.tables import EmptyResult, Stat
 
 # Control conditions of the paper (Sec. "Baselines"), recognised by the role their detector
@@ -114,10 +114,11 @@ def load_cells(db: sqlite_utils.Database, matrix: str | None = None,
     members = memberships(db, superseded)
     if superseded:  # cells no run records (written by hand) count as superseded ones
         defined = {m.cell_hash for m in members}
-        members += [_orphan(row) for h, row in rows.items() if h not in defined]
+        members += [Membership(row["matrix"] or "", h, 0, False)
+                    for h, row in rows.items() if h not in defined]
     members = [m for m in members if m.cell_hash in rows and (matrix is None or m.matrix == matrix)]
     members.sort(key=lambda m: (first_run.get(m.matrix, 0), m.matrix, order[m.cell_hash]))
-    episodes = _episodes(db, {m.cell_hash for m in members})
+    episodes = _episodes(db, {m.cell_hash: int(rows[m.cell_hash]["seed"]) for m in members})
     out = []
     for m in members:
         row = rows[m.cell_hash]
@@ -152,24 +153,19 @@ def load_cells(db: sqlite_utils.Database, matrix: str | None = None,
     return out
 
 
-def _orphan(row: dict[str, Any]) -> Any:
-    from regime.core.store import Membership
-
-    return Membership(row["matrix"] or "", row["hash"], 0, False)
-
-
-def _episodes(db: sqlite_utils.Database, hashes: set[str]) -> dict[str, list[Episode]]:
+def _episodes(db: sqlite_utils.Database, seeds: dict[str, int]) -> dict[str, list[Episode]]:
+    """Stored episodes with their metrics, per cell (`seeds`: cell hash -> its seed)."""
     metrics: dict[tuple[str, int], dict[str, float]] = {}
     for row in db.query("select cell_hash, idx, name, value from episode_metrics"):
-        if row["cell_hash"] in hashes and row["value"] is not None:
+        if row["cell_hash"] in seeds and row["value"] is not None:
             metrics.setdefault((row["cell_hash"], row["idx"]), {})[row["name"]] = row["value"]
     out: dict[str, list[Episode]] = {}
     for row in db.query("select * from episodes order by cell_hash, idx"):
-        if row["cell_hash"] not in hashes:
+        if row["cell_hash"] not in seeds:
             continue
         out.setdefault(row["cell_hash"], []).append(Episode(
             idx=int(row["idx"]),
-            seed=0,  # set per cell below: the stratum is the cell's seed
+            seed=seeds[row["cell_hash"]],  # the stratum: the cell's seed
             transition=row["transition"],
             switch_time=int(row["switch_time"]),
             change_times=[int(c) for c in loads(row["change_times"], [row["switch_time"]])],
@@ -179,10 +175,6 @@ def _episodes(db: sqlite_utils.Database, hashes: set[str]) -> dict[str, list[Epi
             metrics=metrics.get((row["cell_hash"], row["idx"]), {}),
             run_id=row["run_id"],
         ))
-    seeds = {r[0]: int(r[1]) for r in db.execute("select hash, seed from cells")}
-    for cell_hash, eps in out.items():
-        for e in eps:
-            e.seed = seeds[cell_hash]
     return out
 
 
