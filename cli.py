@@ -261,7 +261,7 @@ def reproduce(
     `figures:`) from that matrix's cells alone, into OUT/MATRIX/tables and OUT/MATRIX/figures.
     A matrix that lists the `inference` table gets its detectors' latency benchmark, stored
     in the db, first."""
-    from regime.core import tables
+    from regime.core import bench, tables
     from regime.core.matrix import MatrixError, load_matrix
     from regime.core.store import Store
 
@@ -284,7 +284,7 @@ def reproduce(
         if any(t.name == "inference" for t in spec.tables):
             names = list(dict.fromkeys(d.name for d in spec.detectors))
             evaluated = next(d.name for d in spec.domains if d.evaluate)
-            _store_latency(store, _latency_rows(registry, names, evaluated, latency_steps),
+            _store_latency(store, bench.latency(registry, names, evaluated, latency_steps),
                            spec.name)
             out.print(f"{spec.name}: latency benchmark of {len(names)} detectors stored")
     failed = []
@@ -309,8 +309,11 @@ def reproduce(
                 out.print(f"{spec.name}: table {stem} -> {folder}/{stem}.md, .tex")
         for entry in spec.figures:
             builder = registry.get("plot", entry.name)
-            folder = out_dir / spec.name / "figures"
-            for tolerance in entry.tolerances or spec.tolerances[:1]:
+            tolerances = entry.tolerances or spec.tolerances[:1]
+            for tolerance in tolerances:
+                folder = out_dir / spec.name / "figures"
+                if len(tolerances) > 1:  # figure files are named by figure, not tolerance
+                    folder = folder / f"pm{tolerance}"
                 try:
                     written = builder(store.db, folder, tolerance=tolerance, matrix=spec.name,
                                       **entry.params)
@@ -320,12 +323,6 @@ def reproduce(
                 out.print(f"{spec.name}: figure {entry.name} -> {len(written)} files in {folder}")
     if failed:
         fail(failed, code=1)
-
-
-def _latency_rows(registry: Any, names: list[str], domain: str, steps: int) -> list[dict]:
-    from regime.core import bench
-
-    return bench.latency(registry, names, domain, steps)
 
 
 def _store_latency(store: Any, rows: list[dict[str, Any]], matrix: str | None) -> None:
