@@ -12,7 +12,7 @@ from typer.testing import CliRunner
 
 from regime.cli import app
 from regime.core.registry import load_registry
-from regime.core.store import Store, to_json
+from regime.core.store import Store, to_json, trace_row
 from regime.core.tables import format_value
 from regime.plugins.metrics.claims import FAILS, HOLDS, NOT_COMPARABLE, load_claims
 from regime.plugins.metrics.paper import DataError, load_paper, read
@@ -279,31 +279,32 @@ def _dynamics_store():
         cell = f"ua-{seed}"
         spec = {"domain": {"name": "d", "label": "d", "horizon": HORIZON},
                 "detector": {"name": "ua-tom", "label": "ua-tom", "params": {}}}
-        store.upsert_cell({"hash": cell, "matrix": "m", "domain": "d", "domain_label": "d",
-                           "detector": "ua-tom", "detector_label": "ua-tom", "seed": seed,
-                           "episodes": 1, "spec": to_json(spec), "threshold": 0.5,
-                           "warmup": 0, "params": 1, "privileged": 0, "status": "done",
-                           "run_id": run})
+        store.define_cells(run, [{"hash": cell, "matrix": "m", "domain": "d",
+                                  "domain_label": "d", "detector": "ua-tom",
+                                  "detector_label": "ua-tom", "seed": seed, "episodes": 1,
+                                  "spec": to_json(spec), "threshold": 0.5, "warmup": 0,
+                                  "params": 1, "privileged": 0, "status": "done",
+                                  "run_id": run}], [1])
         rows = []
         for t in range(HORIZON):
             tau = t - T_S
             update = 1e-4 + (2e-3 * 0.5 ** (tau - 2) if tau >= 2 else 0.0)
             belief = 0.0 if tau < 1 else 1.58 if tau == 2 else 1.0
             rows.append({
-                "cell_hash": cell, "idx": 0, "t": t, "partner_type": "a" if tau < 0 else "b",
-                "switch_prob": 0.0, "alarm": 0, "type_probs": "null", "action_pred": "null",
-                "partner_action": "null", "strategy": "{}", "signals": "{}",
-                "internals": to_json({"belief_update": update, "delta": 0.78,
-                                      "pred_error": 2.3 if tau == 1 else 1.0,
-                                      "belief": [belief, 0.0]}),
-                "embedding": "null",
+                "partner_type": "a" if tau < 0 else "b", "switch_prob": 0.0, "alarm": 0,
+                "type_probs": None, "action_pred": None, "partner_action": None,
+                "strategy": {}, "signals": {},
+                "internals": {"belief_update": update, "delta": 0.78,
+                              "pred_error": 2.3 if tau == 1 else 1.0,
+                              "belief": [belief, 0.0]},
+                "embedding": None,
             })
         store.write_episode({
             "cell_hash": cell, "idx": 0, "run_id": run, "seed": seed, "transition": "a->b",
             "before_type": "a", "after_type": "b", "switch_time": T_S,
             "change_times": to_json([T_S]), "schedule": "[]", "horizon": HORIZON,
             "warmup": 0, "threshold": 0.5, "alarms": to_json([T_S + 2]), "wall_s": 0.0,
-        }, {}, rows)
+        }, {}, [trace_row(cell, 0, rows)])
     return store
 
 

@@ -11,7 +11,7 @@ import pytest
 
 from regime.core import tables as T
 from regime.core.registry import load_registry
-from regime.core.store import Store, to_json
+from regime.core.store import Store, to_json, trace_row
 
 HORIZON = 50
 T_S = 20
@@ -35,6 +35,7 @@ DETECTOR_OF = {"ua-tom -ssm": "ua-tom"}
 POST_COLLISIONS = {"oracle": 1.0, "ua-tom": 1.0, "gru": 2.0, "no-detect": 3.0,
                    "ua-tom -ssm": 2.0}
 TRANSITIONS = ["helper->blocker", "blocker->helper"]
+ROLES = {"oracle": "oracle", "no-detect": "no-detection"}
 
 
 def make_store(extra_domain: bool = False) -> Store:
@@ -51,13 +52,13 @@ def make_store(extra_domain: bool = False) -> Store:
             spec = {"domain": {"name": domain, "label": label, "horizon": HORIZON,
                                "protocol": protocol},
                     "detector": {"name": detector, "label": det_label, "params": {}}}
-            store.upsert_cell({
+            store.define_cells(run, [{
                 "hash": cell, "matrix": "toy", "domain": domain, "domain_label": label,
                 "detector": detector, "detector_label": det_label, "seed": seed,
                 "episodes": 4, "spec": to_json(spec), "threshold": 0.5, "warmup": 0,
                 "params": 1000, "privileged": int(detector == "oracle"), "status": "done",
-                "run_id": run,
-            })
+                "run_id": run, "role": ROLES.get(detector, "method"),
+            }], [4])
             for idx, alarms in enumerate(episodes):
                 before, after = TRANSITIONS[idx % 2].split("->")
                 episode = {
@@ -74,7 +75,8 @@ def make_store(extra_domain: bool = False) -> Store:
                                "crt": 2 * post, "type_accuracy_post": 0.5 + 0.5 * (idx % 2)}
                 else:
                     metrics = {"soups_before": 1.0, "soups_after": float(idx % 3)}
-                store.write_episode(episode, metrics, _traces(cell, idx, after, detector, seed)
+                steps = _traces(after, detector, seed, idx)
+                store.write_episode(episode, metrics, [trace_row(cell, idx, steps)]
                                     if idx < 2 else [])
     store.write_benchmarks([
         {"kind": "latency", "name": "ua-tom", "host": "h", "params": 992_000, "mean_ms": 0.4,
@@ -86,7 +88,7 @@ def make_store(extra_domain: bool = False) -> Store:
     return store
 
 
-def _traces(cell, idx, after, detector, seed):
+def _traces(after, detector, seed, idx):
     """Embeddings separated by type, a distance dip after t_s, UA-ToM-like internals."""
     gen = np.random.default_rng(seed * 10 + idx)
     before = "blocker" if after == "helper" else "helper"
@@ -96,15 +98,14 @@ def _traces(cell, idx, after, detector, seed):
         ptype = before if t < T_S else after
         after_switch = t > T_S
         rows.append({
-            "cell_hash": cell, "idx": idx, "t": t, "partner_type": ptype,
-            "switch_prob": 0.0, "alarm": 0,
-            "type_probs": to_json([1.0, 0.0] if (t <= T_S) else [0.0, 1.0]),
-            "action_pred": "null", "partner_action": "null", "strategy": "{}",
-            "signals": to_json({"ee_distance": 0.05 if after_switch and t % 7 == 0 else 0.3}),
-            "internals": to_json({"belief_update": 1e-3 if t == T_S + 1 else 1e-4,
-                                  "delta": 0.78} if detector == "ua-tom" else {}),
-            "embedding": to_json(gen.normal(centre[ptype], 0.5, size=3))
-            if detector != "no-detect" else "null",
+            "partner_type": ptype, "switch_prob": 0.0, "alarm": 0,
+            "type_probs": [1.0, 0.0] if (t <= T_S) else [0.0, 1.0],
+            "action_pred": None, "partner_action": None, "strategy": {},
+            "signals": {"ee_distance": 0.05 if after_switch and t % 7 == 0 else 0.3},
+            "internals": {"belief_update": 1e-3 if t == T_S + 1 else 1e-4,
+                          "delta": 0.78} if detector == "ua-tom" else {},
+            "embedding": gen.normal(centre[ptype], 0.5, size=3)
+            if detector != "no-detect" else None,
         })
     return rows
 
@@ -294,8 +295,8 @@ def test_ablation_reference_is_the_configuration_with_nothing_switched_off():
         "full": [cell("full", {"selective_ssm": True, "d_model": 32})],
         "no SSM, no memory": [cell("x", {"selective_ssm": False, "contrastive_memory": False})],
     }
-    assert ablation_reference(by_label) == "full"
-    assert ablation_reference({"ua-tom": [], **by_label}) == "ua-tom"
+    assert ablation_reference("ua-tom", by_label) == "full"
+    assert ablation_reference("ua-tom", {"ua-tom": [], **by_label}) == "ua-tom"
 
 
 def test_docs_describe_every_table_plot_and_metric_value(registry):
@@ -310,3 +311,47 @@ def test_docs_describe_every_table_plot_and_metric_value(registry):
     stored = {r["name"] for r in make_store().db.query("select distinct name from episode_metrics")}
     for name in stored | {"pre_switch_collisions", "close_range_total", "type_accuracy"}:
         assert f"`{name}`" in doc, f"docs/metrics.md does not define {name}"
+
+
+@pytest.mark.parametrize("fmt", list(T.RENDERERS))
+def test_a_spread_over_one_seed_is_a_dash_in_every_renderer(fmt):
+    table = T.Table("t", [T.Column("Method", align="l"), T.Column("v", digits=2)],
+                    [{"Method": "m", "v": T.Stat(12.5, float("nan"))}])
+    text = T.render(table, fmt)
+    assert "0.00" not in text
+    expected = {"rich": "12.50 ± –", "markdown": "12.50 ± –", "latex": r"$12.50 \pm$ --",
+                "json": '"sd": null', "csv": "12.5,\n"}
+    assert expected[fmt] in text
+
+
+def test_one_seed_tables_show_no_spread_or_reliability(registry):
+    store = make_store()
+    store.db.execute("delete from episodes where cell_hash like '%-1'")
+    rows = rows_by(build(registry, "perseed", store.db))
+    assert np.isnan(rows["ua-tom"]["R"])  # R over one seed would read 1.0
+    full = rows_by(build(registry, "full", store.db))
+    assert np.isnan(full["ua-tom"]["Latency"].sd)
+    assert "± –" in T.render(build(registry, "full", store.db), "markdown")
+
+
+def test_provenance_footnotes_name_dirty_and_unrecorded_trees(registry):
+    store = make_store()
+    db = store.db
+    notes = build(registry, "perseed", db).notes
+    assert any("40 of 40 episodes come from runs that recorded no git commit" in n
+               for n in notes)
+    db["runs"].update(1, {"git_commit": "a" * 40, "git_dirty": 0})
+    assert not [n for n in build(registry, "perseed", db).notes if "‡" in n]
+    db["runs"].update(1, {"git_dirty": 1, "git_diff_hash": "feedbeef12345678"})
+    (note,) = [n for n in build(registry, "perseed", db).notes if "‡" in n]
+    assert "40 of 40 episodes" in note and "aaaaaaa + diff feedbeef" in note
+
+
+def test_ablation_says_which_conditions_are_open_loop(registry):
+    db = make_store(extra_domain=True).db
+    db.execute("update cells set adapts = 0 where domain = 'maniskill'")
+    table = build(registry, "ablation", db, tolerance=3)
+    headers = {c.name: c.title for c in table.columns}
+    assert headers["maniskill F1"] == "maniskill F1 (open-loop)"
+    assert headers["cramped v1 F1"] == "cramped v1 F1 (closed-loop)"
+    assert table.title.startswith("Ablation of ua-tom: switch F1")

@@ -134,10 +134,10 @@ def figure(series: list[tuple], statistic, ci: bool) -> Stat | None:
 
 
 def dynamics(db: sqlite_utils.Database, tolerance: int = 3, ci: bool = False,
-             matrix: str | None = None) -> Table:
+             matrix: str | None = None, superseded: bool = False) -> Table:
     """Delta_t, the spike of ||b_t - b_{t-1}|| at the switch, belief overshoot and the
     prediction-error jump, per method, from traced episodes."""
-    series = plots.dynamics_series(db, q.load_cells(db, matrix))
+    series = plots.dynamics_series(db, q.load_cells(db, matrix, superseded))
     rows = []
     for condition, methods in series.items():
         for method, kinds in methods.items():
