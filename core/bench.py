@@ -15,8 +15,9 @@ from typing import Any
 import numpy as np
 import torch
 
+from regime.core.episode import truth_at
 from regime.core.fitting import FitContext
-from regime.core.interfaces import DomainInfo, EpisodeContext, Truth
+from regime.core.interfaces import DomainInfo, EpisodeContext
 from regime.core.registry import Registry
 
 BUDGET_MS = 50.0  # paper Sec. "Metrics": a 50 ms control loop
@@ -70,7 +71,7 @@ def time_steps(det, info: DomainInfo, steps: int, warmup: int, seed: int = 0) ->
     det.reset(EpisodeContext(info, total, seed))
     times = np.zeros(steps)
     for t in range(total):
-        truth = Truth(info.partner_types[0], total, t) if det.privileged else None
+        truth = truth_at(det, lambda _: info.partner_types[0], t)
         start = time.perf_counter()
         det.step(obs[t], None if t == 0 else actions[t - 1], truth)
         if t >= warmup:
@@ -239,8 +240,7 @@ def small_run(
     accuracy. `domain` is a resolved domain spec (regime.core.matrix.resolve_domain)."""
     from regime.core.calibration import calibrate, stream_scores
     from regime.core.dataset import Splits, generate
-    from regime.core.detection import score_episode, switch_f1
-    from regime.core.episode import alarm_onsets
+    from regime.core.detection import alarm_onsets, score_episode, switch_f1
     from regime.core.factory import make_environment
 
     env = make_environment(domain, registry)

@@ -12,9 +12,9 @@ from typing import Any
 import numpy as np
 
 from regime.core.dataset import EpisodeSet
-from regime.core.detection import switch_f1
-from regime.core.episode import alarm_onsets
-from regime.core.interfaces import Detector, EpisodeContext, Truth
+from regime.core.detection import effective_warmup, onset_mask, switch_f1
+from regime.core.episode import truth_at
+from regime.core.interfaces import Detector, EpisodeContext
 
 
 def stream_scores(detector: Detector, data: EpisodeSet) -> np.ndarray:
@@ -24,11 +24,10 @@ def stream_scores(detector: Detector, data: EpisodeSet) -> np.ndarray:
     prev = data.previous_actions()
     for n in range(len(data)):
         detector.reset(EpisodeContext(data.domain, data.horizon, int(data.seeds[n])))
+        types = [names[int(k)] for k in data.types[n]]
         for t in range(data.horizon):
             action = None if t == 0 else prev[n, t]
-            truth = None
-            if detector.privileged:
-                truth = Truth(names[int(data.types[n, t])], int(data.switch_times[n]), t)
+            truth = truth_at(detector, types.__getitem__, t)
             scores[n, t] = detector.step(data.obs[n, t], action, truth).switch_prob
     return scores
 
@@ -40,11 +39,14 @@ def choose_threshold(
     tolerance: int,
     candidates: int = 200,
 ) -> dict[str, Any]:
-    """The F1-maximising threshold over candidate quantiles of the observed scores."""
-    values = np.unique(np.quantile(scores[:, warmup:], np.linspace(0, 1, candidates)))
+    """The F1-maximising threshold over candidate quantiles of the scores the alarm rule can
+    act on (from the effective warm-up)."""
+    start = effective_warmup(warmup)
+    values = np.unique(np.quantile(scores[:, start:], np.linspace(0, 1, candidates)))
     best: dict[str, Any] = {"threshold": float(values[-1]) + 1e-9, "f1": -1.0}
     for threshold in values[::-1]:
-        alarms = [alarm_onsets(s, float(threshold), warmup) for s in scores]
+        mask = onset_mask(scores, float(threshold), warmup)
+        alarms = [np.flatnonzero(row).tolist() for row in mask]
         f1 = switch_f1(alarms, change_times, tolerance, warmup)["f1"]
         if np.isfinite(f1) and f1 > best["f1"]:
             best = {"threshold": float(threshold), "f1": float(f1)}

@@ -6,7 +6,12 @@ Paper Sec. "Metrics": a hard detection is an alarm within +-k steps of the true 
 paper reports k = 5 (conventional) and k = 3 (operationally realistic). See docs/metrics.md.
 
 Rules (one each):
-- An alarm counts only at or after the warm-up (earlier alarms are not alarms).
+- The alarm rule (`onset_mask`, for the episode loop, calibration and every score): an alarm
+  is an upward crossing of the threshold by s_t, counted from the effective warm-up
+  max(detector warm-up, MIN_WARMUP); a signal already above the threshold when the warm-up
+  ends alarms at the warm-up step. MIN_WARMUP = 1 for every detector, learned or not: at
+  t = 0 no partner action exists yet, so there is no evidence to alarm on.
+- An alarm counts only at or after the effective warm-up (earlier alarms are not alarms).
 - The detection of the scored change, t_det, is the first counted alarm at or after t_s - k.
   Counted alarms before t_s - k are false alarms, except those within +-k of another true
   change of the schedule (they detect that change instead).
@@ -27,10 +32,34 @@ from dataclasses import dataclass
 
 import numpy as np
 
+MIN_WARMUP = 1  # a^c_0, the first partner action, reaches a detector at t = 1
+
+
+def effective_warmup(warmup: int) -> int:
+    """The first step at which any detector may alarm: its own warm-up, never before t = 1."""
+    return max(int(warmup), MIN_WARMUP)
+
+
+def onset_mask(switch_probs: np.ndarray, threshold: float, warmup: int) -> np.ndarray:
+    """The one alarm rule, along the last axis of s: True at each upward crossing of the
+    threshold at or after the effective warm-up, and at the warm-up step itself when s is
+    already above the threshold there."""
+    above = np.asarray(switch_probs, dtype=float) >= threshold
+    t = np.arange(above.shape[-1])
+    start = effective_warmup(warmup)
+    before = np.concatenate([np.zeros_like(above[..., :1]), above[..., :-1]], axis=-1)
+    return above & (t >= start) & ((t == start) | ~before)
+
+
+def alarm_onsets(switch_probs: np.ndarray, threshold: float, warmup: int) -> list[int]:
+    """The steps `onset_mask` marks, for one episode's s_0..s_{H-1}."""
+    return [int(t) for t in np.flatnonzero(onset_mask(switch_probs, threshold, warmup))]
+
 
 def counted_alarms(alarms: Sequence[int], warmup: int = 0) -> list[int]:
-    """Alarm onsets at or after the warm-up, sorted."""
-    return sorted(int(a) for a in alarms if a >= warmup)
+    """Alarm onsets at or after the effective warm-up, sorted."""
+    start = effective_warmup(warmup)
+    return sorted(int(a) for a in alarms if a >= start)
 
 
 def detection_time(

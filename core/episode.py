@@ -1,19 +1,21 @@
 """The one episode loop every domain, detector and adapter runs through.
 
-Per step t: the detector sees o_t and a^c_{t-1} (and Truth only if privileged), the alarm
-rule turns s_t into onsets, the adapter turns belief and alarm into the ego's strategy, and
-the environment advances. The environment is stepped `horizon` times, so records hold
-t = 0..horizon (the last one only reveals a^c_{horizon-1} for training targets); detectors,
-adapters and metrics see t = 0..horizon-1.
+Per step t: the detector sees o_t and a^c_{t-1} (and Truth only if privileged, from
+`truth_at`), the one alarm rule (core/detection.py `onset_mask`) turns s_t into onsets, the
+adapter turns belief and alarm into the ego's strategy, and the environment advances. The
+environment is stepped `horizon` times, so records hold t = 0..horizon (the last one only
+reveals a^c_{horizon-1} for training targets); detectors, adapters and metrics see
+t = 0..horizon-1.
 """
 
 from __future__ import annotations
 
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
 
 import numpy as np
 
+from regime.core.detection import effective_warmup, onset_mask
 from regime.core.interfaces import (
     Adapter,
     Detector,
@@ -36,8 +38,8 @@ class EpisodeTrace:
     records: list[StepRecord]  # t = 0..horizon
     outputs: list[DetectorOutput] = field(default_factory=list)  # t = 0..horizon-1
     strategies: list[dict[str, float]] = field(default_factory=list)
-    alarms: list[int] = field(default_factory=list)  # alarm onsets, see alarm_onsets()
-    warmup: int = 0
+    alarms: list[int] = field(default_factory=list)  # alarm onsets (detection.onset_mask)
+    warmup: int = 0  # the effective warm-up (detection.effective_warmup)
     threshold: float = 0.5
     domain: DomainInfo | None = None  # the order of DetectorOutput.type_probs
 
@@ -59,18 +61,19 @@ class EpisodeTrace:
         return np.array([o.switch_prob for o in self.outputs], dtype=float)
 
 
-def alarm_onsets(switch_probs: np.ndarray, threshold: float, warmup: int) -> list[int]:
-    """Steps where s_t reaches the threshold from below, counting from the warm-up.
+def visible_step(t: int, delay: int | None) -> int:
+    """The step whose partner type a privileged detector may know at t: t - delay (from 0),
+    or always 0 (the episode's initial type) when delay is None."""
+    return 0 if delay is None else max(t - delay, 0)
 
-    This is the one alarm rule for every detector: an alarm is an upward crossing; a signal
-    already above the threshold when the warm-up ends alarms at the warm-up step.
-    """
-    above = np.asarray(switch_probs) >= threshold
-    onsets = []
-    for t in range(warmup, len(above)):
-        if above[t] and (t == warmup or not above[t - 1]):
-            onsets.append(t)
-    return onsets
+
+def truth_at(detector: Detector, type_at: Callable[[int], str], t: int) -> Truth | None:
+    """What the detector receives as Truth at step t: None unless it is privileged, else the
+    type of `visible_step(t, detector.truth_delay)`. The only place Truth is built, for live
+    episodes and calibration alike; it never carries t_s."""
+    if not detector.privileged:
+        return None
+    return Truth(type_at(visible_step(t, detector.truth_delay)), t)
 
 
 def run_episode(
@@ -94,24 +97,17 @@ def run_episode(
         assert adapter is not None, "a closed-loop episode needs an adapter"
         detector.reset(EpisodeContext(env.info, horizon, seed))
         strategy = adapter.reset(initial_type)
-        trace.warmup = detector.warmup
+        trace.warmup = effective_warmup(detector.warmup)
     else:
         strategy = dict(fixed_strategy or {env.info.strategy_of_type[initial_type]: 1.0})
-    previous = -np.inf
     for t in range(horizon):
         if detector is not None:
-            truth = None
-            if detector.privileged:
-                truth = Truth(record.partner_type, schedule.switch_time, t)
+            truth = truth_at(detector, schedule.type_at, t)
             output = detector.step(record.obs, record.partner_action, truth)
-            s = float(output.switch_prob)
-            alarm = t >= detector.warmup and s >= threshold and (
-                t == detector.warmup or previous < threshold
-            )
-            previous = s
+            trace.outputs.append(output)
+            alarm = bool(onset_mask(trace.switch_probs(), threshold, trace.warmup)[t])
             if alarm:
                 trace.alarms.append(t)
-            trace.outputs.append(output)
             strategy = adapter.step(output, alarm)
         trace.strategies.append(dict(strategy))
         record = env.step(strategy)

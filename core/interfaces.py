@@ -95,10 +95,12 @@ class EpisodeContext:
 
 @dataclass(frozen=True)
 class Truth:
-    """Ground truth at a step. Only detectors with `privileged = True` ever receive it."""
+    """Privileged knowledge at step t. Only detectors with `privileged = True` ever receive it,
+    built by `regime.core.episode.truth_at`: the partner type of step t - `truth_delay` (the
+    Oracle: the first step a switch is observable), or the episode's initial type when the
+    detector's `truth_delay` is None (Context-Conditioned's context). It never carries t_s."""
 
     partner_type: str
-    switch_time: int
     t: int
 
 
@@ -226,6 +228,9 @@ class Detector(ABC):
     name: ClassVar[str]
     Config: ClassVar[type[PluginConfig]] = EmptyConfig
     privileged: ClassVar[bool] = False  # receives Truth at step time (Oracle, Ctx-Cond.)
+    # a privileged detector's Truth at t holds the type of step t - truth_delay; None: the
+    # episode's initial type at every step
+    truth_delay: int | None = 0
     learned: ClassVar[bool] = False  # trains through regime.core.training on a Backbone
     calibrated: ClassVar[bool] = True  # alarm threshold chosen on validation episodes
     # steps after reset before an alarm counts (a detector needs some history)

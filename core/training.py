@@ -13,10 +13,13 @@ API for detector plugins (LIAM, BToM, BOCPD's GRU, the sequence models, UA-ToM):
 - A `SequenceModel` is an `nn.Module` with
     forward(z (B,T,d_z), prev (B,T,A+1) float | (B,T) long, types (B,T) long | None) -> HeadOutput
     init_state() -> state
-    step(state, z_t (1,d_z), prev_t (1,A+1) | (1,), type_t (1,) | None) -> (HeadOutput, state)
-  HeadOutput fields are (B,T,...) from forward and (1,...) from step. `types` reaches forward
-  only in training (model.training is True), or for a model whose `privileged` is True; an
-  unprivileged model must not read it in eval mode (tests check). `prev` is a^c_{t-1}, encoded
+    step(state, z_t (1,d_z), prev_t (1,A+1) | (1,), context_t (1,) | None) -> (HeadOutput, state)
+  HeadOutput fields are (B,T,...) from forward and (1,...) from step. `types` (labels) reach
+  forward only in training (model.training is True); a model must not read them in eval mode
+  (tests check). A model whose `privileged` is True also gets `context=` (B,T) long in forward
+  and context_t in step: the partner type its detector's Truth carries at each step
+  (`visible_types`, the rule `truth_at` applies live), never the per-step label. `prev` is
+  a^c_{t-1}, encoded
   by `DomainIO.encode_prev`: discrete actions as a long index with `action_dim` meaning "no
   action yet" (t = 0); continuous ones as the vector plus a trailing "no action yet" flag.
 - `DomainIO` holds the per-domain parts (action embedding, action decoder, type head) in
@@ -52,6 +55,7 @@ from pydantic import Field
 from torch import Tensor, nn
 
 from regime.core.dataset import EpisodeSet, Splits
+from regime.core.episode import visible_step
 from regime.core.fitting import FitContext
 from regime.core.interfaces import (
     Backbone,
@@ -65,7 +69,7 @@ from regime.core.interfaces import (
 from regime.core.matrix import content_hash
 from regime.core.seeding import derive_seed
 
-TRAINING_VERSION = 1  # bump when this pipeline's behaviour changes (invalidates checkpoints)
+TRAINING_VERSION = 2  # bump when this pipeline's behaviour changes (invalidates checkpoints)
 
 
 # --------------------------------------------------------------------------- scans
@@ -239,7 +243,7 @@ class SequenceModel(nn.Module):
         raise NotImplementedError
 
     def step(
-        self, state: Any, z: Tensor, prev: Tensor, type_t: Tensor | None = None
+        self, state: Any, z: Tensor, prev: Tensor, context_t: Tensor | None = None
     ) -> tuple[HeadOutput, Any]:
         raise NotImplementedError
 
@@ -263,6 +267,13 @@ def switch_labels(change_times: np.ndarray, horizon: int, width: int) -> np.ndar
     return hit.any(-1).astype(np.float32)
 
 
+def visible_types(types: np.ndarray, delay: int | None) -> np.ndarray:
+    """(N, H) type indices as a privileged detector's Truth carries them (`visible_step`):
+    the type of step t - delay, or the initial type everywhere when delay is None."""
+    steps = [visible_step(t, delay) for t in range(types.shape[1])]
+    return np.ascontiguousarray(types[:, steps])
+
+
 @dataclass
 class SequenceData:
     """An EpisodeSet as model tensors: z from the frozen backbone, encoded a^c_{t-1}, targets."""
@@ -272,6 +283,7 @@ class SequenceData:
     actions: Tensor  # (N, H, A) float or (N, H) long
     types: Tensor  # (N, H) long
     switch: Tensor  # (N, H) float
+    context: Tensor  # (N, H) long: the types a privileged model is given (visible_types)
 
     def __len__(self) -> int:
         return self.z.shape[0]
@@ -282,7 +294,8 @@ class SequenceData:
 
     def take(self, index: Tensor, start: Tensor | None = None, length: int | None = None) -> dict:
         """Rows `index`, optionally the windows [start, start + length) of each."""
-        out = {k: getattr(self, k)[index] for k in ("z", "prev", "actions", "types", "switch")}
+        keys = ("z", "prev", "actions", "types", "switch", "context")
+        out = {k: getattr(self, k)[index] for k in keys}
         if start is None:
             return out
         offsets = start[:, None] + torch.arange(length)[None, :]
@@ -299,10 +312,11 @@ def encode_backbone(module: nn.Module, obs: np.ndarray, chunk: int = 4096) -> Te
 
 def sequence_data(
     data: EpisodeSet, backbone: nn.Module, io: DomainIO, switch_width: int,
-    label: Literal["changes", "scored"] = "changes",
+    label: Literal["changes", "scored"] = "changes", truth_delay: int | None = 0,
 ) -> SequenceData:
     """Model tensors for an episode set; switch labels after every change of the schedule
-    (e.g. Overcooked's divergence and its switch) or only after the scored one."""
+    (e.g. Overcooked's divergence and its switch) or only after the scored one; the context
+    a privileged model reads is what its Truth would carry (`truth_delay`)."""
     changes = data.change_times if label == "changes" else data.switch_times
     first = np.zeros(data.types.shape, dtype=bool)
     first[:, 0] = True
@@ -312,6 +326,7 @@ def sequence_data(
         actions=torch.from_numpy(data.actions),
         types=torch.from_numpy(data.types),
         switch=torch.from_numpy(switch_labels(changes, data.horizon, switch_width)),
+        context=torch.from_numpy(visible_types(data.types, truth_delay)),
     )
 
 
@@ -384,9 +399,11 @@ def objective(
     model: SequenceModel, batch: dict, training: dict[str, Any], pos_weight: float
 ) -> tuple[Tensor, dict[str, float]]:
     """L = L_act + lambda_type L_type + lambda_switch L_sw (+ model extras), paper Sec.
-    "Training objective"; the switch CE is a weighted binary CE (class balance)."""
-    types = batch["types"] if (model.training or model.privileged) else None
-    out = model(batch["z"], batch["prev"], types)
+    "Training objective"; the switch CE is a weighted binary CE (class balance). Labels reach
+    the model only in training; a privileged model gets its context, never the labels."""
+    types = batch["types"] if model.training else None
+    context = {"context": batch["context"]} if model.privileged else {}
+    out = model(batch["z"], batch["prev"], types, **context)
     l_act = model.io.action_loss(out.action, batch["actions"])
     l_type = F.cross_entropy(
         out.type_logits.reshape(-1, out.type_logits.shape[-1]), batch["types"].reshape(-1)
@@ -606,9 +623,9 @@ class LearnedDetector(Detector):
             cfg = self.config
             window = self.T if cfg.train_on == "windows" else None
             train = sequence_data(data.train, module, self.model.io, cfg.switch_width,
-                                  cfg.switch_label)
+                                  cfg.switch_label, self.truth_delay)
             val = sequence_data(data.val, module, self.model.io, cfg.switch_width,
-                                cfg.switch_label)
+                                cfg.switch_label, self.truth_delay)
             self.history = train_model(
                 self.model,
                 train,
@@ -648,15 +665,20 @@ class LearnedDetector(Detector):
     ) -> HeadOutput:
         """The full-sequence forward over whole episodes (N, H, ...) from t = 0, inputs encoded
         as `step` encodes them: streaming outputs equal this (tests), and it scores a
-        validation set in one batch. `types` is read only by privileged models."""
+        validation set in one batch. `types` (per-step labels) become a privileged model's
+        context as Truth would carry it; other models never see them."""
         assert self.model is not None
         first = np.zeros(obs.shape[:2], dtype=bool)
         first[:, 0] = True
         with torch.inference_mode():
             z = encode_backbone(self.backbone_module, obs)
             p = self.model.io.encode_prev(prev, first)
-            ts = torch.from_numpy(types) if (types is not None and self.model.privileged) else None
-            return self.model(z, p, ts)
+            if not self.model.privileged:
+                return self.model(z, p)
+            if types is None:
+                raise ValueError(f"{self.name} is privileged: it needs the episodes' types")
+            context = torch.from_numpy(visible_types(types, self.truth_delay))
+            return self.model(z, p, context=context)
 
     # -- streaming
     def reset(self, context: EpisodeContext) -> None:
@@ -682,23 +704,25 @@ class LearnedDetector(Detector):
         self, obs: np.ndarray, partner_action: np.ndarray | int | None, truth: Truth | None = None
     ) -> DetectorOutput:
         model = self.model
-        type_t = None
+        context_t = None
         if model.privileged:
             if truth is None:
                 raise RuntimeError(f"{self.name} is privileged: it needs the runner's Truth")
-            type_t = torch.tensor([self.active.type_index(truth.partner_type)])
+            context_t = torch.tensor([self.active.type_index(truth.partner_type)])
         with torch.inference_mode():
             z = self.backbone_module(torch.from_numpy(np.asarray(obs, dtype=np.float32))[None])
             prev = self._prev(partner_action)
             if self.config.mode == "window":
-                self.buffer.append((z, prev, type_t))
+                self.buffer.append((z, prev, context_t))
                 zs = torch.cat([b[0] for b in self.buffer])[None]
                 ps = torch.cat([b[1] for b in self.buffer])[None]
-                ts = torch.cat([b[2] for b in self.buffer])[None] if type_t is not None else None
-                full = model(zs, ps, ts)
+                if context_t is None:
+                    full = model(zs, ps)
+                else:
+                    full = model(zs, ps, context=torch.cat([b[2] for b in self.buffer])[None])
                 out = _last(full)
             else:
-                out, self.state = model.step(self.state, z, prev, type_t)
+                out, self.state = model.step(self.state, z, prev, context_t)
         self.t += 1
         return to_output(out, model.io.discrete)
 

@@ -9,14 +9,16 @@ import os
 
 import numpy as np
 import pytest
+import torch
 
 from regime.core.dataset import Splits, generate
+from regime.core.episode import truth_at
 from regime.core.factory import make_environment
 from regime.core.fitting import FitContext
-from regime.core.interfaces import EpisodeContext, Truth
+from regime.core.interfaces import EpisodeContext
 from regime.core.matrix import DetectorEntry, DomainEntry, Matrix, resolve_domain
 from regime.core.registry import load_registry
-from regime.core.training import LearnedDetector
+from regime.core.training import LearnedDetector, encode_backbone
 
 pytestmark = pytest.mark.slow  # real-domain data and every registered detector (~1-3 min)
 
@@ -77,12 +79,12 @@ def fitted(name: str, real):
     return _FITTED[name]
 
 
-def stream(det, obs, prev, types, names, switch_time: int) -> list:
+def stream(det, obs, prev, types, names) -> list:
     """One episode fed as the runner feeds it (Truth only for privileged detectors)."""
     det.reset(EpisodeContext(det.domain, len(obs), 0))
     outs = []
     for t in range(len(obs)):
-        truth = Truth(names[int(types[t])], switch_time, t) if det.privileged else None
+        truth = truth_at(det, lambda step: names[int(types[step])], t)
         outs.append(det.step(obs[t], None if t == 0 else prev[t], truth))
     return outs
 
@@ -96,22 +98,22 @@ def same(a, b, atol: float = 0.0) -> bool:
 
 def episode(splits: Splits, n: int = 0):
     data = splits.val
-    return data.obs[n], data.previous_actions()[n], data.types[n], int(data.switch_times[n])
+    return data.obs[n], data.previous_actions()[n], data.types[n]
 
 
 @pytest.mark.parametrize("name", DETECTORS)
 def test_causal(name, real):
     det = fitted(name, real)
     splits = real[0]
-    obs, prev, types, ts = episode(splits)
+    obs, prev, types = episode(splits)
     names = splits.val.domain.partner_types
-    base = stream(det, obs, prev, types, names, ts)
+    base = stream(det, obs, prev, types, names)
     rng = np.random.default_rng(0)
     obs2, prev2, types2 = obs.copy(), prev.copy(), types.copy()
     obs2[CUT + 1 :] += rng.normal(size=obs2[CUT + 1 :].shape).astype(obs.dtype) * 3
     prev2[CUT + 1 :] = rng.integers(0, splits.val.domain.action_dim, prev2[CUT + 1 :].shape)
     types2[CUT + 1 :] = (types2[CUT + 1 :] + 1) % len(names)
-    perturbed = stream(det, obs2, prev2, types2, names, ts)
+    perturbed = stream(det, obs2, prev2, types2, names)
     assert all(same(a, b) for a, b in zip(base[: CUT + 1], perturbed[: CUT + 1], strict=True))
     # the perturbation is seen afterwards, so the check is not vacuous for input-driven models
     if type(det).learned:
@@ -126,16 +128,35 @@ def test_no_label_access(name, real):
         pytest.skip("privileged detectors receive Truth by design")
     det = fitted(name, real)
     splits = real[0]
-    obs, prev, types, ts = episode(splits)
+    obs, prev, types = episode(splits)
     names = splits.val.domain.partner_types
     shuffled = np.random.default_rng(1).permutation(types)
-    a = stream(det, obs, prev, types, names, ts)
-    b = stream(det, obs, prev, shuffled, names, ts)
+    a = stream(det, obs, prev, types, names)
+    b = stream(det, obs, prev, shuffled, names)
     assert all(same(x, y) for x, y in zip(a, b, strict=True))
-    if isinstance(det, LearnedDetector):  # the model itself ignores types in eval mode
-        o1 = det.forward_episodes(obs[None], prev[None], types[None])
-        o2 = det.forward_episodes(obs[None], prev[None], None)
-        assert np.array_equal(o1.switch_logits.numpy(), o2.switch_logits.numpy())
+
+
+@pytest.mark.parametrize("name", DETECTORS)
+def test_model_ignores_labels_in_eval_mode(name, real):
+    """Random labels or none reach the model's forward in eval mode: identical outputs."""
+    det = fitted(name, real)
+    if not isinstance(det, LearnedDetector):
+        pytest.skip("no sequence model")
+    obs, prev, types = episode(real[0])
+    first = np.zeros((1, len(obs)), dtype=bool)
+    first[:, 0] = True
+    labels = torch.randint(0, len(det.domain.partner_types), (1, len(obs)),
+                           generator=torch.Generator().manual_seed(0))
+    context = {"context": torch.from_numpy(types[None])} if det.model.privileged else {}
+    assert not det.model.training
+    with torch.inference_mode():
+        z = encode_backbone(det.backbone_module, obs[None])
+        p = det.model.io.encode_prev(prev[None], first)
+        with_labels = det.model(z, p, labels, **context)
+        without = det.model(z, p, None, **context)
+    for field in ("action", "type_logits", "switch_logits", "embedding"):
+        x, y = getattr(with_labels, field), getattr(without, field)
+        assert (x is None and y is None) or torch.equal(x, y), field
 
 
 @pytest.mark.parametrize("name", DETECTORS)
@@ -145,15 +166,15 @@ def test_save_load_and_cache(name, real, tmp_path):
         pytest.skip("nothing is fitted")
     splits, cache = real
     det = fitted(name, real)
-    obs, prev, types, ts = episode(splits)
+    obs, prev, types = episode(splits)
     names = splits.val.domain.partner_types
-    base = stream(det, obs, prev, types, names, ts)
+    base = stream(det, obs, prev, types, names)
     det.save(tmp_path / "weights.pt")
     fresh = cls(config, splits.train.domain)
     fresh.init_untrained(context(splits, cache))
-    before = stream(fresh, obs, prev, types, names, ts)
+    before = stream(fresh, obs, prev, types, names)
     fresh.load(tmp_path / "weights.pt")
-    after = stream(fresh, obs, prev, types, names, ts)
+    after = stream(fresh, obs, prev, types, names)
     assert not all(same(a, b) for a, b in zip(base, before, strict=True))
     assert all(same(a, b, atol=1e-6) for a, b in zip(base, after, strict=True))
     calls = []
@@ -162,7 +183,7 @@ def test_save_load_and_cache(name, real, tmp_path):
     ctx.progress = lambda stage, done, total: calls.append(stage)
     again.fit(splits, ctx)  # from the checkpoint cache: no detector training
     assert not [c for c in calls if name in c]
-    cached = stream(again, obs, prev, types, names, ts)
+    cached = stream(again, obs, prev, types, names)
     assert all(same(a, b, atol=1e-6) for a, b in zip(base, cached, strict=True))
 
 
@@ -172,9 +193,9 @@ def test_stream_equals_full_forward(name, real):
     if not isinstance(det, LearnedDetector):
         pytest.skip("not a sequence model")
     splits = real[0]
-    obs, prev, types, ts = episode(splits)
+    obs, prev, types = episode(splits)
     names = splits.val.domain.partner_types
-    outs = stream(det, obs, prev, types, names, ts)
+    outs = stream(det, obs, prev, types, names)
     full = det.forward_episodes(obs[None], prev[None], types[None])
     s_full = 1 / (1 + np.exp(-full.switch_logits[0].numpy().astype(np.float64)))
     s_stream = np.array([o.switch_prob for o in outs])

@@ -1,4 +1,4 @@
-"""LIAM: size, an encoder that reads only the ego's observations, and the reconstruction loss."""
+"""LIAM: size, an encoder that reads a^c_{t-1} (unless told not to), the reconstruction loss."""
 
 from __future__ import annotations
 
@@ -25,14 +25,17 @@ def test_parameter_count_within_ten_percent_of_the_paper(info, tmp_path):
     assert abs(build(info, tmp_path).parameter_count() / TARGET - 1) <= 0.10
 
 
-@pytest.mark.parametrize("use_prev", [False, True])
-def test_encoder_reads_the_partner_actions_only_when_asked(use_prev, tmp_path):
-    det = build(OVERCOOKED, tmp_path, use_prev=use_prev)
+@pytest.mark.parametrize(("params", "reads"), [({}, True), ({"use_prev": False}, False)],
+                         ids=["default", "z-only"])
+def test_encoder_reads_the_partner_actions_unless_told_not_to(params, reads, tmp_path):
+    """By default LIAM sees a^c_{t-1} like every learned baseline; use_prev: false is the
+    old z_t-only input."""
+    det = build(OVERCOOKED, tmp_path, **params)
     obs, prev = random_episode(OVERCOOKED, 30)
     other = (prev + 1) % OVERCOOKED.action_dim
     a, b = stream(det, obs, prev), stream(det, obs, other)
     same = all(np.array_equal(x.embedding, y.embedding) for x, y in zip(a, b, strict=True))
-    assert same != use_prev
+    assert same != reads
 
 
 def test_reconstruction_loss_trains_the_decoder_on_the_next_features(tmp_path):

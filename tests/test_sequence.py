@@ -8,8 +8,9 @@ import torch
 from kit import build_untrained as build
 
 from regime import DomainInfo
-from regime.core.interfaces import EpisodeContext, Truth
-from regime.core.training import encode_backbone
+from regime.core.episode import truth_at
+from regime.core.interfaces import EpisodeContext
+from regime.core.training import encode_backbone, visible_types
 
 MANISKILL = DomainInfo("maniskill-shape", 48, "continuous", 4,
                        ("helper", "competitor", "blocker", "passive"), ("s",), {}, 0.05)
@@ -32,9 +33,10 @@ def inputs(info, steps, seed=0):
 
 
 def run(det, info, obs, prev, types):
+    """Stream an episode as the runner does (Truth from truth_at for privileged detectors)."""
     det.reset(EpisodeContext(info, len(obs), 0))
-    return [det.step(obs[t], None if t == 0 else prev[t],
-                     Truth(info.partner_types[types[t]], 0, t) if det.privileged else None)
+    type_at = lambda step: info.partner_types[types[step]]  # noqa: E731
+    return [det.step(obs[t], None if t == 0 else prev[t], truth_at(det, type_at, t))
             for t in range(len(obs))]
 
 
@@ -72,8 +74,11 @@ def test_window_mode_reruns_the_last_T_steps(name, tmp_path):
     with torch.inference_mode():
         z = encode_backbone(det.backbone_module, obs[None, 7:])
         p = det.model.io.encode_prev(prev[None, 7:], first)
-        ts = torch.from_numpy(types[None, 7:]) if det.privileged else None
-        last = torch.sigmoid(det.model(z, p, ts).switch_logits[0, -1])
+        if det.privileged:  # the context Truth carried at steps 7..11
+            context = torch.from_numpy(visible_types(types[None], det.truth_delay)[:, 7:])
+            last = torch.sigmoid(det.model(z, p, context=context).switch_logits[0, -1])
+        else:
+            last = torch.sigmoid(det.model(z, p).switch_logits[0, -1])
     assert abs(float(last) - outs[-1].switch_prob) < 1e-5
     stream = build(name, info, tmp_path)
     stream_outs = run(stream, info, obs, prev, types)

@@ -16,20 +16,21 @@ from regime.plugins.agentmodels.nets import LIAMModel
 
 
 class LIAMConfig(LearnedConfig):
-    hidden: int = Field(default=211, ge=1)  # sized for the paper's 215K (Table "Inference")
+    # sized for the paper's 215K (Table "Inference") with a^c_{t-1} in the input (211 without)
+    hidden: int = Field(default=204, ge=1)
     latent: int = Field(default=64, ge=1)
     decoder: int = Field(default=128, ge=1)
     d_act: int = Field(default=16, ge=1)
-    # LIAM's encoder reads the agent's local trajectory; the partner's actions are decoder
-    # targets. True also feeds the observed a^c_{t-1} to the encoder.
-    use_prev: bool = False
+    # the encoder reads [z_t; embed(a^c_{t-1})] like every learned baseline (paper: the same
+    # data for all); False: z_t only, the partner's actions being decoder targets alone
+    use_prev: bool = True
     recon_weight: float = Field(default=1.0, ge=0)  # weight of the observation reconstruction
 
 
 class LIAM(LearnedDetector):
     name = "liam"
     Config = LIAMConfig
-    code_version = 1
+    code_version = 2  # 1 read z_t only by default (use_prev false, hidden 211)
 
     def build_model(self, domain: DomainInfo, d_z: int) -> SequenceModel:
         c = self.config

@@ -41,8 +41,9 @@ class BToMModels(SequenceModel):
     learned mean with a per-type, per-dimension scale for continuous ones.
 
     In training, the action output is the true type's model (maximum likelihood of each type's
-    policy on its own steps); the type and switch outputs are constants, because BToM's belief
-    comes from inverting these models with the particle filter, not from trained heads.
+    policy on its own steps); in eval mode the uniform mixture, whatever `types` is. The type
+    and switch outputs are constants, because BToM's belief comes from inverting these models
+    with the particle filter, not from trained heads.
     """
 
     def __init__(self, io: DomainIO, d_z: int, hidden: int, layers: int, use_prev: bool):
@@ -71,10 +72,10 @@ class BToMModels(SequenceModel):
 
     def forward(self, z: Tensor, prev: Tensor, types: Tensor | None = None) -> HeadOutput:
         out = self.per_type(z, prev)
-        if types is not None:
+        if self.training and types is not None:
             index = types[..., None, None].expand(*out.shape[:-2], 1, out.shape[-1])
             action = out.gather(-2, index)[..., 0, :]
-        else:  # eval without labels: the uniform mixture (only the validation loss reads it)
+        else:  # eval mode never reads labels: the uniform mixture (the validation loss)
             action = out.mean(-2)
         zeros = torch.zeros(*z.shape[:-1], self.n_types)
         return HeadOutput(action=action, type_logits=zeros, switch_logits=zeros[..., 0])
@@ -84,10 +85,10 @@ class BToMModels(SequenceModel):
 
 
 class LIAMModel(SequenceModel):
-    """LIAM (Papoudakis et al. 2021). Encoder: a GRU over what the ego sees (z_t; a^c_{t-1}
-    only if `use_prev`). Latent l_t = tanh(W h_t). Decoders: the partner's action a^c_t (the
-    shared objective's action term) and its observation proxy z_{t+1} (the extra
-    reconstruction loss); type and switch heads read l_t."""
+    """LIAM (Papoudakis et al. 2021). Encoder: a GRU over what the ego sees (z_t and, with
+    `use_prev`, the default, a^c_{t-1}). Latent l_t = tanh(W h_t). Decoders: the partner's
+    action a^c_t (the shared objective's action term) and its observation proxy z_{t+1} (the
+    extra reconstruction loss); type and switch heads read l_t."""
 
     def __init__(
         self,
@@ -135,6 +136,6 @@ class LIAMModel(SequenceModel):
     def init_state(self) -> Tensor:
         return torch.zeros(1, 1, self.hidden)
 
-    def step(self, state, z, prev, type_t=None):
+    def step(self, state, z, prev, context_t=None):
         h, state = self.encoder(self._inputs(z, prev)[:, None], state)
         return self._outputs(h[:, 0]), state

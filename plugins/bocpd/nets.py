@@ -39,7 +39,7 @@ class GRUPredictor(SequenceModel):
     def init_state(self) -> Tensor:
         return torch.zeros(self.layers, 1, self.hidden)
 
-    def step(self, state, z, prev, type_t=None):
+    def step(self, state, z, prev, context_t=None):
         x = torch.cat([z, self.io.embed_action(prev)], dim=-1)
         h, state = self.gru(x[:, None], state)
         return self._outputs(h[:, 0]), state

@@ -16,26 +16,29 @@ class OracleConfig(PluginConfig):
 
 
 class Oracle(Detector):
-    """Alarms exactly `delay` steps after each true change and reports the true type then."""
+    """Alarms exactly `delay` steps after each true change and reports the true type then:
+    its Truth at t is the type of step t - delay, so it knows a change once it is visible."""
 
     name = "oracle"
     Config = OracleConfig
     privileged = True
     calibrated = False
 
+    def __init__(self, config, domain) -> None:
+        super().__init__(config, domain)
+        self.truth_delay = self.config.delay
+
     def reset(self, context: EpisodeContext) -> None:
         self.types = context.domain.partner_types
-        self.seen: list[str] = []
+        self.visible: str | None = None
 
     def step(self, obs, partner_action, truth: Truth | None = None) -> DetectorOutput:
         if truth is None:
             raise RuntimeError("Oracle is privileged: it needs the runner's Truth")
-        self.seen.append(truth.partner_type)
-        lag = truth.t - self.config.delay  # the step whose type is visible now
-        visible = self.seen[max(lag, 0)]
-        changed = lag >= 1 and self.seen[lag] != self.seen[lag - 1]
+        changed = self.visible is not None and truth.partner_type != self.visible
+        self.visible = truth.partner_type
         probs = np.zeros(len(self.types))
-        probs[self.types.index(visible)] = 1.0
+        probs[self.types.index(self.visible)] = 1.0
         return DetectorOutput(switch_prob=float(changed), type_probs=probs)
 
 

@@ -4,6 +4,8 @@ docs/fidelity.md (detectors) for where the paper's layer sizes and counts disagr
 
 from __future__ import annotations
 
+from typing import Literal
+
 from pydantic import Field
 
 from regime import DomainInfo
@@ -73,14 +75,24 @@ class ContextConfig(LearnedConfig):
     layers: int = Field(default=2, ge=1)
     d_type: int = Field(default=16, ge=1)
     d_act: int = Field(default=16, ge=1)
+    # initial: the episode's initial partner type (the context before anything switched);
+    # delayed: the type of step t - delay, the Oracle's observability delay (docs/fidelity.md)
+    context: Literal["initial", "delayed"] = "initial"
+    delay: int = Field(default=1, ge=1)
 
 
 class ContextConditioned(LearnedDetector):
-    """Privileged control: a GRU that is also given the ground-truth type at every step."""
+    """Privileged control: a GRU that is also given the partner's context type, through Truth
+    (`truth_delay`): never t_s, and never a type before it is observable."""
 
     name = "context-conditioned"
     Config = ContextConfig
     privileged = True
+    code_version = 2  # 1 read the per-step ground-truth type
+
+    def __init__(self, config, domain: DomainInfo) -> None:
+        super().__init__(config, domain)
+        self.truth_delay = None if self.config.context == "initial" else self.config.delay
 
     def build_model(self, domain: DomainInfo, d_z: int) -> SequenceModel:
         c = self.config

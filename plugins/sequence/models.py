@@ -51,13 +51,14 @@ class GRUHead(_Heads):
     def init_state(self) -> Tensor:
         return torch.zeros(self.layers, 1, self.hidden)
 
-    def step(self, state, z, prev, type_t=None):
+    def step(self, state, z, prev, context_t=None):
         h, state = self.gru(self.inputs(z, prev)[:, None], state)
         return self.outputs(h[:, 0]), state
 
 
 class ContextGRUHead(GRUHead):
-    """GRU that also reads the ground-truth type (privileged Context-Conditioned control)."""
+    """GRU that also reads a context type (privileged Context-Conditioned control): the type
+    its Truth carries (the episode's initial type by default), never the per-step label."""
 
     privileged = True
 
@@ -65,17 +66,18 @@ class ContextGRUHead(GRUHead):
         super().__init__(io, d_z, hidden, layers, d_extra=d_type)
         self.type_embed = nn.Embedding(len(io.domain.partner_types), d_type)
 
-    def inputs_with_type(self, z: Tensor, prev: Tensor, types: Tensor) -> Tensor:
-        return torch.cat([self.inputs(z, prev), self.type_embed(types)], dim=-1)
+    def inputs_with_context(self, z: Tensor, prev: Tensor, context: Tensor) -> Tensor:
+        return torch.cat([self.inputs(z, prev), self.type_embed(context)], dim=-1)
 
-    def forward(self, z: Tensor, prev: Tensor, types: Tensor | None = None) -> HeadOutput:
-        if types is None:
-            raise ValueError("context-conditioned needs the ground-truth types")
-        h, _ = self.gru(self.inputs_with_type(z, prev, types))
+    def forward(self, z: Tensor, prev: Tensor, types: Tensor | None = None,
+                context: Tensor | None = None) -> HeadOutput:
+        if context is None:
+            raise ValueError("context-conditioned needs its context types")
+        h, _ = self.gru(self.inputs_with_context(z, prev, context))
         return self.outputs(h)
 
-    def step(self, state, z, prev, type_t=None):
-        h, state = self.gru(self.inputs_with_type(z, prev, type_t)[:, None], state)
+    def step(self, state, z, prev, context_t=None):
+        h, state = self.gru(self.inputs_with_context(z, prev, context_t)[:, None], state)
         return self.outputs(h[:, 0]), state
 
 
@@ -153,7 +155,7 @@ class TransformerHead(_Heads):
         return {"t": 0, "keys": torch.zeros(shape), "values": torch.zeros(shape),
                 "times": torch.full((self.window,), -(10**9), dtype=torch.long)}
 
-    def step(self, state, z, prev, type_t=None):
+    def step(self, state, z, prev, context_t=None):
         t = state["t"]
         slot = t % self.window
         state["times"][slot] = t
@@ -186,6 +188,6 @@ class MambaHead(_Heads):
         inner = self.cfg.d_inner
         return [(None, torch.zeros(1, inner, self.cfg.d_conv - 1)) for _ in self.mamba.layers]
 
-    def step(self, state, z, prev, type_t=None):
+    def step(self, state, z, prev, context_t=None):
         y, state = self.mamba.step(self.proj(self.inputs(z, prev)), state)
         return self.outputs(y), state

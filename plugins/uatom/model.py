@@ -257,7 +257,7 @@ class UAToMHead(SequenceModel):
             "w": self.fused(),
         }
 
-    def step(self, state, z, prev, type_t=None):
+    def step(self, state, z, prev, context_t=None):
         """One step with the fused weights; equals `forward` (tests, to 1e-5)."""
         t, f, d, heads = state["t"], state["w"], self.d, self.heads
         k = len(self.io.domain.partner_types)  # the active domain's type head
