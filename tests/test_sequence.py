@@ -1,15 +1,18 @@
-"""GRU, Transformer, Mamba and Context-Conditioned: sizes, streaming and window mode."""
+"""GRU, Transformer, Mamba and Context-Conditioned: sizes, streaming, window mode, and the
+context Context-Conditioned is handed (never the per-step type nor t_s)."""
 
 from __future__ import annotations
+
+from dataclasses import fields
 
 import numpy as np
 import pytest
 import torch
 from kit import build_untrained as build
 
-from regime import DomainInfo
+from regime import DomainInfo, Schedule
 from regime.core.episode import truth_at
-from regime.core.interfaces import EpisodeContext
+from regime.core.interfaces import EpisodeContext, Truth
 from regime.core.training import encode_backbone, visible_types
 
 MANISKILL = DomainInfo("maniskill-shape", 48, "continuous", 4,
@@ -85,13 +88,86 @@ def test_window_mode_reruns_the_last_T_steps(name, tmp_path):
     assert abs(stream_outs[-1].switch_prob - outs[-1].switch_prob) > 1e-7  # a different mode
 
 
-def test_context_conditioned_needs_truth_and_reads_it(tmp_path):
-    info = MANISKILL
-    det = build("context-conditioned", info, tmp_path)
-    obs, prev, types = inputs(info, 6)
-    det.reset(EpisodeContext(info, 6, 0))
+def test_context_conditioned_needs_truth():
+    det = build("context-conditioned", MANISKILL, None)
+    det.reset(EpisodeContext(MANISKILL, 6, 0))
     with pytest.raises(RuntimeError, match="privileged"):
-        det.step(obs[0], None, None)
-    a = run(det, info, obs, prev, types)
-    b = run(det, info, obs, prev, (types + 1) % 4)
-    assert not np.allclose(a[-1].type_probs, b[-1].type_probs)
+        det.step(np.zeros(MANISKILL.obs_dim, np.float32), None, None)
+
+
+def test_truth_never_carries_the_switch_time():
+    assert [f.name for f in fields(Truth)] == ["partner_type", "t"]
+
+
+T_S = 9
+BEFORE, AFTER, OTHER = "helper", "blocker", "passive"
+
+
+def types_of(*segments):
+    """Per-step type indices of a schedule (type, start), as a (steps,) array."""
+    schedule = Schedule(tuple(segments))
+    return np.array([MANISKILL.type_index(schedule.type_at(t)) for t in range(20)])
+
+
+@pytest.mark.parametrize("params", [{}, {"context": "delayed"}, {"context": "delayed", "delay": 3}],
+                         ids=["initial", "delayed-1", "delayed-3"])
+def test_context_conditioned_outputs_up_to_the_switch_ignore_the_new_type(params, tmp_path):
+    det = build("context-conditioned", MANISKILL, tmp_path, **params)
+    obs, prev, _ = inputs(MANISKILL, 20)
+    a = run(det, MANISKILL, obs, prev, types_of((BEFORE, 0), (AFTER, T_S)))
+    b = run(det, MANISKILL, obs, prev, types_of((BEFORE, 0), (OTHER, T_S)))
+    same = [np.array_equal(x.type_probs, y.type_probs) and x.switch_prob == y.switch_prob
+            for x, y in zip(a, b, strict=True)]
+    assert all(same[: T_S + 1])  # a^c_{t_s} is the new type's first action, seen at t_s + 1
+    if params:  # delayed: the new type reaches the model `delay` steps after t_s, no earlier
+        delay = params.get("delay", 1)
+        assert all(same[: T_S + delay]) and not any(same[T_S + delay :])
+    else:  # initial: the context is the initial type, whatever happens later
+        assert all(same)
+
+
+def test_context_conditioned_default_ignores_every_per_step_type(tmp_path):
+    det = build("context-conditioned", MANISKILL, tmp_path)
+    obs, prev, _ = inputs(MANISKILL, 20)
+    a = run(det, MANISKILL, obs, prev, types_of((BEFORE, 0), (AFTER, 3), (OTHER, 11)))
+    b = run(det, MANISKILL, obs, prev, types_of((BEFORE, 0)))
+    c = run(det, MANISKILL, obs, prev, types_of((OTHER, 0)))  # another initial type: read
+    assert all(np.array_equal(x.type_probs, y.type_probs) for x, y in zip(a, b, strict=True))
+    assert not np.allclose(a[-1].type_probs, c[-1].type_probs)
+
+
+def test_training_context_is_what_truth_carries():
+    """The context tensors the model trains on are the types truth_at hands it live."""
+    names = MANISKILL.partner_types
+    schedule = Schedule(((BEFORE, 0), (AFTER, T_S)))
+    types = types_of((BEFORE, 0), (AFTER, T_S))[None]
+    for params in ({}, {"context": "delayed", "delay": 2}):
+        det = build("context-conditioned", MANISKILL, None, **params)
+        live = [names.index(truth_at(det, schedule.type_at, t).partner_type) for t in range(20)]
+        assert visible_types(types, det.truth_delay)[0].tolist() == live
+
+
+def test_context_conditioned_in_the_episode_loop_cannot_see_the_new_type_early(tmp_path):
+    """Real Overcooked episodes that differ only in the type after t_s: the detector's outputs
+    up to t_s are identical (the loop hands Truth through truth_at)."""
+    from regime.core.episode import run_episode
+    from regime.core.factory import make_adapter, make_environment
+    from regime.core.registry import load_registry
+
+    registry = load_registry()
+    partners = sorted(registry.names("partner", domain="overcooked"))
+    env = make_environment({"name": "overcooked", "partners": partners,
+                            "options": {"layout": "cramped_room"}}, registry)
+    try:
+        det = build("context-conditioned", env.info, tmp_path, context="delayed")
+        adapter = make_adapter({"name": "belief", "params": {}}, registry, env.info)
+        traces = [run_episode(env, Schedule((("cooperative", 0), (after, T_S))), 5, 20,
+                              detector=det, adapter=adapter)
+                  for after in ("lazy", "saboteur")]
+    finally:
+        env.close()
+    a, b = (t.outputs for t in traces)
+    assert all(np.array_equal(x.type_probs, y.type_probs) for x, y in zip(a[: T_S + 1],
+                                                                          b[: T_S + 1],
+                                                                          strict=True))
+    assert not all(np.array_equal(x.type_probs, y.type_probs) for x, y in zip(a, b, strict=True))
