@@ -189,17 +189,19 @@ class DomainIO(nn.Module):
     def types(self, x: Tensor) -> Tensor:
         return self.type_out[self.active](x)
 
+    def has_action(self, prev: Tensor) -> Tensor:
+        """Where the encoded a^c_{t-1} is a real action (False at t = 0: none yet)."""
+        return prev < self.domain.action_dim if self.discrete else prev[..., -1] < 0.5
+
     def action_error(self, pred_prev: Tensor, prev: Tensor) -> Tensor:
         """e_t = ||â^c_{t-1} - a^c_{t-1}|| (probabilities vs one-hot when discrete); 0 at t = 0."""
         if self.discrete:
             n = self.domain.action_dim
-            valid = prev < n
             onehot = F.one_hot(prev.clamp(max=n - 1), n).to(pred_prev.dtype)
             err = (pred_prev.softmax(-1) - onehot).norm(dim=-1)
         else:
-            valid = prev[..., -1] < 0.5
             err = (pred_prev - prev[..., :-1]).norm(dim=-1)
-        return err * valid.to(err.dtype)
+        return err * self.has_action(prev).to(err.dtype)
 
     def action_loss(self, pred: Tensor, target: Tensor) -> Tensor:
         """MSE for continuous partner actions, cross-entropy for discrete (paper Sec. Training)."""

@@ -11,7 +11,13 @@ from regime import DomainInfo
 from regime.core.fitting import FitContext
 from regime.core.interfaces import EpisodeContext
 from regime.core.registry import load_registry
-from regime.plugins.uatom.model import causal_means
+from regime.core.training import SequenceData
+from regime.plugins.uatom.model import (
+    SCALES,
+    causal_means,
+    error_evidence,
+    multiscale_targets,
+)
 
 REGISTRY = load_registry()
 INFO = DomainInfo("maniskill-shape", 48, "continuous", 4,
@@ -53,10 +59,42 @@ def with_prototypes(model, seed=0):
     return model
 
 
-def test_causal_means():
+def test_causal_means_over_the_steps_with_evidence():
     e = torch.tensor([[1.0, 3.0, 5.0, 7.0]])
-    assert causal_means(e, 2).tolist() == [[1.0, 2.0, 4.0, 6.0]]
-    assert causal_means(e, 20).tolist() == [[1.0, 2.0, 3.0, 4.0]]
+    every = torch.ones(1, 4, dtype=torch.bool)
+    assert causal_means(e, 2, every)[0].tolist() == [[1.0, 2.0, 4.0, 6.0]]
+    assert causal_means(e, 20, every)[0].tolist() == [[1.0, 2.0, 3.0, 4.0]]
+    means, has = causal_means(torch.tensor([[9.0, 3.0, 5.0, 7.0]]), 2,
+                              torch.tensor([[False, True, True, True]]))
+    assert means.tolist() == [[0.0, 3.0, 4.0, 6.0]] and has.tolist() == [[False, True, True, True]]
+
+
+@pytest.mark.parametrize("info", [INFO, DISCRETE], ids=["continuous", "discrete"])
+def test_a_mid_episode_training_window_sees_the_errors_streaming_computes(info):
+    """A training window cut at step 8 of an episode (a^c_7 valid at its start): its e_t and
+    multi-scale targets equal what streaming the same inputs computes, step by step; at the
+    window's start e is masked (0, as at t = 0), not ||a^c_7|| from a zero-padded prediction."""
+    model = with_prototypes(build(info).model)
+    z, prev, types = batch(info, n=1, steps=30)
+    data = SequenceData(z, prev, torch.zeros(1, 30), types, torch.zeros(1, 30), types)
+    start, length = 8, 12
+    window = data.take(torch.tensor([0]), torch.tensor([start]), length)
+    assert bool(model.io.has_action(window["prev"])[0, 0])  # a real action at the start
+    with torch.no_grad():
+        full = model(window["z"], window["prev"])
+        state, streamed = model.init_state(), []
+        for t in range(length):
+            out, state = model.step(state, window["z"][:, t], window["prev"][:, t])
+            streamed.append(float(out.internals["pred_error"]))
+    e = full.internals["pred_error"][0]
+    assert e[0] == 0.0 and streamed[0] == 0.0
+    assert np.abs(e.numpy() - streamed).max() < 1e-5
+    targets, trained = multiscale_targets(e[None], error_evidence(model.io, window["prev"]))
+    assert trained[0].tolist() == [False] + [True] * (length - 1)
+    for j in range(1, length):
+        for i, k in enumerate(SCALES):
+            expected = np.mean(streamed[max(1, j - k + 1) : j + 1])
+            assert abs(float(targets[0, j, i]) - expected) < 1e-5
 
 
 @pytest.mark.parametrize("flag", ABLATIONS)

@@ -32,6 +32,7 @@ class UAToMConfig(LearnedConfig):
 class UAToM(LearnedDetector):
     name = "ua-tom"
     Config = UAToMConfig
+    code_version = 2  # 1: e = ||a^c_{t-1}|| at a training (or window-mode) window's start
 
     def build_model(self, domain: DomainInfo, d_z: int) -> SequenceModel:
         c = self.config

@@ -12,10 +12,13 @@ Per step, with x_t = GELU(W_in [z_t; embed(a^c_{t-1})]) (the paper's z_t):
   outputs: type and switch from h_t; action â^c_t from [b_t; c_t]
 Because g_t and h~_t do not depend on h_{t-1}, both recurrences (b and h) are diagonal
 linear recurrences and train with the chunked `linear_scan`, not a loop over time.
+e_t exists from a sequence's second step on (`error_evidence`); at its first step it is 0,
+in training windows as at an episode's t = 0.
 Training only: prototypes m_theta <- alpha m + (1 - alpha) mean(b_t | theta_t = theta) per
 batch from the ground-truth types, a prototype cross-entropy on sim / tau, and the
 multi-scale regulariser (an auxiliary readout of h_t predicting causal averages of e over
-k in {1, 5, 20}). In eval mode the prototypes are frozen and types are never read.
+k in {1, 5, 20}, over the steps where e exists). In eval mode the prototypes are frozen and
+types are never read.
 """
 
 from __future__ import annotations
@@ -29,12 +32,35 @@ from regime.core.training import DomainIO, HeadOutput, SequenceModel
 SCALES = (1, 5, 20)  # paper Sec. "Prediction-error evidence": k in {1, 5, 20}
 
 
-def causal_means(e: Tensor, k: int) -> Tensor:
-    """Mean of e over the last k steps (fewer at the start), along dim 1."""
-    cs = F.pad(e.cumsum(1), (k, 0))
-    steps = e.shape[1]
-    count = torch.arange(1, steps + 1, dtype=e.dtype).clamp(max=k)
-    return (cs[:, k:] - cs[:, :steps]) / count
+def _window_sums(x: Tensor, k: int) -> Tensor:
+    """Sum of x over the last k steps (fewer at the start), along dim 1."""
+    cs = F.pad(x.cumsum(1), (k, 0))
+    return cs[:, k:] - cs[:, : x.shape[1]]
+
+
+def causal_means(e: Tensor, k: int, evidence: Tensor) -> tuple[Tensor, Tensor]:
+    """Mean of e over the steps of the last k where it exists (`evidence`), along dim 1, and
+    where at least one such step exists (the only steps a multi-scale target is trained on)."""
+    weight = evidence.to(e.dtype)
+    count = _window_sums(weight, k)
+    return _window_sums(e * weight, k) / count.clamp(min=1), count > 0
+
+
+def error_evidence(io: DomainIO, prev: Tensor) -> Tensor:
+    """Steps of a sequence where e_t exists: a^c_{t-1} is a real action and â^c_{t-1} was made
+    inside the sequence. Not its first step: at an episode's t = 0 there is no action, and at a
+    training window's start the zero-padded prediction would make e = ||a^c_{t-1}||, an error
+    streaming never sees (docs/fidelity.md)."""
+    evidence = io.has_action(prev)
+    evidence[:, 0] = False
+    return evidence
+
+
+def multiscale_targets(e: Tensor, evidence: Tensor) -> tuple[Tensor, Tensor]:
+    """(B, T, len(SCALES)) causal means of e over k in SCALES, and the (B, T) steps where every
+    scale has evidence (all but a sequence's first step)."""
+    means = [causal_means(e, k, evidence) for k in SCALES]
+    return torch.stack([m for m, _ in means], -1), torch.stack([v for _, v in means]).all(0)
 
 
 class UAToMHead(SequenceModel):
@@ -153,7 +179,8 @@ class UAToMHead(SequenceModel):
             c, weights = torch.zeros_like(b), None
         action = self.io.action(torch.cat([b, c], dim=-1))
         pred_prev = F.pad(action, (0, 0, 1, 0))[:, :-1]
-        e = self.io.action_error(pred_prev, prev)
+        evidence = error_evidence(self.io, prev)
+        e = self.io.action_error(pred_prev, prev) * evidence
         prototypes = self.prototypes.clone()
         sim = self._similarity(b, prototypes)
         extra: dict[str, Tensor] = {}
@@ -166,8 +193,9 @@ class UAToMHead(SequenceModel):
         h_tilde, gate = self._fuse_inputs(b, c, e, sim)
         h = self.scan(1 - gate, gate * h_tilde)
         if self.training and self.use_error and self.lambda_ms > 0:
-            target = torch.stack([causal_means(e.detach(), k) for k in SCALES], dim=-1)
-            extra["multiscale"] = self.lambda_ms * F.mse_loss(self.ms(h), target)
+            target, trained = multiscale_targets(e.detach(), evidence)
+            extra["multiscale"] = self.lambda_ms * F.mse_loss(self.ms(h)[trained],
+                                                              target[trained])
         b_prev = F.pad(b, (0, 0, 1, 0))[:, :-1]
         internals = {
             "delta": delta.mean(-1),
