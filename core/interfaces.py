@@ -243,6 +243,15 @@ class Detector(ABC):
     def fit(self, data: Any, fit: Any) -> None:
         """Learn from episodes. `data` is a regime.core.dataset.Splits; `fit` a FitContext."""
 
+    @classmethod
+    def transfer_problem(
+        cls, config: PluginConfig, trained: DomainInfo, evaluated: DomainInfo
+    ) -> str | None:
+        """Why a detector fitted on `trained` must not be evaluated on `evaluated` (one line,
+        naming the option that would allow it), or None. Matrix validation asks it for every
+        cross-domain cell."""
+        return None
+
     @abstractmethod
     def reset(self, context: EpisodeContext) -> None:
         """Forget the previous episode."""

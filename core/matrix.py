@@ -223,6 +223,8 @@ def load_matrix(path: str | Path, registry: Registry) -> Matrix:
     except ValidationError as exc:
         raise MatrixError(_problems(path, root, exc)) from None
     problems = validate_plugins(matrix, registry, path, root)
+    if not problems:
+        problems = transfer_problems(matrix, registry, path, root)
     if problems:
         raise MatrixError(problems)
     return matrix
@@ -311,6 +313,40 @@ def validate_plugins(matrix: Matrix, registry: Registry, path: Path, root) -> li
         cls = get(field_name, ref.name, (field_name, "name"))
         if cls is not None:
             problems += _check_config(cls, ref.params, path, root, (field_name, "params"))
+    return problems
+
+
+def transfer_problems(matrix: Matrix, registry: Registry, path: Path, root) -> list[str]:
+    """Each cross-domain cell (`train_on` another domain) that its detector refuses
+    (`Detector.transfer_problem`, e.g. heads that would be freshly initialised). Builds the
+    domains involved for their DomainInfo, so it runs only where `train_on` is used."""
+    from regime.core.factory import make_environment
+
+    entries = {d.key: d for d in matrix.domains}
+    infos: dict[str, Any] = {}
+
+    def info(key: str):
+        if key not in infos:
+            env = make_environment(resolve_domain(matrix, entries[key], registry), registry)
+            infos[key] = env.info
+            env.close()
+        return infos[key]
+
+    problems = []
+    for i, det in enumerate(matrix.detectors):
+        if det.train_on is None:
+            continue
+        cls = registry.get("detector", det.name)
+        config = cls.Config.model_validate(det.params)
+        for domain in matrix.domains:
+            if not domain.evaluate or domain.key == det.train_on:
+                continue
+            problem = cls.transfer_problem(config, info(det.train_on), info(domain.key))
+            if problem is not None:
+                loc = ("detectors", i, "train_on")
+                line = _line_of(root, loc)
+                where = f"{path}:{line}" if line else str(path)
+                problems.append(f"{where}: {format_loc(loc)}: {problem}")
     return problems
 
 

@@ -159,15 +159,17 @@ class DomainIO(nn.Module):
         )
 
     def add(self, domain: DomainInfo, like: str | None = None) -> None:
-        """Parts for a domain; from `like` (a trained domain) wherever the shapes agree."""
+        """Parts for a domain; from `like` (a trained domain) wherever they carry over
+        (`fresh_parts`), the rest freshly initialised."""
         if domain.name in self.domains:
             return
         parts = self._parts(domain)
         if like is not None:
             trained = (self.act_in[like], self.act_out[like], self.type_out[like])
+            fresh = fresh_parts(self.domains[like], domain)
             parts = tuple(
-                copy.deepcopy(old) if _same_shapes(old, new) else new
-                for old, new in zip(trained, parts, strict=True)
+                new if name in fresh else copy.deepcopy(old)
+                for name, old, new in zip(PARTS, trained, parts, strict=True)
             )
         self.act_in[domain.name], self.act_out[domain.name], self.type_out[domain.name] = parts
         self.domains[domain.name] = domain
@@ -223,9 +225,19 @@ class DomainIO(nn.Module):
         return sum(p.numel() for m in own for p in m.parameters())
 
 
-def _same_shapes(a: nn.Module, b: nn.Module) -> bool:
-    sa, sb = a.state_dict(), b.state_dict()
-    return sa.keys() == sb.keys() and all(sa[k].shape == sb[k].shape for k in sa)
+PARTS = ("action embedding", "action decoder", "type head")  # DomainIO's per-domain parts
+
+
+def fresh_parts(trained: DomainInfo, evaluated: DomainInfo) -> list[str]:
+    """The per-domain parts a head trained on `trained` cannot carry to `evaluated`: the
+    action embedding and decoder need the same action space (kind and size), the type head
+    the same partner types in the same order (the same count of other types would be
+    another meaning per row)."""
+    same_actions = (trained.action_kind, trained.action_dim) == (
+        evaluated.action_kind, evaluated.action_dim)
+    same_types = trained.partner_types == evaluated.partner_types
+    return [name for name, ok in zip(PARTS, (same_actions, same_actions, same_types),
+                                     strict=True) if not ok]
 
 
 class SequenceModel(nn.Module):
@@ -531,6 +543,9 @@ class LearnedConfig(PluginConfig):
     select: Literal["last", "best-val"] = "last"  # paper: the weights after the last epoch
     epochs: int | None = Field(default=None, ge=1)  # overrides training.epochs (tests)
     warmup: int = Field(default=0, ge=0)
+    # cross-domain cells: evaluate even when per-domain parts cannot be carried over and would
+    # be freshly (seeded) initialised; only the switch signal is then a transferred quantity
+    fresh_heads: bool = False
 
 
 class LearnedDetector(Detector):
@@ -551,6 +566,16 @@ class LearnedDetector(Detector):
         """The untrained head for `domain` (the training domain) on d_z backbone features."""
         raise NotImplementedError
 
+    @classmethod
+    def transfer_problem(cls, config: PluginConfig, trained: DomainInfo,
+                         evaluated: DomainInfo) -> str | None:
+        fresh = fresh_parts(trained, evaluated)
+        if not fresh or config.fresh_heads:
+            return None
+        return (f"{cls.name} trained on {trained.name} cannot carry its {', '.join(fresh)} to "
+                f"{evaluated.name}; they would be freshly initialised weights: expected "
+                f"params.fresh_heads: true to evaluate them anyway")
+
     # -- setup
     def _window(self, fit: FitContext) -> int:
         return int(self.config.window or fit.training.get("window", 50))
@@ -558,6 +583,9 @@ class LearnedDetector(Detector):
     def _setup(self, fit: FitContext) -> None:
         if fit.backbone is None:
             raise ValueError(f"{self.name} is learned: it needs a backbone in FitContext")
+        problem = self.transfer_problem(self.config, fit.train_domain, self.domain)
+        if problem is not None:
+            raise ValueError(problem)
         self.backbone = fit.backbone
         self.seed = derive_seed(fit.seed, self.name, "init")
         torch.manual_seed(self.seed)
@@ -574,7 +602,8 @@ class LearnedDetector(Detector):
         self.backbones = {self.train_domain.name: self.backbone.module()}
         if self.domain.name != self.train_domain.name:
             # zero-shot: the core transfers; per-domain parts come from the trained domain
-            # where shapes agree, else a seeded init (docs/fidelity.md (detectors))
+            # where they carry over, else a seeded init that `fresh_heads` must allow
+            # (docs/fidelity.md (detectors))
             torch.manual_seed(derive_seed(self.seed, self.domain.name))
             self.model.io.add(self.domain, like=self.train_domain.name)
             eval_backbone = getattr(fit, "eval_backbone", None) or type(self.backbone)(

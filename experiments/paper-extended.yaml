@@ -1,8 +1,13 @@
 # Extended evaluation (Sec. "Adaptation quality under extended episodes"): 300-step episodes,
-# ten seeds. UA-ToM (MS) is trained on ManiSkill; "UA-ToM" is trained on Overcooked and
-# evaluated zero-shot on ManiSkill (the Overcooked entry is only its training source). Feeds
-# Table "adaptation" and Figures "crt" and "adaptation". The adapter blends strategies by belief, the smooth revision
-# the paper credits for UA-ToM's low close-range time.
+# ten seeds. Feeds Table "adaptation" and Figures "crt" and "adaptation". The adapter blends
+# strategies by belief, the smooth revision the paper credits for UA-ToM's low close-range time.
+#
+# The paper's second UA-ToM row (trained on Overcooked, evaluated zero-shot on ManiSkill) is
+# left out: with state backbones the two domains share no feature space, and Overcooked's
+# discrete 6-action space and 5 types give ManiSkill no trained action embedding, action
+# decoder or type head, so that row would measure freshly initialised weights
+# (docs/fidelity.md, "Cross-domain"). A zero-shot probe is still possible with
+# `train_on: <label>` and `params: {fresh_heads: true}`.
 name: paper-extended
 description: ManiSkill 300-step episodes, ten seeds, adaptation quality
 seeds: [0, 1, 2, 3, 4, 5, 6, 7, 8, 9]
@@ -14,11 +19,6 @@ training: {train_episodes: 240, val_episodes: 48, epochs: 50}
 adapter: {name: belief, params: {mode: blend}}
 domains:
   - name: maniskill
-  - name: overcooked
-    label: overcooked-source
-    evaluate: false          # only the training source of the zero-shot UA-ToM
-    protocol: v1
-    options: {layout: cramped_room}
 detectors:
   - name: oracle
     adapter: {name: belief, params: {mode: switch}}
@@ -27,7 +27,4 @@ detectors:
     label: UA-ToM (MS)
   - name: mamba
   - name: liam
-  - name: ua-tom
-    label: UA-ToM
-    train_on: overcooked-source
   - name: no-detect

@@ -114,7 +114,7 @@ domains:
   - {name: overcooked, label: source, evaluate: false, protocol: v1,
      options: {layout: cramped_room}}
 detectors:
-  - {name: gru, label: zero-shot, train_on: source}
+  - {name: gru, label: zero-shot, train_on: source, params: {fresh_heads: true}}
 """
 
 

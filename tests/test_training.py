@@ -134,7 +134,7 @@ def test_cross_domain_evaluation_uses_per_domain_parts(tmp_path):
     """Trained on a continuous 12-D domain, evaluated on a discrete 20-D one."""
     train_info, eval_info = domain("continuous"), domain("discrete", obs_dim=20)
     cls = REGISTRY.get("detector", "gru")
-    det = cls(cls.Config(hidden=16), eval_info)
+    det = cls(cls.Config(hidden=16, fresh_heads=True), eval_info)
     backbone_cls = REGISTRY.get("backbone", "state-mlp")
     backbone = backbone_cls(backbone_cls.Config(epochs=1, out_dim=8), train_info)
     splits = Splits(episodes(train_info, 8, 30, 0), episodes(train_info, 4, 30, 1))

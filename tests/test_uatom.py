@@ -211,7 +211,7 @@ def test_internals_are_reported_each_step():
 def test_cross_domain_streaming_with_a_different_type_set():
     """Trained-domain core on a domain with other shapes and 5 types instead of 4."""
     cls = REGISTRY.get("detector", "ua-tom")
-    det = cls(cls.Config(**SMALL), DISCRETE)
+    det = cls(cls.Config(**SMALL, fresh_heads=True), DISCRETE)
     backbone = REGISTRY.get("backbone", "state-mlp")(None, INFO)
     det.init_untrained(FitContext(0, {"window": 50}, backbone, None, INFO))
     for info, action in ((DISCRETE, 2), (INFO, np.zeros(4, np.float32))):

@@ -78,13 +78,15 @@ class BToM(LearnedDetector):
         hidden = c.hidden or self._width(domain, d_z)  # K models: the size depends on K
         return BToMModels(self._io(domain, hidden), d_z, hidden, c.layers, c.use_prev)
 
+    @classmethod
+    def transfer_problem(cls, config, trained: DomainInfo, evaluated: DomainInfo) -> str | None:
+        if trained.partner_types != evaluated.partner_types:
+            return (f"btom: its per-type models are {trained.name}'s types "
+                    f"{list(trained.partner_types)}; expected the same types on "
+                    f"{evaluated.name}, got {list(evaluated.partner_types)}")
+        return super().transfer_problem(config, trained, evaluated)
+
     def fit(self, data: Splits, fit: FitContext) -> None:
-        if fit.train_domain.partner_types != self.domain.partner_types:
-            raise ValueError(
-                "btom: its per-type models are the training domain's types "
-                f"{fit.train_domain.partner_types}; it cannot run on {self.domain.name}'s "
-                f"{self.domain.partner_types}"
-            )
         super().fit(data, fit)
         io = self.model.io
         if fit.train_domain.action_kind == "continuous":
