@@ -100,13 +100,16 @@ def detection_floor(rates: Sequence[float]) -> float:
 
 # ----------------------------------------------------------------------------- separability
 
+SEPARABILITY_DIM = 8  # every method's embeddings are projected to this many PCA components
+MIN_POINTS_PER_TYPE = 50  # a type with fewer embedded steps is left out (and named)
 
-def gaussian_fit(x: np.ndarray, ridge: float = 1e-6) -> tuple[np.ndarray, np.ndarray]:
-    """Mean and covariance (ddof 1) with a ridge that keeps the covariance invertible."""
-    x = np.asarray(x, dtype=float)
-    mean = x.mean(axis=0)
-    cov = np.atleast_2d(np.cov(x, rowvar=False)) if len(x) > 1 else np.zeros((x.shape[1],) * 2)
-    return mean, cov + ridge * np.eye(x.shape[1])
+
+def gaussian_fit(x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Mean and Ledoit-Wolf shrinkage covariance (well conditioned for any n and width)."""
+    from sklearn.covariance import LedoitWolf
+
+    fit = LedoitWolf().fit(np.asarray(x, dtype=float))
+    return fit.location_, fit.covariance_
 
 
 def bhattacharyya(
@@ -125,6 +128,27 @@ def bhattacharyya(
     return term1 + 0.5 * (logdet - 0.5 * (logdet1 + logdet2))
 
 
+def project(x: np.ndarray, labels: np.ndarray, dim: int = SEPARABILITY_DIM) -> np.ndarray:
+    """The pooled embeddings' first `dim` principal components, sphered by their pooled
+    within-type covariance: every method is compared in the same number of dimensions, and
+    the Ledoit-Wolf target (a multiple of the identity) is then the types' common shape, so
+    shrinkage biases no method's distances by its embedding's scale. Directions without
+    variance (e.g. a type posterior's sum-to-one constraint) are dropped first, so an
+    embedding of lower rank keeps its rank."""
+    x = np.asarray(x, dtype=float)
+    centred = x - x.mean(axis=0)
+    _, sv, vt = np.linalg.svd(centred, full_matrices=False)
+    k = min(dim, int(np.sum(sv > sv[0] * 1e-6))) if sv.size and sv[0] > 0 else 0
+    if k == 0:
+        raise ValueError("separability needs embeddings that vary")
+    pcs = centred @ vt[:k].T
+    within = sum(np.cov(pcs[labels == c], rowvar=False, bias=True).reshape(k, k)
+                 * np.sum(labels == c) for c in set(labels.tolist())) / len(pcs)
+    values, vectors = np.linalg.eigh(within)
+    values = np.maximum(values, values.max() * 1e-9)
+    return pcs @ vectors / np.sqrt(values)
+
+
 @dataclass(frozen=True)
 class Separability:
     min_distance: float
@@ -132,33 +156,46 @@ class Separability:
     hardest_pair: tuple[str, str]
     silhouette: float
     pairs: dict[tuple[str, str], float]
+    dim: int  # the projection's dimension (SEPARABILITY_DIM unless the embedding has lower rank)
+    left_out: tuple[str, ...]  # types with fewer than `min_points` points
 
 
 def separability(
     embeddings: np.ndarray,
     labels: Sequence[str],
-    ridge: float = 1e-6,
+    dim: int = SEPARABILITY_DIM,
+    min_points: int = MIN_POINTS_PER_TYPE,
     max_silhouette_points: int = 2000,
     seed: int = BOOTSTRAP_SEED,
 ) -> Separability:
-    """Pairwise Bhattacharyya distances of per-type Gaussian fits, and the silhouette score.
+    """Pairwise Bhattacharyya distances of per-type Gaussian fits, and the silhouette score,
+    comparable across methods whatever their embedding width: both are computed on the
+    pooled embeddings' first `dim` principal components, sphered by the within-type
+    covariance (`project`), with Ledoit-Wolf covariances, over the types with at least
+    `min_points` points.
 
     The hardest pair is the pair of types at minimum distance. Silhouette (scikit-learn,
-    Euclidean) runs on a seeded subsample of at most `max_silhouette_points` points.
+    Euclidean, in the projection) runs on a seeded subsample of at most
+    `max_silhouette_points` points. Raises ValueError when fewer than two types have enough
+    points.
     """
     from sklearn.metrics import silhouette_score
 
     x = np.asarray(embeddings, dtype=float)
     y = np.asarray(labels)
-    types = sorted(set(y.tolist()))
+    counts = {k: int(np.sum(y == k)) for k in sorted(set(y.tolist()))}
+    types = [k for k, n in counts.items() if n >= min_points]
     if len(types) < 2:
-        raise ValueError("separability needs embeddings of at least two types")
-    fits = {k: gaussian_fit(x[y == k], ridge) for k in types}
+        raise ValueError(f"separability needs at least two types with {min_points} or more "
+                         f"points; got {counts}")
+    keep = np.isin(y, types)
+    x, y = project(x[keep], y[keep], dim), y[keep]
+    fits = {k: gaussian_fit(x[y == k]) for k in types}
     pairs = {(a, b): bhattacharyya(*fits[a], *fits[b]) for a, b in combinations(types, 2)}
     hardest = min(pairs, key=pairs.get)
     if len(x) > max_silhouette_points:
-        keep = np.random.default_rng(seed).choice(len(x), max_silhouette_points, replace=False)
-        x, y = x[keep], y[keep]
+        sub = np.random.default_rng(seed).choice(len(x), max_silhouette_points, replace=False)
+        x, y = x[sub], y[sub]
     sil = float(silhouette_score(x, y)) if len(set(y.tolist())) > 1 else float("nan")
     return Separability(
         min_distance=pairs[hardest],
@@ -166,4 +203,6 @@ def separability(
         hardest_pair=hardest,
         silhouette=sil,
         pairs=pairs,
+        dim=x.shape[1],
+        left_out=tuple(k for k in counts if k not in types),
     )

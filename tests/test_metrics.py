@@ -91,7 +91,7 @@ def test_matching_beats_nearest_first_greedy():
 def test_matching_equals_brute_force_on_random_cases():
     gen = np.random.default_rng(0)
     for _ in range(300):
-        alarms = sorted(set(gen.integers(0, 40, gen.integers(0, 6)).tolist()))
+        alarms = sorted(set(gen.integers(1, 40, gen.integers(0, 6)).tolist()))  # t >= 1
         changes = sorted(set(gen.integers(0, 40, gen.integers(1, 4)).tolist()))
         k = int(gen.integers(0, 6))
         assert match_switches(alarms, changes, k).tp == _max_matching(alarms, changes, k)
@@ -99,10 +99,12 @@ def test_matching_equals_brute_force_on_random_cases():
 
 def test_f1_has_no_change_at_zero_and_empty_prediction_scores_zero():
     assert switch_f1([[]], [[50]], 3)["f1"] == 0.0
-    # an alarm at t=0 is a false positive, not a match to an invented change at 0
-    r = switch_f1([[0, 51]], [[50]], 3)
+    # an alarm at t=1 is a false positive, not a match to an invented change at 0
+    r = switch_f1([[1, 51]], [[50]], 3)
     assert (r["tp"], r["fp"], r["fn"]) == (1, 1, 0)
     assert r["f1"] == pytest.approx(2 / 3)
+    # one at t=0 (stored before the common warm-up) is no alarm at all
+    assert switch_f1([[0, 51]], [[50]], 3)["fp"] == 0
 
 
 def test_f1_is_pooled_over_episodes():
@@ -169,12 +171,55 @@ def test_separability_finds_hardest_pair_and_silhouette():
         xs.append(gen.normal(centre, 0.3, size=(100, 2)))
         ys += [name] * 100
     sep = stats.separability(np.concatenate(xs), ys)
-    assert sep.hardest_pair == ("a", "b")
+    assert sep.hardest_pair == ("a", "b") and sep.dim == 2 and sep.left_out == ()
     assert sep.min_distance == pytest.approx(min(sep.pairs.values()))
     assert sep.mean_distance == pytest.approx(np.mean(list(sep.pairs.values())))
     assert 0.5 < sep.silhouette <= 1.0
     with pytest.raises(ValueError):
         stats.separability(np.zeros((3, 2)), ["a"] * 3)
+
+
+def embedded(width: int, shift: float, n: int = 1500, seed: int = 0, noise: float = 1.0):
+    """Two types whose means differ by `shift` along one direction of unit within-type
+    variance (Bhattacharyya shift^2 / 8), rotated at random into `width` dimensions; the
+    other width - 1 directions carry noise of sd `noise`."""
+    gen = np.random.default_rng(seed)
+    scales = np.r_[1.0, np.full(width - 1, noise)]
+    x = gen.normal(size=(2 * n, width)) * scales
+    x[n:, 0] += shift
+    rotation, _ = np.linalg.qr(gen.normal(size=(width, width)))
+    return x @ rotation, ["a"] * n + ["b"] * n
+
+
+def test_separability_recovers_a_known_distance():
+    x, y = embedded(16, 3.0)
+    sep = stats.separability(x, y)
+    assert sep.dim == stats.SEPARABILITY_DIM
+    assert sep.min_distance == pytest.approx(3.0**2 / 8, rel=0.1)
+
+
+def test_separability_does_not_depend_on_the_embedding_width():
+    """Same separation in a 16-d and a 288-d embedding (the extra directions: small noise, as
+    in a wide network's near-constant units): the scores agree, where full-width Gaussians
+    with a tiny ridge (the old estimate) differ by orders of magnitude."""
+    narrow = stats.separability(*embedded(16, 3.0, noise=1.0))
+    wide_x, wide_y = embedded(288, 3.0, n=400, seed=1, noise=0.01)
+    wide = stats.separability(wide_x, wide_y)
+    assert wide.min_distance == pytest.approx(narrow.min_distance, rel=0.15)
+    assert wide.silhouette == pytest.approx(narrow.silhouette, abs=0.05)
+    labels = np.asarray(wide_y)
+    fits = [(x.mean(0), np.cov(x, rowvar=False) + 1e-6 * np.eye(288))
+            for x in (wide_x[labels == "a"], wide_x[labels == "b"])]
+    assert stats.bhattacharyya(*fits[0], *fits[1]) > 10 * wide.min_distance
+
+
+def test_separability_leaves_out_types_with_too_few_points():
+    x, y = embedded(16, 3.0, n=200)
+    rare = np.random.default_rng(5).normal(size=(stats.MIN_POINTS_PER_TYPE - 1, 16))
+    sep = stats.separability(np.concatenate([x, rare]), y + ["c"] * len(rare))
+    assert sep.left_out == ("c",) and list(sep.pairs) == [("a", "b")]
+    with pytest.raises(ValueError, match="at least two types"):
+        stats.separability(np.concatenate([x[:200], rare]), ["a"] * 200 + ["c"] * len(rare))
 
 
 # ----------------------------------------------------------------------------- episode metrics

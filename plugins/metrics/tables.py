@@ -14,6 +14,7 @@ import numpy as np
 import sqlite_utils
 
 from regime.core import stats
+from regime.core.detection import effective_warmup
 from regime.core.tables import Column, EmptyResult, Stat, Table
 
 from . import query as q
@@ -318,12 +319,10 @@ def cooking(db: sqlite_utils.Database, tolerance: int = 3, ci: bool = False,
 
 # ----------------------------------------------------------------------------- separability
 
-MIN_TYPES = 2  # separability needs embeddings of at least two partner types
-
-
 def separability(db: sqlite_utils.Database, tolerance: int = 3, ci: bool = False,
                  matrix: str | None = None) -> Table:
-    """Bhattacharyya distances of per-type Gaussian fits of embeddings, and silhouette."""
+    """Bhattacharyya distances of per-type Gaussian fits of embeddings, and silhouette, in a
+    common whitened PCA projection (core/stats.py `separability`)."""
     cells = {c.hash: c for c in q.load_cells(db, matrix)}
     data: dict[tuple[str, str], tuple[list, list]] = {}
     for row in db.query(
@@ -331,16 +330,24 @@ def separability(db: sqlite_utils.Database, tolerance: int = 3, ci: bool = False
         "where embedding is not null and embedding != 'null' order by cell_hash, idx, t"
     ):
         cell = cells.get(row["cell_hash"])
-        if cell is None or row["t"] < cell.episodes[0].warmup:
+        if cell is None or row["t"] < effective_warmup(cell.episodes[0].warmup):
             continue
         xs, ys = data.setdefault((cell.condition, cell.method), ([], []))
         xs.append(np.asarray(q.loads(row["embedding"], []), dtype=float).ravel())
         ys.append(row["partner_type"])
-    results = []
+    results, notes = [], []
     for (condition, method), (xs, ys) in data.items():
-        if len(set(ys)) < MIN_TYPES or len({len(x) for x in xs}) != 1:
+        if len({len(x) for x in xs}) != 1:
+            notes.append(f"{method} ({condition}): embeddings of several widths, left out.")
             continue
-        sep = stats.separability(np.stack(xs), ys)
+        try:
+            sep = stats.separability(np.stack(xs), ys)
+        except ValueError as exc:
+            notes.append(f"{method} ({condition}) left out: {exc}.")
+            continue
+        if sep.left_out:
+            notes.append(f"{method} ({condition}): types {', '.join(sep.left_out)} have fewer "
+                         f"than {stats.MIN_POINTS_PER_TYPE} points, left out.")
         results.append({
             "Domain": condition,
             "Method": method,
@@ -348,25 +355,33 @@ def separability(db: sqlite_utils.Database, tolerance: int = 3, ci: bool = False
             "Mean Dist.": sep.mean_distance,
             "Silhouette": sep.silhouette,
             "Hardest Pair": "–".join(sep.hardest_pair),
+            "Dim": sep.dim,
             "Points": len(xs),
         })
     if not results:
-        raise EmptyResult("no traced embeddings of two or more partner types")
+        raise EmptyResult("no traced embeddings of two or more partner types with at least "
+                          f"{stats.MIN_POINTS_PER_TYPE} points each")
     order = list(dict.fromkeys(c.condition for c in cells.values()))  # storage order
     results.sort(key=lambda r: (order.index(r["Domain"]), -r["Mean Dist."]))
     several = len({r["Domain"] for r in results}) > 1
     cols = [Column("Domain", align="l")] if several else []
-    cols += [Column("Method", header="Model", align="l"), Column("Min Dist.", digits=1),
-             Column("Mean Dist.", digits=1), Column("Silhouette", digits=2),
-             Column("Hardest Pair", align="l"), Column("Points", digits=0)]
+    cols += [Column("Method", header="Model", align="l"), Column("Min Dist.", digits=2),
+             Column("Mean Dist.", digits=2), Column("Silhouette", digits=2),
+             Column("Hardest Pair", align="l"), Column("Dim", digits=0),
+             Column("Points", digits=0)]
     return Table(
         title="Representation analysis: type separability of embeddings",
         columns=cols,
         rows=results,
         label="tab:separability",
-        notes=["Bhattacharyya distance between per-type Gaussian fits of traced embeddings "
-               "(steps at or after warm-up, labelled by the true type); hardest pair = the "
-               "closest types; silhouette from scikit-learn."],
+        notes=[f"Traced embeddings (steps at or after warm-up, labelled by the true type), "
+               f"projected to their first {stats.SEPARABILITY_DIM} principal components "
+               "(Dim: fewer when the embedding has lower rank), sphered by the within-type "
+               "covariance; Bhattacharyya distance between per-type Gaussian fits with "
+               "Ledoit-Wolf covariance; hardest pair = the closest types; silhouette "
+               "(scikit-learn) in the same projection. "
+               f"Types with fewer than {stats.MIN_POINTS_PER_TYPE} points are left out.",
+               *notes],
     )
 
 
