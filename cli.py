@@ -348,6 +348,61 @@ def bench_train(
     _print_figures(rows if isinstance(rows, list) else [rows], format, "bench train")
 
 
+@bench_app.command("sweep")
+def bench_sweep(
+    matrix: Annotated[Path, typer.Argument(help="Matrix giving the domain, training settings, "
+                                           "backbone and calibration tolerance.")],
+    detector: Annotated[str, typer.Option(help="Detector plugin name.")],
+    grid: Annotated[list[str], typer.Option("--grid", help="PARAM=V1,V2,... (repeatable; "
+                                            "values are YAML scalars).")],
+    domain: Annotated[str | None, typer.Option(help="Domain label in the matrix (default: "
+                                               "the first evaluated one).")] = None,
+    seed: Annotated[int, typer.Option()] = 0,
+    train: Annotated[int | None, typer.Option(min=1, help="Training episodes.")] = None,
+    val: Annotated[int | None, typer.Option(min=1, help="Validation episodes.")] = None,
+    epochs: Annotated[int | None, typer.Option(min=1)] = None,
+    format: Annotated[str, typer.Option("--format")] = "rich",
+) -> None:
+    """A hyper-parameter sweep selected on validation episodes only (calibrated switch F1)."""
+    import yaml
+    from pydantic import ValidationError
+
+    from regime.core import bench
+    from regime.core.matrix import MatrixError, load_matrix
+    from regime.core.registry import PluginError
+
+    registry = _registry()
+    try:
+        spec = load_matrix(matrix, registry)
+    except MatrixError as exc:
+        fail(exc.problems)
+    labels = [d.key for d in spec.domains if d.evaluate]
+    label = domain or labels[0]
+    if label not in labels:
+        fail(f"--domain: expected one of {labels}; got {label!r}")
+    try:
+        cls = registry.get("detector", detector)
+    except PluginError as exc:
+        fail(f"--detector: {exc}")
+    values: dict[str, list[Any]] = {}
+    for item in grid:
+        name, sep, text = item.partition("=")
+        if not sep or not name or not text:
+            fail(f"--grid: expected PARAM=V1,V2,...; got {item!r}")
+        values[name] = [yaml.safe_load(v) for v in text.split(",")]
+    base = next((d.params for d in spec.detectors if d.key == detector), {})
+    for name, options in values.items():
+        for value in options:
+            try:
+                cls.Config.model_validate({**base, name: value})
+            except ValidationError as exc:
+                first = exc.errors()[0]
+                fail(f"--grid {name}={value!r}: {first['msg']}")
+    rows = bench.sweep(registry, spec, label, detector, values, base, seed, train, val, epochs)
+    _print_figures(rows, format, f"bench sweep: {detector} on {label} ({matrix.name}, "
+                   "validation episodes only)")
+
+
 def main() -> None:
     app()
 

@@ -1,5 +1,6 @@
 """Benchmarks that print figures (never timed tests): per-step detector latency at batch 1,
-and training throughput of the parallel-scan implementation against a per-step loop.
+training throughput of the parallel-scan implementation against a per-step loop, and
+hyper-parameter sweeps that select on validation episodes only.
 
 Detectors are built untrained: a learned detector implements `init_untrained(fit)`
 (regime.core.training.LearnedDetector does), others need no fitting to step.
@@ -292,3 +293,78 @@ def _type_accuracy(det, data) -> float | None:
         return None
     out = det.forward_episodes(data.obs, data.previous_actions(), data.types)
     return round(float((out.type_logits.argmax(-1).numpy() == data.types).mean()), 3)
+
+
+def sweep(
+    registry: Registry,
+    matrix: Any,
+    domain_label: str,
+    detector: str,
+    grid: dict[str, list[Any]],
+    base: dict[str, Any] | None = None,
+    seed: int = 0,
+    train: int | None = None,
+    val: int | None = None,
+    epochs: int | None = None,
+) -> list[dict[str, Any]]:
+    """A hyper-parameter sweep that sees validation episodes only: for each point of `grid`
+    (the product of its values, over `base` params), fit on the matrix domain's training
+    episodes, calibrate the threshold on its validation episodes (the runner's rule) and
+    report the calibrated validation switch F1, hard detection and false alarms at the
+    matrix's calibration tolerance. The row with the highest F1 (first on ties) is marked
+    `selected`. No test episode is generated. Checkpoints are cached like the runner's."""
+    from itertools import product
+
+    from regime.core.calibration import choose_threshold, stream_scores
+    from regime.core.dataset import Splits, cache_dir, generate
+    from regime.core.detection import alarm_onsets, score_episode
+    from regime.core.factory import make_environment
+    from regime.core.matrix import resolve_domain
+
+    entry = next(d for d in matrix.domains if d.key == domain_label)
+    domain = resolve_domain(matrix, entry, registry)
+    training = matrix.training.model_dump(mode="json")
+    training.update({k: v for k, v in (("train_episodes", train), ("val_episodes", val),
+                                       ("epochs", epochs)) if v is not None})
+    tolerance = matrix.calibration.tolerance
+    env = make_environment(domain, registry)
+    try:
+        splits = Splits(generate(env, domain, seed, "train", training["train_episodes"]),
+                        generate(env, domain, seed, "val", training["val_episodes"]))
+    finally:
+        env.close()
+    info, data = splits.train.domain, splits.val
+    cls = registry.get("detector", detector)
+    bcls = registry.get("backbone", matrix.backbone.name)
+    changes = [[int(c) for c in row if c >= 0] for row in data.change_times]
+    rows = []
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)
+    try:
+        for values in product(*grid.values()):
+            params = {**(base or {}), **dict(zip(grid, values, strict=True))}
+            det = cls(cls.Config.model_validate(params), info)
+            backbone = bcls(bcls.Config.model_validate(matrix.backbone.params), info)
+            fit = FitContext(seed, training, backbone, cache_dir() / "checkpoints", info)
+            fit.cache_dir.mkdir(parents=True, exist_ok=True)
+            start = time.perf_counter()
+            det.fit(splits, fit)
+            fit_s = time.perf_counter() - start
+            scores = stream_scores(det, data)
+            cal = choose_threshold(scores, changes, det.warmup, tolerance)
+            alarms = [alarm_onsets(s, cal["threshold"], det.warmup) for s in scores]
+            hits = [score_episode(a, int(ts), data.horizon, tolerance, det.warmup, ch)
+                    for a, ts, ch in zip(alarms, data.switch_times, changes, strict=True)]
+            rows.append({**dict(zip(grid, values, strict=True)),
+                         "val_f1": round(cal["f1"], 3), "threshold": round(cal["threshold"], 4),
+                         f"val_detect_pm{tolerance}": round(float(np.mean([h.detected
+                                                                           for h in hits])), 3),
+                         "val_false_alarms": round(float(np.mean([h.false_alarms
+                                                                  for h in hits])), 2),
+                         "fit_s": round(fit_s, 1)})
+    finally:
+        torch.set_num_threads(threads)
+    best = max(range(len(rows)), key=lambda i: (rows[i]["val_f1"], -i))
+    for i, row in enumerate(rows):
+        row["selected"] = i == best
+    return rows
