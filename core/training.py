@@ -19,9 +19,9 @@ API for detector plugins (LIAM, BToM, BOCPD's GRU, the sequence models, UA-ToM):
   (tests check). A model whose `privileged` is True also gets `context=` (B,T) long in forward
   and context_t in step: the partner type its detector's Truth carries at each step
   (`visible_types`, the rule `truth_at` applies live), never the per-step label. `prev` is
-  a^c_{t-1}, encoded
-  by `DomainIO.encode_prev`: discrete actions as a long index with `action_dim` meaning "no
-  action yet" (t = 0); continuous ones as the vector plus a trailing "no action yet" flag.
+  a^c_{t-1}, encoded by `DomainIO.encode_prev`: discrete actions as a long index with
+  `action_dim` meaning "no action yet" (t = 0); continuous ones as the vector plus a trailing
+  "no action yet" flag.
 - `DomainIO` holds the per-domain parts (action embedding, action decoder, type head) in
   ModuleDicts keyed by domain name, so one trained core runs on another domain (cross-domain
   cells): see docs/fidelity.md (detectors).

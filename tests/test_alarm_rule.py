@@ -18,7 +18,7 @@ from regime.core.detection import (
     score_episode,
 )
 from regime.core.episode import run_episode
-from regime.core.factory import make_adapter, make_environment
+from regime.core.factory import make_adapter, make_environment, make_plugin
 from regime.core.registry import load_registry
 
 REGISTRY = load_registry()
@@ -101,3 +101,16 @@ def test_calibration_ignores_steps_before_the_warm_up():
     scores[:, 16] = 0.9  # one step after each change at t = 15
     result = choose_threshold(scores, [[15]] * 4, warmup=0, tolerance=3)
     assert result["threshold"] < 5.0 and result["f1"] == 1.0
+
+
+@pytest.mark.parametrize("delay", [0, 1, 3])
+def test_oracle_alarms_delay_steps_after_each_change(env, delay):
+    """The Oracle's Truth is the type of step t - delay (truth_at), so it alarms at t_s + delay
+    and names the new type from then on."""
+    oracle = make_plugin("detector", {"name": "oracle", "params": {"delay": delay}}, REGISTRY,
+                         env.info)
+    trace = play(env, oracle, 30, 0.5)
+    assert trace.alarms == [12 + delay]
+    lazy = env.info.type_index("lazy")
+    assert [int(np.argmax(o.type_probs)) == lazy for o in trace.outputs] == [
+        t >= 12 + delay for t in range(30)]

@@ -40,7 +40,9 @@ class BToMConfig(LearnedConfig):
     particles: int = Field(default=100, ge=1)  # paper Sec. "Baselines": 100 particles
     filter: Literal["particle", "exact"] = "particle"  # exact: the K-type forward filter
     rho: float = Field(default=0.01, gt=0, lt=1)  # per-step switch probability of the prior
-    recent: int = Field(default=1, ge=1)  # s_t: P(a type change in the last `recent` steps)
+    # s_t: P(a type change in the last `recent` steps), chosen on validation F1
+    # (docs/fidelity.md, bench sweep)
+    recent: int = Field(default=3, ge=1)
     temperature: float = Field(default=1.0, gt=0)  # Boltzmann temperature on the likelihood
     ess_fraction: float = Field(default=0.5, gt=0, le=1)  # resample when ESS < fraction * N
     # None: the width whose parameter count is closest to `params` for the domain's K types

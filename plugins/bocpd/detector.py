@@ -46,7 +46,8 @@ class PriorConfig(PluginConfig):
 class BOCPDConfig(LearnedConfig):
     hazard: float = Field(default=0.01, gt=0, lt=1)  # paper Sec. "Baselines": H = 1/100
     max_run: int = Field(default=300, ge=1)  # truncation of the run-length posterior
-    short_run: int = Field(default=3, ge=1)  # k in s_t = P(1 <= r_t <= k); k = tolerance
+    # k in s_t = P(1 <= r_t <= k), chosen on validation F1 (docs/fidelity.md, bench sweep)
+    short_run: int = Field(default=2, ge=1)
     transform: Literal["none", "log"] = "none"  # of e_t before standardising
     log_eps: float = Field(default=1e-3, gt=0)  # log(e_t + eps)
     prior: PriorConfig = PriorConfig()
