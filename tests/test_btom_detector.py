@@ -52,7 +52,7 @@ def test_exact_mode_is_the_forward_filter_over_its_likelihoods(info, tmp_path):
     obs, prev = random_episode(info, 50)
     outs = stream(det, obs, prev)
     loglik = np.array([o.internals["loglik"] for o in outs[1:]])
-    post, switch = forward(loglik, 0.05)
+    post, switch = forward(loglik, 0.05, recent=det.config.recent)
     trans = transition_matrix(len(info.partner_types), 0.05)
     np.testing.assert_allclose([o.type_probs for o in outs[1:]], post @ trans, atol=1e-9)
     np.testing.assert_allclose([o.switch_prob for o in outs[1:]], switch, atol=1e-9)
