@@ -95,10 +95,12 @@ class EpisodeContext:
 
 @dataclass(frozen=True)
 class Truth:
-    """Ground truth at a step. Only detectors with `privileged = True` ever receive it."""
+    """Privileged knowledge at step t. Only detectors with `privileged = True` ever receive it,
+    built by `regime.core.episode.truth_at`: the partner type of step t - `truth_delay` (the
+    Oracle: the first step a switch is observable), or the episode's initial type when the
+    detector's `truth_delay` is None (Context-Conditioned's context). It never carries t_s."""
 
     partner_type: str
-    switch_time: int
     t: int
 
 
@@ -229,6 +231,9 @@ class Detector(ABC):
     name: ClassVar[str]
     Config: ClassVar[type[PluginConfig]] = EmptyConfig
     privileged: ClassVar[bool] = False  # receives Truth at step time (Oracle, Ctx-Cond.)
+    # a privileged detector's Truth at t holds the type of step t - truth_delay; None: the
+    # episode's initial type at every step
+    truth_delay: int | None = 0
     learned: ClassVar[bool] = False  # trains through regime.core.training on a Backbone
     calibrated: ClassVar[bool] = True  # alarm threshold chosen on validation episodes
     code_version: ClassVar[int] = 1  # bump when behaviour changes: part of every cell's identity
@@ -245,6 +250,15 @@ class Detector(ABC):
 
     def fit(self, data: Any, fit: Any) -> None:
         """Learn from episodes. `data` is a regime.core.dataset.Splits; `fit` a FitContext."""
+
+    @classmethod
+    def transfer_problem(
+        cls, config: PluginConfig, trained: DomainInfo, evaluated: DomainInfo
+    ) -> str | None:
+        """Why a detector fitted on `trained` must not be evaluated on `evaluated` (one line,
+        naming the option that would allow it), or None. Matrix validation asks it for every
+        cross-domain cell."""
+        return None
 
     @abstractmethod
     def reset(self, context: EpisodeContext) -> None:

@@ -13,12 +13,15 @@ API for detector plugins (LIAM, BToM, BOCPD's GRU, the sequence models, UA-ToM):
 - A `SequenceModel` is an `nn.Module` with
     forward(z (B,T,d_z), prev (B,T,A+1) float | (B,T) long, types (B,T) long | None) -> HeadOutput
     init_state() -> state
-    step(state, z_t (1,d_z), prev_t (1,A+1) | (1,), type_t (1,) | None) -> (HeadOutput, state)
-  HeadOutput fields are (B,T,...) from forward and (1,...) from step. `types` reaches forward
-  only in training (model.training is True), or for a model whose `privileged` is True; an
-  unprivileged model must not read it in eval mode (tests check). `prev` is a^c_{t-1}, encoded
-  by `DomainIO.encode_prev`: discrete actions as a long index with `action_dim` meaning "no
-  action yet" (t = 0); continuous ones as the vector plus a trailing "no action yet" flag.
+    step(state, z_t (1,d_z), prev_t (1,A+1) | (1,), context_t (1,) | None) -> (HeadOutput, state)
+  HeadOutput fields are (B,T,...) from forward and (1,...) from step. `types` (labels) reach
+  forward only in training (model.training is True); a model must not read them in eval mode
+  (tests check). A model whose `privileged` is True also gets `context=` (B,T) long in forward
+  and context_t in step: the partner type its detector's Truth carries at each step
+  (`visible_types`, the rule `truth_at` applies live), never the per-step label. `prev` is
+  a^c_{t-1}, encoded by `DomainIO.encode_prev`: discrete actions as a long index with
+  `action_dim` meaning "no action yet" (t = 0); continuous ones as the vector plus a trailing
+  "no action yet" flag.
 - `DomainIO` holds the per-domain parts (action embedding, action decoder, type head) in
   ModuleDicts keyed by domain name, so one trained core runs on another domain (cross-domain
   cells): see docs/fidelity.md (detectors).
@@ -52,6 +55,7 @@ from pydantic import Field
 from torch import Tensor, nn
 
 from regime.core.dataset import EpisodeSet, Splits
+from regime.core.episode import visible_step
 from regime.core.fitting import FitContext
 from regime.core.interfaces import (
     Backbone,
@@ -153,15 +157,17 @@ class DomainIO(nn.Module):
         )
 
     def add(self, domain: DomainInfo, like: str | None = None) -> None:
-        """Parts for a domain; from `like` (a trained domain) wherever the shapes agree."""
+        """Parts for a domain; from `like` (a trained domain) wherever they carry over
+        (`fresh_parts`), the rest freshly initialised."""
         if domain.name in self.domains:
             return
         parts = self._parts(domain)
         if like is not None:
             trained = (self.act_in[like], self.act_out[like], self.type_out[like])
+            fresh = fresh_parts(self.domains[like], domain)
             parts = tuple(
-                copy.deepcopy(old) if _same_shapes(old, new) else new
-                for old, new in zip(trained, parts, strict=True)
+                new if name in fresh else copy.deepcopy(old)
+                for name, old, new in zip(PARTS, trained, parts, strict=True)
             )
         self.act_in[domain.name], self.act_out[domain.name], self.type_out[domain.name] = parts
         self.domains[domain.name] = domain
@@ -183,17 +189,19 @@ class DomainIO(nn.Module):
     def types(self, x: Tensor) -> Tensor:
         return self.type_out[self.active](x)
 
+    def has_action(self, prev: Tensor) -> Tensor:
+        """Where the encoded a^c_{t-1} is a real action (False at t = 0: none yet)."""
+        return prev < self.domain.action_dim if self.discrete else prev[..., -1] < 0.5
+
     def action_error(self, pred_prev: Tensor, prev: Tensor) -> Tensor:
         """e_t = ||â^c_{t-1} - a^c_{t-1}|| (probabilities vs one-hot when discrete); 0 at t = 0."""
         if self.discrete:
             n = self.domain.action_dim
-            valid = prev < n
             onehot = F.one_hot(prev.clamp(max=n - 1), n).to(pred_prev.dtype)
             err = (pred_prev.softmax(-1) - onehot).norm(dim=-1)
         else:
-            valid = prev[..., -1] < 0.5
             err = (pred_prev - prev[..., :-1]).norm(dim=-1)
-        return err * valid.to(err.dtype)
+        return err * self.has_action(prev).to(err.dtype)
 
     def action_loss(self, pred: Tensor, target: Tensor) -> Tensor:
         """MSE for continuous partner actions, cross-entropy for discrete (paper Sec. Training)."""
@@ -215,9 +223,19 @@ class DomainIO(nn.Module):
         return sum(p.numel() for m in own for p in m.parameters())
 
 
-def _same_shapes(a: nn.Module, b: nn.Module) -> bool:
-    sa, sb = a.state_dict(), b.state_dict()
-    return sa.keys() == sb.keys() and all(sa[k].shape == sb[k].shape for k in sa)
+PARTS = ("action embedding", "action decoder", "type head")  # DomainIO's per-domain parts
+
+
+def fresh_parts(trained: DomainInfo, evaluated: DomainInfo) -> list[str]:
+    """The per-domain parts a head trained on `trained` cannot carry to `evaluated`: the
+    action embedding and decoder need the same action space (kind and size), the type head
+    the same partner types in the same order (the same count of other types would be
+    another meaning per row)."""
+    same_actions = (trained.action_kind, trained.action_dim) == (
+        evaluated.action_kind, evaluated.action_dim)
+    same_types = trained.partner_types == evaluated.partner_types
+    return [name for name, ok in zip(PARTS, (same_actions, same_actions, same_types),
+                                     strict=True) if not ok]
 
 
 class SequenceModel(nn.Module):
@@ -237,7 +255,7 @@ class SequenceModel(nn.Module):
         raise NotImplementedError
 
     def step(
-        self, state: Any, z: Tensor, prev: Tensor, type_t: Tensor | None = None
+        self, state: Any, z: Tensor, prev: Tensor, context_t: Tensor | None = None
     ) -> tuple[HeadOutput, Any]:
         raise NotImplementedError
 
@@ -261,6 +279,13 @@ def switch_labels(change_times: np.ndarray, horizon: int, width: int) -> np.ndar
     return hit.any(-1).astype(np.float32)
 
 
+def visible_types(types: np.ndarray, delay: int | None) -> np.ndarray:
+    """(N, H) type indices as a privileged detector's Truth carries them (`visible_step`):
+    the type of step t - delay, or the initial type everywhere when delay is None."""
+    steps = [visible_step(t, delay) for t in range(types.shape[1])]
+    return np.ascontiguousarray(types[:, steps])
+
+
 @dataclass
 class SequenceData:
     """An EpisodeSet as model tensors: z from the frozen backbone, encoded a^c_{t-1}, targets."""
@@ -270,6 +295,7 @@ class SequenceData:
     actions: Tensor  # (N, H, A) float or (N, H) long
     types: Tensor  # (N, H) long
     switch: Tensor  # (N, H) float
+    context: Tensor  # (N, H) long: the types a privileged model is given (visible_types)
 
     def __len__(self) -> int:
         return self.z.shape[0]
@@ -280,7 +306,8 @@ class SequenceData:
 
     def take(self, index: Tensor, start: Tensor | None = None, length: int | None = None) -> dict:
         """Rows `index`, optionally the windows [start, start + length) of each."""
-        out = {k: getattr(self, k)[index] for k in ("z", "prev", "actions", "types", "switch")}
+        keys = ("z", "prev", "actions", "types", "switch", "context")
+        out = {k: getattr(self, k)[index] for k in keys}
         if start is None:
             return out
         offsets = start[:, None] + torch.arange(length)[None, :]
@@ -297,10 +324,11 @@ def encode_backbone(module: nn.Module, obs: np.ndarray, chunk: int = 4096) -> Te
 
 def sequence_data(
     data: EpisodeSet, backbone: nn.Module, io: DomainIO, switch_width: int,
-    label: Literal["changes", "scored"] = "changes",
+    label: Literal["changes", "scored"] = "changes", truth_delay: int | None = 0,
 ) -> SequenceData:
     """Model tensors for an episode set; switch labels after every change of the schedule
-    (e.g. Overcooked's divergence and its switch) or only after the scored one."""
+    (e.g. Overcooked's divergence and its switch) or only after the scored one; the context
+    a privileged model reads is what its Truth would carry (`truth_delay`)."""
     changes = data.change_times if label == "changes" else data.switch_times
     first = np.zeros(data.types.shape, dtype=bool)
     first[:, 0] = True
@@ -310,6 +338,7 @@ def sequence_data(
         actions=torch.from_numpy(data.actions),
         types=torch.from_numpy(data.types),
         switch=torch.from_numpy(switch_labels(changes, data.horizon, switch_width)),
+        context=torch.from_numpy(visible_types(data.types, truth_delay)),
     )
 
 
@@ -382,9 +411,11 @@ def objective(
     model: SequenceModel, batch: dict, training: dict[str, Any], pos_weight: float
 ) -> tuple[Tensor, dict[str, float]]:
     """L = L_act + lambda_type L_type + lambda_switch L_sw (+ model extras), paper Sec.
-    "Training objective"; the switch CE is a weighted binary CE (class balance)."""
-    types = batch["types"] if (model.training or model.privileged) else None
-    out = model(batch["z"], batch["prev"], types)
+    "Training objective"; the switch CE is a weighted binary CE (class balance). Labels reach
+    the model only in training; a privileged model gets its context, never the labels."""
+    types = batch["types"] if model.training else None
+    context = {"context": batch["context"]} if model.privileged else {}
+    out = model(batch["z"], batch["prev"], types, **context)
     l_act = model.io.action_loss(out.action, batch["actions"])
     l_type = F.cross_entropy(
         out.type_logits.reshape(-1, out.type_logits.shape[-1]), batch["types"].reshape(-1)
@@ -510,6 +541,9 @@ class LearnedConfig(PluginConfig):
     select: Literal["last", "best-val"] = "last"  # paper: the weights after the last epoch
     epochs: int | None = Field(default=None, ge=1)  # overrides training.epochs (tests)
     warmup: int = Field(default=0, ge=0)
+    # cross-domain cells: evaluate even when per-domain parts cannot be carried over and would
+    # be freshly (seeded) initialised; only the switch signal is then a transferred quantity
+    fresh_heads: bool = False
 
 
 class LearnedDetector(Detector):
@@ -530,6 +564,16 @@ class LearnedDetector(Detector):
         """The untrained head for `domain` (the training domain) on d_z backbone features."""
         raise NotImplementedError
 
+    @classmethod
+    def transfer_problem(cls, config: PluginConfig, trained: DomainInfo,
+                         evaluated: DomainInfo) -> str | None:
+        fresh = fresh_parts(trained, evaluated)
+        if not fresh or config.fresh_heads:
+            return None
+        return (f"{cls.name} trained on {trained.name} cannot carry its {', '.join(fresh)} to "
+                f"{evaluated.name}; they would be freshly initialised weights: expected "
+                f"params.fresh_heads: true to evaluate them anyway")
+
     # -- setup
     def _window(self, fit: FitContext) -> int:
         return int(self.config.window or fit.training.get("window", 50))
@@ -537,6 +581,9 @@ class LearnedDetector(Detector):
     def _setup(self, fit: FitContext) -> None:
         if fit.backbone is None:
             raise ValueError(f"{self.name} is learned: it needs a backbone in FitContext")
+        problem = self.transfer_problem(self.config, fit.train_domain, self.domain)
+        if problem is not None:
+            raise ValueError(problem)
         self.backbone = fit.backbone
         self.seed = derive_seed(fit.seed, self.name, "init")
         torch.manual_seed(self.seed)
@@ -553,7 +600,8 @@ class LearnedDetector(Detector):
         self.backbones = {self.train_domain.name: self.backbone.module()}
         if self.domain.name != self.train_domain.name:
             # zero-shot: the core transfers; per-domain parts come from the trained domain
-            # where shapes agree, else a seeded init (docs/fidelity.md (detectors))
+            # where they carry over, else a seeded init that `fresh_heads` must allow
+            # (docs/fidelity.md (detectors))
             torch.manual_seed(derive_seed(self.seed, self.domain.name))
             self.model.io.add(self.domain, like=self.train_domain.name)
             eval_backbone = getattr(fit, "eval_backbone", None) or type(self.backbone)(
@@ -605,9 +653,9 @@ class LearnedDetector(Detector):
             cfg = self.config
             window = self.T if cfg.train_on == "windows" else None
             train = sequence_data(data.train, module, self.model.io, cfg.switch_width,
-                                  cfg.switch_label)
+                                  cfg.switch_label, self.truth_delay)
             val = sequence_data(data.val, module, self.model.io, cfg.switch_width,
-                                cfg.switch_label)
+                                cfg.switch_label, self.truth_delay)
             self.history = train_model(
                 self.model,
                 train,
@@ -647,15 +695,20 @@ class LearnedDetector(Detector):
     ) -> HeadOutput:
         """The full-sequence forward over whole episodes (N, H, ...) from t = 0, inputs encoded
         as `step` encodes them: streaming outputs equal this (tests), and it scores a
-        validation set in one batch. `types` is read only by privileged models."""
+        validation set in one batch. `types` (per-step labels) become a privileged model's
+        context as Truth would carry it; other models never see them."""
         assert self.model is not None
         first = np.zeros(obs.shape[:2], dtype=bool)
         first[:, 0] = True
         with torch.inference_mode():
             z = encode_backbone(self.backbone_module, obs)
             p = self.model.io.encode_prev(prev, first)
-            ts = torch.from_numpy(types) if (types is not None and self.model.privileged) else None
-            return self.model(z, p, ts)
+            if not self.model.privileged:
+                return self.model(z, p)
+            if types is None:
+                raise ValueError(f"{self.name} is privileged: it needs the episodes' types")
+            context = torch.from_numpy(visible_types(types, self.truth_delay))
+            return self.model(z, p, context=context)
 
     # -- streaming
     def reset(self, context: EpisodeContext) -> None:
@@ -681,23 +734,25 @@ class LearnedDetector(Detector):
         self, obs: np.ndarray, partner_action: np.ndarray | int | None, truth: Truth | None = None
     ) -> DetectorOutput:
         model = self.model
-        type_t = None
+        context_t = None
         if model.privileged:
             if truth is None:
                 raise RuntimeError(f"{self.name} is privileged: it needs the runner's Truth")
-            type_t = torch.tensor([self.active.type_index(truth.partner_type)])
+            context_t = torch.tensor([self.active.type_index(truth.partner_type)])
         with torch.inference_mode():
             z = self.backbone_module(torch.from_numpy(np.asarray(obs, dtype=np.float32))[None])
             prev = self._prev(partner_action)
             if self.config.mode == "window":
-                self.buffer.append((z, prev, type_t))
+                self.buffer.append((z, prev, context_t))
                 zs = torch.cat([b[0] for b in self.buffer])[None]
                 ps = torch.cat([b[1] for b in self.buffer])[None]
-                ts = torch.cat([b[2] for b in self.buffer])[None] if type_t is not None else None
-                full = model(zs, ps, ts)
+                if context_t is None:
+                    full = model(zs, ps)
+                else:
+                    full = model(zs, ps, context=torch.cat([b[2] for b in self.buffer])[None])
                 out = _last(full)
             else:
-                out, self.state = model.step(self.state, z, prev, type_t)
+                out, self.state = model.step(self.state, z, prev, context_t)
         self.t += 1
         return to_output(out, model.io.discrete)
 

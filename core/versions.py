@@ -6,8 +6,8 @@ version themselves with their class's `code_version` and their distribution's ve
 """
 
 DATASET_VERSION = 1  # open-loop episode sets: generation and stored layout (core/dataset.py)
-TRAINING_VERSION = 1  # the one training loop (core/training.py)
-EPISODE_VERSION = 1  # the episode loop, alarm rule, calibration and per-episode rows
+TRAINING_VERSION = 2  # the one training loop (core/training.py)
+EPISODE_VERSION = 2  # the episode loop, alarm rule, calibration and per-episode rows
 
 
 def pipeline(dataset: bool, training: bool) -> dict[str, int]:

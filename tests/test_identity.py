@@ -9,6 +9,7 @@ import json
 import pytest
 import sqlite_utils
 
+from regime.core import versions
 from regime.core.dataset import generate
 from regime.core.factory import make_environment
 from regime.core.matrix import expand, load_matrix, resolve_domain
@@ -101,7 +102,8 @@ def test_every_component_and_pipeline_version_is_in_the_identity(matrix):
     registry = load_registry()
     cells = expand(load_matrix(matrix, registry), registry)
     code = cells[0].spec["code"]
-    assert code["pipeline"] == {"episode": 1}  # no-detect neither fits nor calibrates
+    # no-detect neither fits nor calibrates
+    assert code["pipeline"] == {"episode": versions.EPISODE_VERSION}
     assert set(code["domain"]["partners"]) == set(cells[0].spec["domain"]["partners"])
     assert code["domain"]["environment"]["dist"] == "regime"
     assert set(code["metrics"]) == set(registry.names("metric"))

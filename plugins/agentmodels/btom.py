@@ -40,7 +40,9 @@ class BToMConfig(LearnedConfig):
     particles: int = Field(default=100, ge=1)  # paper Sec. "Baselines": 100 particles
     filter: Literal["particle", "exact"] = "particle"  # exact: the K-type forward filter
     rho: float = Field(default=0.01, gt=0, lt=1)  # per-step switch probability of the prior
-    recent: int = Field(default=1, ge=1)  # s_t: P(a type change in the last `recent` steps)
+    # s_t: P(a type change in the last `recent` steps), chosen on validation F1
+    # (docs/fidelity.md, bench sweep)
+    recent: int = Field(default=3, ge=1)
     temperature: float = Field(default=1.0, gt=0)  # Boltzmann temperature on the likelihood
     ess_fraction: float = Field(default=0.5, gt=0, le=1)  # resample when ESS < fraction * N
     # None: the width whose parameter count is closest to `params` for the domain's K types
@@ -78,13 +80,15 @@ class BToM(LearnedDetector):
         hidden = c.hidden or self._width(domain, d_z)  # K models: the size depends on K
         return BToMModels(self._io(domain, hidden), d_z, hidden, c.layers, c.use_prev)
 
+    @classmethod
+    def transfer_problem(cls, config, trained: DomainInfo, evaluated: DomainInfo) -> str | None:
+        if trained.partner_types != evaluated.partner_types:
+            return (f"btom: its per-type models are {trained.name}'s types "
+                    f"{list(trained.partner_types)}; expected the same types on "
+                    f"{evaluated.name}, got {list(evaluated.partner_types)}")
+        return super().transfer_problem(config, trained, evaluated)
+
     def fit(self, data: Splits, fit: FitContext) -> None:
-        if fit.train_domain.partner_types != self.domain.partner_types:
-            raise ValueError(
-                "btom: its per-type models are the training domain's types "
-                f"{fit.train_domain.partner_types}; it cannot run on {self.domain.name}'s "
-                f"{self.domain.partner_types}"
-            )
         super().fit(data, fit)
         io = self.model.io
         if fit.train_domain.action_kind == "continuous":
