@@ -308,6 +308,42 @@ def bench_env(
     _print_figures([{"domain": domain, **figures}], format, f"bench env: {domain}")
 
 
+ADAPTATION_COLUMNS = ["detector", "episodes", "post_switch_collisions", "pre_switch_collisions",
+                      "total_collisions", "crt", "placements", "placements_post",
+                      "soups_after", "strategy_correct", "strategy_latency"]
+
+
+@bench_app.command("adaptation")
+def bench_adaptation(
+    domain: Annotated[str, typer.Option(help="Domain plugin name.")] = "maniskill",
+    episodes: Annotated[int, typer.Option(min=1, help="Test episodes per detector.")] = 48,
+    seed: Annotated[int, typer.Option(help="Cell seed of the episodes (a matrix seed).")] = 0,
+    detectors: Annotated[list[str] | None, typer.Option(
+        "--detector", help="Repeatable; detectors that need no fitting.")] = None,
+    by_transition: Annotated[bool, typer.Option(help="Also one row per transition.")] = False,
+    format: Annotated[str, typer.Option("--format")] = "rich",
+) -> None:
+    """Closed-loop no-detect vs oracle: post-switch collisions, CRT, task progress."""
+    from regime.core import bench
+    from regime.core.matrix import MatrixError
+    from regime.core.registry import PluginError
+
+    names = detectors or ["no-detect", "oracle"]
+    try:
+        rows = bench.adaptation(_registry(), domain, names, episodes, seed)
+    except (PluginError, MatrixError, ValueError) as exc:
+        fail(f"bench adaptation: {exc}")
+    if format == "json":
+        print(json.dumps(rows, indent=2))
+        return
+    present = [c for c in ADAPTATION_COLUMNS if any(c in r for r in rows)]
+    title = f"bench adaptation: {domain}, seed {seed}, {episodes} episodes per detector"
+    _print_figures([r for r in rows if r["transition"] == "all"], format, title, present)
+    if by_transition:
+        _print_figures([r for r in rows if r["transition"] != "all"], format,
+                       "per transition", ["transition", *present])
+
+
 @bench_app.command("latency")
 def bench_latency(
     detectors: Annotated[list[str] | None, typer.Option("--detector", help="Repeatable.")] = None,

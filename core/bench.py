@@ -292,3 +292,48 @@ def _type_accuracy(det, data) -> float | None:
         return None
     out = det.forward_episodes(data.obs, data.previous_actions(), data.types)
     return round(float((out.type_logits.argmax(-1).numpy() == data.types).mean()), 3)
+
+
+def adaptation(
+    registry: Registry,
+    domain: str,
+    detectors: list[str],
+    episodes: int = 48,
+    seed: int = 0,
+) -> list[dict[str, Any]]:
+    """What detection does in closed loop: every detector faces the same test episodes of
+    `domain` under a matrix's default protocol (200 steps, t_s ~ U[30, 100], every ordered
+    transition balanced, the default adapter), played by the runner's episode task (the one
+    episode loop and every metric plugin that applies). Detectors must need no fitting or
+    calibration (e.g. no-detect, oracle). Rows: per detector the mean of each metric over all
+    episodes (transition "all"), then per transition. Episodes are those of a matrix cell with
+    the same domain and `seed`: tune on seeds no reported figure uses."""
+    from regime.core.matrix import DetectorEntry, DomainEntry, Matrix, expand
+    from regime.core.runner import DEFAULT_THRESHOLD, episode_task
+
+    matrix = Matrix(name="bench-adaptation", seeds=[seed], episodes_per_seed=episodes,
+                    domains=[DomainEntry(name=domain)],
+                    detectors=[DetectorEntry(name=name) for name in detectors])
+    cells = expand(matrix, registry)
+    needy = [c.detector for c in cells if "training" in c.spec]
+    if needy:
+        raise ValueError(f"detectors {needy} need fitting or calibration; bench adaptation "
+                         "runs only detectors that need neither")
+    rows: list[dict[str, Any]] = []
+    for cell in cells:
+        played = [episode_task(cell, i, DEFAULT_THRESHOLD, keep_trace=False)
+                  for i in range(episodes)]
+        groups: dict[str, list[dict[str, float]]] = {"all": []}
+        for result in played:
+            groups["all"].append(result["metrics"])
+            groups.setdefault(result["episode"]["transition"], []).append(result["metrics"])
+        for transition, metrics in groups.items():
+            names = list(dict.fromkeys(k for m in metrics for k in m))
+            row: dict[str, Any] = {"detector": cell.detector, "transition": transition,
+                                   "episodes": len(metrics)}
+            for name in names:
+                values = np.array([m.get(name, np.nan) for m in metrics], dtype=float)
+                finite = values[np.isfinite(values)]
+                row[name] = round(float(finite.mean()), 4) if len(finite) else None
+            rows.append(row)
+    return rows

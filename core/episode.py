@@ -84,19 +84,19 @@ def run_episode(
     threshold: float = 0.5,
     fixed_strategy: Mapping[str, float] | None = None,
 ) -> EpisodeTrace:
-    """Play one episode. Without a detector the ego keeps `fixed_strategy` (open loop)."""
+    """Play one episode. Without a detector the ego keeps `fixed_strategy`, by default the
+    domain's initial strategy (open loop, as in training and validation data)."""
     record = env.reset(seed, schedule, horizon)
     trace = EpisodeTrace(
         index, seed, schedule, horizon, [record], threshold=threshold, domain=env.info
     )
-    initial_type = schedule.segments[0][0]
     if detector is not None:
         assert adapter is not None, "a closed-loop episode needs an adapter"
         detector.reset(EpisodeContext(env.info, horizon, seed))
-        strategy = adapter.reset(initial_type)
+        strategy = adapter.reset()
         trace.warmup = detector.warmup
     else:
-        strategy = dict(fixed_strategy or {env.info.strategy_of_type[initial_type]: 1.0})
+        strategy = dict(fixed_strategy or env.info.initial_weights())
     previous = -np.inf
     for t in range(horizon):
         if detector is not None:

@@ -79,9 +79,24 @@ class DomainInfo:
     strategies: tuple[str, ...]  # ego strategies an adapter may weight
     strategy_of_type: Mapping[str, str]  # the strategy that suits each partner type
     control_dt: float  # seconds per control step
+    # The ego's strategy at the start of every episode, whatever the partner's type (so the
+    # ego's own motion never tells a detector the initial type); No-Detect keeps it all
+    # episode. None: strategies[0].
+    initial_strategy: str | None = None
+
+    def __post_init__(self) -> None:
+        if self.initial_strategy is not None and self.initial_strategy not in self.strategies:
+            raise ValueError(
+                f"initial_strategy {self.initial_strategy!r} is not one of {self.strategies}"
+            )
 
     def type_index(self, partner_type: str) -> int:
         return self.partner_types.index(partner_type)
+
+    def initial_weights(self) -> dict[str, float]:
+        """Strategy weights at the start of every episode (train, validation and test)."""
+        start = self.initial_strategy or self.strategies[0]
+        return {s: float(s == start) for s in self.strategies}
 
 
 @dataclass(frozen=True)
@@ -255,9 +270,10 @@ class Detector(ABC):
 class Adapter(ABC):
     """Turns a detector's belief into the ego's strategy, every step.
 
-    The adapter starts from the strategy that suits the initial partner type (the ego has
-    adapted to its partner before the episode; see docs/fidelity.md) and revises it when the
-    detector's alarm fires.
+    Every episode starts from the domain's type-independent initial strategy
+    (DomainInfo.initial_strategy): nothing about the partner is known before the first alarm,
+    and the ego's own motion must not reveal the initial type. From its first alarm a
+    detector's belief may revise it.
     """
 
     name: ClassVar[str]
@@ -267,9 +283,9 @@ class Adapter(ABC):
         self.config = config or self.Config()
         self.domain = domain
 
-    @abstractmethod
-    def reset(self, initial_type: str) -> dict[str, float]:
-        """Start of an episode, knowing the partner's type before any switch."""
+    def reset(self) -> dict[str, float]:
+        """Start of an episode: the domain's initial strategy, whatever the partner."""
+        return self.domain.initial_weights()
 
     @abstractmethod
     def step(self, belief: DetectorOutput, alarm: bool) -> dict[str, float]:

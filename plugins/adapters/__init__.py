@@ -1,4 +1,4 @@
-"""The belief adapter: a detector's belief -> the ego's strategy weights."""
+"""Adapters: a detector's belief -> the ego's strategy weights."""
 
 from regime import hookimpl
 
@@ -6,3 +6,4 @@ from regime import hookimpl
 @hookimpl
 def regime_register_adapters(register):
     register("belief", "regime.plugins.adapters.belief:BeliefAdapter")
+    register("fixed", "regime.plugins.adapters.fixed:FixedAdapter")

@@ -1,14 +1,20 @@
 """Map partner types to ego strategies, revising on alarms, hard or blended.
 
-mode "switch": on each alarm the ego adopts the strategy of the most probable type
-(the Oracle's instantaneous switch). mode "blend": after the first alarm the strategy
-weights follow the type distribution, smoothed by an EMA (`smoothing`), which revises the
-ego's behaviour gradually (paper Sec. "Adaptation quality": smooth belief revision).
+mode "switch": each alarm opens a re-decision window in which the ego follows the most
+probable type's strategy step by step, for at least `redecide_steps` steps and then until the
+belief is confident (max p >= `confidence`); it then holds that strategy until the next alarm.
+An alarm that fires before the type belief has caught up (it still names the old type) is
+thus corrected by the later belief instead of locking the ego on the old strategy.
+`redecide_steps: 0, confidence: 0` is the alarm-instant rule (adopt the argmax, hold).
+mode "blend": after the first alarm the strategy weights follow the type distribution,
+smoothed by an EMA (`smoothing`), which revises the ego's behaviour gradually (paper Sec.
+"Adaptation quality": smooth belief revision). Both start from the domain's type-independent
+initial strategy (Adapter.reset).
 """
 
 from __future__ import annotations
 
-from typing import Literal
+from typing import ClassVar, Literal
 
 import numpy as np
 from pydantic import Field
@@ -20,12 +26,16 @@ from regime.core.interfaces import PluginConfig
 class BeliefConfig(PluginConfig):
     mode: Literal["switch", "blend"] = "switch"
     smoothing: float = Field(default=0.0, ge=0.0, lt=1.0)  # EMA weight on the old strategy
+    # switch mode: 20 steps = 1 s at ManiSkill's 20 Hz (docs/fidelity.md, Core)
+    redecide_steps: int = Field(default=20, ge=0)
+    confidence: float = Field(default=0.9, ge=0.0, le=1.0)
     strategy_of_type: dict[str, str] | None = None  # override the domain's default mapping
 
 
 class BeliefAdapter(Adapter):
     name = "belief"
     Config = BeliefConfig
+    code_version: ClassVar[int] = 2  # 2: type-independent start, re-decision window
 
     def _strategy_of(self, partner_type: str) -> str:
         mapping = self.config.strategy_of_type or self.domain.strategy_of_type
@@ -38,21 +48,28 @@ class BeliefAdapter(Adapter):
         total = sum(weights.values()) or 1.0
         return {k: v / total for k, v in weights.items()}
 
-    def reset(self, initial_type: str) -> dict[str, float]:
+    def reset(self) -> dict[str, float]:
         self.engaged = False
-        self.current = {s: 0.0 for s in self.domain.strategies}
-        self.current[self._strategy_of(initial_type)] = 1.0
+        self.following: int | None = None  # steps since the alarm that opened the window
+        self.current = self.domain.initial_weights()
         return dict(self.current)
 
     def step(self, belief: DetectorOutput, alarm: bool) -> dict[str, float]:
+        probs = np.asarray(belief.type_probs, dtype=float)
         if alarm:
             self.engaged = True
-            if self.config.mode == "switch":
-                best = self.domain.partner_types[int(np.argmax(belief.type_probs))]
-                self.current = {s: 0.0 for s in self.domain.strategies}
-                self.current[self._strategy_of(best)] = 1.0
+            self.following = 0
+        if self.config.mode == "switch" and self.following is not None:
+            best = int(np.argmax(probs))
+            self.current = dict.fromkeys(self.domain.strategies, 0.0)
+            self.current[self._strategy_of(self.domain.partner_types[best])] = 1.0
+            done = self.following >= self.config.redecide_steps
+            if done and probs[best] >= self.config.confidence:
+                self.following = None
+            else:
+                self.following += 1
         if self.engaged and self.config.mode == "blend":
-            target = self._weights_of(np.asarray(belief.type_probs))
+            target = self._weights_of(probs)
             a = self.config.smoothing
             self.current = {s: a * self.current[s] + (1 - a) * target[s] for s in target}
         return dict(self.current)

@@ -7,7 +7,8 @@ no-detect detector and the belief adapter, its steps timed apart from the episod
 actions in the same control mode (pd_ee_delta_pos) with its dense reward off (reward_mode
 "none"). Both step the unwrapped ManiSkill env, so wrappers cost neither side. Then 1 vs 2
 worker processes (spawn), each running whole episodes (reset included), timed from a shared
-barrier. `adaptation` plays no-detect vs oracle episodes (python -m ... adaptation).
+barrier. The environment comes from the registry, like a matrix cell's (this module imports
+nothing of the domain's). What detection does in closed loop is `regime bench adaptation`.
 """
 
 from __future__ import annotations
@@ -21,12 +22,11 @@ ROUNDS = 3
 WARMUP = 20
 
 
-def _domain_env() -> Any:
-    from regime.plugins.maniskill.domain import SharedWorkspace
-    from regime.plugins.maniskill.partners import Blocker, Competitor, Helper, Passive
+def _domain_env(registry: Any) -> Any:
+    from regime.core.factory import make_environment
 
-    partners = {cls.name: cls() for cls in (Blocker, Competitor, Helper, Passive)}
-    return SharedWorkspace(None, partners)
+    partners = sorted(registry.names("partner", domain="maniskill"))
+    return make_environment({"name": "maniskill", "partners": partners, "options": {}}, registry)
 
 
 class _Loop:
@@ -36,8 +36,8 @@ class _Loop:
         from regime.core.factory import make_plugin
         from regime.core.registry import load_registry
 
-        self.env = _domain_env()
         registry = load_registry()
+        self.env = _domain_env(registry)
         self.detector = make_plugin("detector", {"name": "no-detect"}, registry, self.env.info)
         self.adapter = make_plugin("adapter", {"name": "belief"}, registry, self.env.info)
         self.seconds(WARMUP, seed=0)
@@ -158,49 +158,6 @@ def run(steps: int = 400, with_processes: bool = True) -> dict[str, float]:
     return figures
 
 
-def adaptation(episodes: int = 24, horizon: int = 200) -> dict[str, dict[str, float]]:
-    """Post-switch collision entries (< 0.10 m), close-range steps (< 0.15 m) and placements
-    per episode, no-detect vs oracle through the belief adapter, transitions balanced."""
-    from itertools import permutations
-
-    import numpy as np
-    import torch
-
-    from regime.core.episode import run_episode
-    from regime.core.factory import make_plugin
-    from regime.core.registry import load_registry
-    from regime.core.seeding import rng
-
-    torch.set_num_threads(1)
-    registry = load_registry()
-    env = _domain_env()
-    transitions = list(permutations(env.info.partner_types, 2))
-    out = {}
-    for name in ("no-detect", "oracle"):
-        rows = []
-        for i in range(episodes):
-            schedule = env.schedule(rng("bench", i), i, horizon, (30, 100), transitions, "")
-            detector = make_plugin("detector", {"name": name}, registry, env.info)
-            adapter = make_plugin("adapter", {"name": "belief"}, registry, env.info)
-            trace = run_episode(env, schedule, 5000 + i, horizon, i, detector, adapter)
-            after = np.arange(horizon) > trace.switch_time
-            d = trace.signal("ee_distance")
-            inside = d < 0.10
-            entries = inside & ~np.r_[False, inside[:-1]]
-            placements = trace.records[-1].signals["placements"]
-            rows.append((np.sum(entries & after), np.sum((d < 0.15) & after), placements))
-        mean = np.mean(rows, axis=0)
-        out[name] = {"post_switch_collisions": mean[0], "crt": mean[1], "placements": mean[2]}
-    env.close()
-    return out
-
-
 if __name__ == "__main__":
-    import sys
-
-    if sys.argv[1:] == ["adaptation"]:
-        for name, figures in adaptation().items():
-            print(name, " ".join(f"{k}={v:.2f}" for k, v in figures.items()))
-    else:
-        for key, value in run().items():
-            print(f"{key}: {value:.3f}")
+    for key, value in run().items():
+        print(f"{key}: {value:.3f}")

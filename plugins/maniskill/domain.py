@@ -36,6 +36,9 @@ STRATEGY_OF_TYPE = {
 }
 
 
+INITIAL_STRATEGY = "proceed"
+
+
 class SharedWorkspaceConfig(PluginConfig):
     # PhysX keeps hidden state across a plain reset: the same seed replayed after another
     # episode drifts by 1e-6 at the first grasp and by centimetres later. Rebuilding the scene
@@ -81,6 +84,7 @@ class SharedWorkspace(Environment):
             strategies=STRATEGIES,
             strategy_of_type={k: STRATEGY_OF_TYPE[k] for k in self.partners},
             control_dt=0.05,  # 20 Hz (paper Sec. "Metrics": 50 ms control loop)
+            initial_strategy=INITIAL_STRATEGY,
         )
         self._sim: Any = None
         self._to_base = [_base_frame(y) for y in BASE_YAW]

@@ -15,6 +15,8 @@ def regime_register_metrics(register):
     register("close-range", f"{_M}.episode_metrics:CloseRange")
     register("soups", f"{_M}.episode_metrics:Soups")
     register("type-accuracy", f"{_M}.episode_metrics:TypeAccuracy")
+    register("task-count", f"{_M}.episode_metrics:TaskCount")
+    register("strategy-correctness", f"{_M}.episode_metrics:StrategyCorrectness")
 
 
 @hookimpl

@@ -83,6 +83,62 @@ class CloseRange(_Configured):
         }
 
 
+class TaskCountConfig(PluginConfig):
+    signal: str = "placements"  # a cumulative task counter the domain reports at every record
+
+
+class TaskCount(_Configured):
+    """Task progress under every strategy: the final value of a cumulative counter (ManiSkill
+    placements) and the part of it achieved after the switch (steps t > t_s)."""
+
+    name = "task-count"
+    Config = TaskCountConfig
+
+    def episode(self, episode: Any) -> dict[str, float]:
+        name = self.config.signal
+        last = episode.records[episode.horizon].signals.get(name)
+        at_switch = episode.records[episode.switch_time + 1].signals.get(name)
+        if last is None or at_switch is None:
+            return {}
+        return {name: float(last), f"{name}_post": float(last - at_switch)}
+
+
+# N for strategy-correctness: 20 steps = 1 s at ManiSkill's 20 Hz, about twice the paper's mean
+# detection latencies (9.4-12.5 steps, Table "Closed-loop performance"); docs/metrics.md
+STRATEGY_WITHIN = 20
+
+
+class StrategyConfig(PluginConfig):
+    within: int = Field(default=STRATEGY_WITHIN, ge=1)  # N: steps after t_s
+
+
+class StrategyCorrectness(_Configured):
+    """Whether the ego ends on the strategy that suits the partner's type (the domain's
+    strategy_of_type) at t_s + N, and how many steps after t_s it got onto it for good."""
+
+    name = "strategy-correctness"
+    Config = StrategyConfig
+
+    def episode(self, episode: Any) -> dict[str, float]:
+        domain = getattr(episode, "domain", None)
+        if domain is None or not episode.strategies:
+            return {}
+        t_s = episode.switch_time
+        end = min(t_s + self.config.within, len(episode.strategies) - 1)
+        if end <= t_s:
+            return {}
+        right = []
+        for t in range(t_s + 1, end + 1):
+            weights = episode.strategies[t]
+            on = max(domain.strategies, key=lambda s: weights.get(s, 0.0))  # ties: first
+            right.append(on == domain.strategy_of_type.get(episode.schedule.type_at(t)))
+        if not right[-1]:
+            return {"strategy_correct": 0.0, "strategy_latency": float("nan")}
+        wrong = [k for k, ok in enumerate(right) if not ok]
+        onset = wrong[-1] + 1 if wrong else 0  # index into t_s + 1 .. end
+        return {"strategy_correct": 1.0, "strategy_latency": float(onset + 1)}
+
+
 class SoupsConfig(PluginConfig):
     soups_signal: str = "soups"  # soups delivered at a step
     reward_signal: str = "reward"  # the game's sparse reward at a step

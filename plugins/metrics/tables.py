@@ -17,6 +17,7 @@ from regime.core import stats
 from regime.core.tables import Column, EmptyResult, Stat, Table
 
 from . import query as q
+from .episode_metrics import STRATEGY_WITHIN
 from .query import Cell
 
 CONTROL_BUDGET_MS = 50.0  # paper Sec. "Metrics": a 50 ms control loop
@@ -179,6 +180,9 @@ def full(db: sqlite_utils.Database, tolerance: int = 3, ci: bool = False,
             "Post-Sw. Coll.": q.metric_stat(cells, "post_switch_collisions", ci),
             "Total Coll.": q.metric_stat(cells, "total_collisions", ci),
             "Type acc.": q.metric_stat(cells, "type_accuracy_post", ci),
+            "Right strat.": q.summarise(
+                *q.per_episode(cells, lambda e: e.metrics.get("strategy_correct")), ci, 100.0
+            ),
         }
 
     rows, rules, privileged = _method_rows(conditions, row)
@@ -191,6 +195,7 @@ def full(db: sqlite_utils.Database, tolerance: int = 3, ci: bool = False,
         Column("Post-Sw. Coll.", header="Post-Sw. Coll. ↓", align="c"),
         Column("Total Coll.", header="Total Coll. ↓", align="c"),
         Column("Type acc.", header="Type acc. ↑", align="c"),
+        Column("Right strat.", header="Right strat. % ↑", digits=1, align="c"),
     ]
     return Table(
         title=f"Closed-loop performance (latency at ±{tolerance})",
@@ -203,7 +208,8 @@ def full(db: sqlite_utils.Database, tolerance: int = 3, ci: bool = False,
             "Latency = t_det - t_s; an episode without detection is censored at the horizon "
             "(horizon - t_s). Median and P75 over all episodes; 'detected' excludes censored "
             "ones. FA/ep = false alarms per episode. Type acc. = argmax type belief correct "
-            "after t_s.",
+            f"after t_s. Right strat. = % of episodes whose ego is on the strategy that suits "
+            f"the partner's type {STRATEGY_WITHIN} steps after t_s.",
         ),
     )
 

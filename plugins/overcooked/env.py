@@ -42,6 +42,9 @@ STRATEGY_OF_TYPE = {
     "saboteur": "guard",  # soups get stolen: race for them and recover dumped ones
     "erratic": "solo",  # the partner cannot be counted on
 }
+# Every episode starts with the shared cooperative warm-up, whatever the types that follow,
+# so the ego starts as it would with a cooperative partner (team) and No-Detect keeps it.
+INITIAL_STRATEGY = "team"
 
 
 class OvercookedConfig(PluginConfig):
@@ -84,6 +87,7 @@ class Overcooked(Environment):
             # a third party's partner type gets the safe default: cook alone
             strategy_of_type={t: STRATEGY_OF_TYPE.get(t, "solo") for t in types},
             control_dt=self.config.control_dt,
+            initial_strategy=INITIAL_STRATEGY,
         )
         self.kitchen = compat.load_layout(self.config.layout)
         self.game = compat.make_env(self.kitchen, horizon=10**9)
