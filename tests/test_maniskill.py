@@ -169,7 +169,8 @@ def test_domain_info_follows_the_partners_given():
 
     env = SharedWorkspace(None, {"passive": Passive(), "helper": Helper()})
     assert env.info.partner_types == ("passive", "helper")
-    assert dict(env.info.strategy_of_type) == {"passive": "proceed", "helper": "race"}
+    assert dict(env.info.strategy_of_type) == {"passive": "race", "helper": "race"}
+    assert env.info.initial_strategy == "proceed"
     with pytest.raises(ValueError, match="no ego strategy"):
         SharedWorkspace(None, {"juggler": Passive()})
     with pytest.raises(ValidationError):

@@ -9,7 +9,7 @@ the episode seed: cube, goals and each segment's partner style.
 from __future__ import annotations
 
 from collections.abc import Mapping
-from typing import Any
+from typing import Any, ClassVar
 
 import numpy as np
 from pydantic import Field
@@ -24,18 +24,17 @@ from .view import PartnerView
 AREA_X = (-0.3, 0.3)  # the shared 0.6 m x 0.4 m area (paper Sec. "Experimental Setup")
 AREA_Y = (-0.2, 0.2)
 BASE_YAW = (np.pi / 2, -np.pi / 2)  # ego faces +y, partner faces -y (see scene.py)
-# The ego adapts to a partner type with the strategy that keeps it safe and productive:
-# race beside a helper (it gets out of the way), proceed with care around a passive partner
-# (a static obstacle), let a competitor take its turn, keep clearance from a blocker
-# (docs/fidelity.md (maniskill)).
+# The strategy that suits each partner type: race beside a helper (it gets out of the way) or a
+# passive partner (it stays back), let a competitor take its turn, keep clearance from a
+# blocker (docs/fidelity.md (maniskill)).
 STRATEGY_OF_TYPE = {
     "helper": "race",
-    "passive": "proceed",
+    "passive": "race",
     "competitor": "yield",
     "blocker": "detour",
 }
-
-
+# Every episode starts with the nominal program, whatever the partner (no type's strategy: the
+# ego knows nothing of its partner before an alarm); No-Detect keeps it all episode.
 INITIAL_STRATEGY = "proceed"
 
 
@@ -67,6 +66,8 @@ class SharedWorkspace(Environment):
 
     name = "maniskill"
     Config = SharedWorkspaceConfig
+    # 2: type-independent initial strategy, partner-agnostic proceed, contact reflex (issue 9)
+    code_version: ClassVar[int] = 2
 
     def __init__(
         self, config: SharedWorkspaceConfig | None, partners: Mapping[str, PartnerPolicy]

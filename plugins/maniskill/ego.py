@@ -4,7 +4,11 @@ One stage machine (reach, descend, grasp, lift, carry, lower, release, retract) 
 the ego is heading and what the gripper does; each strategy turns that target into a motion
 command, and the ego executes the weighted sum, so an adapter may blend strategies
 continuously. The ego shuttles the cube between two goal regions on its side of the table, so
-its task (and its exposure to the partner) lasts the whole episode.
+its task (and its exposure to the partner) lasts the whole episode. The strategies differ in
+risk: `proceed` (the initial strategy, partner-agnostic at nominal speed) and `race` (faster)
+run into a partner that intrudes; `yield` and `detour` give way, at a cost in progress. Under
+every strategy a contact reflex backs the arm off a partner TCP closer than `reflex_distance`,
+so a partner that keeps intruding is met again and again (one collision entry per contact).
 """
 
 from __future__ import annotations
@@ -29,12 +33,16 @@ class EgoConfig(PluginConfig):
     """Commanded speeds are per 50 ms step (the PD controller achieves ~40% of a command)."""
 
     proceed_speed: float = Field(default=0.05, gt=0)
-    caution: float = Field(default=0.2, gt=0)  # proceed slows and slides around inside this
     race_speed: float = Field(default=0.09, gt=0)
-    yield_radius: float = Field(default=0.2, gt=0)  # partner this close to ego/target: back off
+    yield_radius: float = Field(default=0.15, gt=0)  # partner this close to ego/target: back off
     yield_speed: float = Field(default=0.05, gt=0)
-    clearance: float = Field(default=0.3, gt=0)  # detour keeps at least this from the partner
+    clearance: float = Field(default=0.18, gt=0)  # detour keeps at least this from the partner
     detour_speed: float = Field(default=0.045, gt=0)
+    # contact reflex of every strategy (the arm's low-level safety layer): a partner TCP this
+    # close makes the ego back away for `reflex_steps` steps, then the strategy resumes
+    reflex_distance: float = Field(default=0.095, gt=0)
+    reflex_steps: int = Field(default=4, ge=0)
+    reflex_speed: float = Field(default=0.06, gt=0)
 
 
 class EgoController:
@@ -51,6 +59,7 @@ class EgoController:
         self.cycles = 0  # pick-and-place cycles finished, successful or not
         self.target = home.copy()
         self.holding = False
+        self.recoil = 0  # steps of contact reflex left
 
     @property
     def goal(self) -> np.ndarray:
@@ -115,23 +124,8 @@ class EgoController:
     def _motion(self, name: str, tcp: np.ndarray, partner: np.ndarray) -> np.ndarray:
         c = self.config
         target = self.target
-        if name == "proceed":
-            # heads for the target but never closes in on a partner inside the caution radius
-            # (sliding around it instead): enough for one that stays put or withdraws, not for
-            # one that moves into the ego
-            move = toward(tcp, target, c.proceed_speed)
-            gap = partner - tcp
-            dist = float(np.linalg.norm(gap))
-            if dist < c.caution:
-                unit = gap / max(dist, 1e-6)
-                closing = float(move @ unit)
-                if closing > 0:
-                    move = move - closing * unit
-                side = np.array([-unit[1], unit[0], 0.0])
-                if float(side @ (target - tcp)) < 0:
-                    side = -side
-                move = move + side * c.proceed_speed * 0.5 * (1.0 - dist / c.caution)
-            return move
+        if name == "proceed":  # the nominal program: straight on, whatever the partner does
+            return toward(tcp, target, c.proceed_speed)
         if name == "race":
             return toward(tcp, target, c.race_speed, gain=2.0)
         dist = float(np.linalg.norm(tcp - partner))
@@ -157,6 +151,15 @@ class EgoController:
         partner: np.ndarray,
     ) -> np.ndarray:
         gripper = self._advance(tcp, cube, fingers)
+        c = self.config
+        gap = tcp - partner
+        dist = float(np.linalg.norm(gap))
+        if dist < c.reflex_distance:
+            self.recoil = c.reflex_steps
+        if self.recoil > 0:
+            self.recoil -= 1
+            away = gap / max(dist, 1e-6) + np.array([0.0, 0.0, 0.5])
+            return to_action(away / np.linalg.norm(away) * c.reflex_speed, gripper)
         move = np.zeros(3)
         for name, weight in strategy.items():
             if weight > 0:

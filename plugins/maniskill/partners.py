@@ -8,6 +8,8 @@ mid-episode switch is a change of commands, never of the simulator state.
 
 from __future__ import annotations
 
+from typing import ClassVar
+
 import numpy as np
 
 from regime import PartnerPolicy
@@ -17,6 +19,7 @@ from .view import CLOSED, OPEN, PartnerView, to_action, toward
 
 class _Scripted(PartnerPolicy):
     domain = "maniskill"
+    code_version: ClassVar[int] = 2  # 2: intruding competitor and blocker (issue 9)
     noise = 0.05  # per-step action noise (action units; 0.05 = 5 mm of commanded motion)
 
     def reset(self, rng: np.random.Generator) -> None:
@@ -135,14 +138,16 @@ class Helper(_Fetcher):
 
 
 class Competitor(_Fetcher):
-    """Races the ego to grasp the cube, carries it to its own side and retreats on success
-    (its own grasp, or the ego's: it backs off while the ego holds the cube)."""
+    """Races the ego to grasp the cube wherever it lies, into the ego's grasp region: carries
+    it to its own side and retreats on success; while the ego holds the cube it lunges at it
+    (to within `lunge_distance` of the cube, at the ego's fingers), gives up and rests."""
 
     name = "competitor"
     rest_range = (10, 30)
+    lunge_distance = 0.08
 
     def _wants_cube(self, view: PartnerView) -> bool:
-        return not view.ego_holding
+        return True
 
     def _drop(self, view: PartnerView) -> np.ndarray:
         return np.array([view.cube[0] * 0.5, 0.06 + self.offset[1], 0.05])
@@ -150,30 +155,52 @@ class Competitor(_Fetcher):
     def _speed(self, view: PartnerView) -> float:
         return self.speed * 1.6  # racing
 
+    def act(self, view: PartnerView) -> np.ndarray:
+        if view.ego_holding and self.stage in ("approach", "descend"):
+            if float(np.linalg.norm(view.partner_tcp - view.cube)) < self.lunge_distance:
+                self._retreat()
+                return self._action(toward(view.partner_tcp, self._home(view), self.speed), OPEN)
+            return self._action(toward(view.partner_tcp, view.cube, self._speed(view)), OPEN)
+        return super().act(view)
+
 
 class Blocker(_Scripted):
-    """Interposes between the ego and the ego's current target, at the ego's height, swaying
-    across the ego's path so that a partner that pushes on keeps meeting it."""
+    """Interposes on the ego's path within contact distance of the ego's TCP, at its height,
+    swaying across the path, in bouts: an ego that pushes on keeps running into it; one that
+    keeps clearance waits out a bout and works while the blocker draws back."""
 
     name = "blocker"
+    bout_range = (25, 50)  # steps spent interposing before a pause
+    pause_range = (10, 25)  # steps spent drawing back toward home
 
     def reset(self, rng: np.random.Generator) -> None:
         super().reset(rng)
-        self.fraction = float(rng.uniform(0.15, 0.45))
+        self.reach = float(rng.uniform(0.06, 0.12))  # m ahead of the ego's TCP on its path
         self.speed = float(rng.uniform(0.04, 0.065))
-        self.sway = float(rng.uniform(0.05, 0.1))  # amplitude (m) across the path
+        self.sway = float(rng.uniform(0.03, 0.07))  # amplitude (m) across the path
         self.period = float(rng.uniform(14, 30))  # steps
         self.phase = float(rng.uniform(0, 2 * np.pi))
+        self.left = int(rng.integers(*self.bout_range))
+        self.pausing = False
 
     def act(self, view: PartnerView) -> np.ndarray:
+        self.left -= 1
+        if self.left <= 0:
+            self.pausing = not self.pausing
+            self.left = int(self.rng.integers(*(self.pause_range if self.pausing
+                                                 else self.bout_range)))
+        if self.pausing:
+            return self._action(toward(view.partner_tcp, self._home(view), self.speed), OPEN)
         path = view.ego_target - view.ego_tcp
+        length = float(np.linalg.norm(path))
+        ahead = path / max(length, 1e-6) * min(self.reach, length)
         across = np.array([-path[1], path[0], 0.0])
         across /= max(float(np.linalg.norm(across)), 1e-6)
         wave = np.sin(2 * np.pi * view.t / self.period + self.phase)
-        spot = view.ego_tcp + self.fraction * path + self.offset + self.sway * wave * across
+        spot = view.ego_tcp + ahead + self.sway * wave * across
         spot[0] = np.clip(spot[0], *view.area_x)
         spot[1] = np.clip(spot[1], *view.area_y)
-        spot[2] = np.clip(spot[2], 0.06, 0.15)
+        spot[2] = np.clip(view.ego_tcp[2], 0.04, 0.25)
         return self._action(toward(view.partner_tcp, spot, self.speed), OPEN)
 
 
