@@ -39,6 +39,7 @@ class DomainEntry(Strict):
     protocol: str = "single-switch"
     options: dict[str, Any] = Field(default_factory=dict)
     evaluate: bool = True  # False: only a training source for detectors' `train_on`
+    adapter: PluginRef | None = None  # this domain's cells (a detector entry's adapter wins)
 
     @property
     def key(self) -> str:
@@ -257,6 +258,12 @@ def validate_plugins(matrix: Matrix, registry: Registry, path: Path, root) -> li
         if cls is None:
             continue
         problems += _check_config(cls, entry.options, path, root, ("domains", i, "options"))
+        if entry.adapter is not None:
+            acls = get("adapter", entry.adapter.name, ("domains", i, "adapter", "name"))
+            if acls is not None:
+                problems += _check_config(
+                    acls, entry.adapter.params, path, root, ("domains", i, "adapter", "params")
+                )
         known = registry.names("partner", domain=entry.name)
         for j, partner in enumerate(entry.partners or []):
             if partner not in known:
@@ -345,6 +352,7 @@ def resolve_domain(matrix: Matrix, entry: DomainEntry, registry: Registry) -> di
 def expand(matrix: Matrix, registry: Registry) -> list[Cell]:
     """Cells in a stable order: domain x detector x seed."""
     domains = {d.key: resolve_domain(matrix, d, registry) for d in matrix.domains}
+    entries = {d.key: d for d in matrix.domains}
     cells = []
     evaluated = {d.key for d in matrix.domains if d.evaluate}
     for dkey, domain in domains.items():
@@ -352,7 +360,7 @@ def expand(matrix: Matrix, registry: Registry) -> list[Cell]:
             continue
         for det in matrix.detectors:
             cls = registry.get("detector", det.name)
-            adapter_ref = det.adapter or matrix.adapter
+            adapter_ref = det.adapter or entries[dkey].adapter or matrix.adapter
             adapter_cls = registry.get("adapter", adapter_ref.name)
             detector = {
                 "name": det.name,

@@ -1,6 +1,9 @@
 # Cross-domain ablation (Table "Ablation"): each UA-ToM pathway removed in turn. ManiSkill is
 # scored by open-loop switch F1 (single seed, as in the paper), Overcooked Cramped Room by
 # closed-loop latency. `regime table --table ablation` reads the labels.
+# Open loop on ManiSkill: the `fixed` adapter keeps the ego on its initial strategy whatever the
+# alarms, so every ablated model is scored on the same episodes (No-Detect's), not on episodes
+# its own alarms steered; Overcooked keeps the matrix's closed-loop belief adapter.
 name: paper-ablation
 description: UA-ToM ablations on ManiSkill (F1) and Overcooked Cramped Room (latency)
 seeds: [0]
@@ -9,7 +12,7 @@ horizon: 200
 switch_window: [30, 100]
 training: {train_episodes: 240, val_episodes: 48, epochs: 50}
 domains:
-  - name: maniskill
+  - {name: maniskill, adapter: {name: fixed}}
   - {name: overcooked, label: Cramped, protocol: v1, options: {layout: cramped_room}}
 detectors:
   - {name: ua-tom, label: Full UA-ToM}

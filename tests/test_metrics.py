@@ -20,6 +20,8 @@ from regime.plugins.metrics.episode_metrics import (
     CloseRange,
     Collisions,
     Soups,
+    StrategyCorrectness,
+    TaskCount,
     TypeAccuracy,
     entries,
 )
@@ -257,7 +259,44 @@ def test_type_accuracy_overall_and_post_switch():
     assert TypeAccuracy().episode(no_domain) == {}
 
 
-@pytest.mark.parametrize("cls", [Collisions, CloseRange, Soups, TypeAccuracy])
+def test_task_count_final_and_after_the_switch():
+    placements = [0, 0, 1, 1, 1, 2, 2, 3]  # record t holds the count after step t - 1
+    trace = _trace([0.3] * 8, t_s=3, signals={"placements": placements})
+    # records 0..8 (record 8 repeats the last value): 3 in all, 3 - 1 = 2 after t_s = 3
+    assert TaskCount().episode(trace) == {"placements": 3.0, "placements_post": 2.0}
+    assert TaskCount().episode(_trace([0.3] * 8, t_s=3)) == {}
+
+
+def _with_strategies(names, t_s, within=None):
+    trace = _trace([0.3] * len(names), t_s=t_s)
+    trace.strategies = [{"a": float(n == "a"), "b": float(n == "b")} for n in names]
+    config = StrategyCorrectness.Config(within=within) if within else None
+    return StrategyCorrectness(config).episode(trace)
+
+
+def test_strategy_correctness_whether_and_when_the_ego_ends_on_the_right_strategy():
+    # helper (a) before t_s = 2, blocker (b) from t = 2; N = 3 looks at t = 3..5
+    late = _with_strategies("aaaaaabb", 2, within=3)
+    assert late["strategy_correct"] == 0.0 and np.isnan(late["strategy_latency"])
+    assert _with_strategies("aaabbbbb", 2, within=3) == {
+        "strategy_correct": 1.0, "strategy_latency": 1.0}
+    assert _with_strategies("aaaabbbb", 2, within=3)["strategy_latency"] == 2.0
+    # right at t = 3, wrong at 4, right again from 5: on it for good 3 steps after t_s
+    assert _with_strategies("aaabab", 2, within=3) == {
+        "strategy_correct": 1.0, "strategy_latency": 3.0}
+    # the horizon ends before t_s + N: judged at the last step
+    assert _with_strategies("aaaab", 2, within=20)["strategy_latency"] == 2.0
+    # blended weights: the heaviest strategy counts, ties go to the first of info.strategies
+    trace = _trace([0.3] * 6, t_s=2)
+    trace.strategies = [{"a": 0.5, "b": 0.5}] * 6
+    assert StrategyCorrectness().episode(trace)["strategy_correct"] == 0.0
+    trace.strategies = [{"a": 0.4, "b": 0.6}] * 6
+    assert StrategyCorrectness().episode(trace)["strategy_correct"] == 1.0
+    assert StrategyCorrectness().episode(_trace([0.3] * 6, t_s=2)) == {}  # no strategies
+
+
+@pytest.mark.parametrize("cls", [Collisions, CloseRange, Soups, TypeAccuracy, TaskCount,
+                                 StrategyCorrectness])
 def test_metric_configs_forbid_unknown_options(cls):
     with pytest.raises(ValueError):
         cls.Config(unknown=1)

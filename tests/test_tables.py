@@ -71,7 +71,8 @@ def make_store(extra_domain: bool = False) -> Store:
                 if domain == "maniskill":
                     post = POST_COLLISIONS[det_label] + (idx % 2)
                     metrics = {"post_switch_collisions": post, "total_collisions": post + 1,
-                               "crt": 2 * post, "type_accuracy_post": 0.5 + 0.5 * (idx % 2)}
+                               "crt": 2 * post, "type_accuracy_post": 0.5 + 0.5 * (idx % 2),
+                               "strategy_correct": float(detector == "oracle" or idx == 0)}
                 else:
                     metrics = {"soups_before": 1.0, "soups_after": float(idx % 3)}
                 store.write_episode(episode, metrics, _traces(cell, idx, after, detector, seed)
@@ -176,6 +177,8 @@ def test_full_latency_censoring_and_false_alarms(registry, db):
     assert rows["no-detect"]["Latency"].mean == pytest.approx(HORIZON - T_S)
     assert rows["no-detect"]["Lat. (detected)"] is None
     assert rows["gru"]["Type acc."].mean == pytest.approx(0.75)
+    assert rows["oracle"]["Right strat."].mean == pytest.approx(100.0)
+    assert rows["gru"]["Right strat."].mean == pytest.approx(25.0)  # 1 of 4 episodes per seed
 
 
 def test_adaptation_and_ci_bounds(registry, db):
