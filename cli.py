@@ -318,6 +318,7 @@ def bench_adaptation(
     domain: Annotated[str, typer.Option(help="Domain plugin name.")] = "maniskill",
     episodes: Annotated[int, typer.Option(min=1, help="Test episodes per detector.")] = 48,
     seed: Annotated[int, typer.Option(help="Cell seed of the episodes (a matrix seed).")] = 0,
+    protocol: Annotated[str | None, typer.Option(help="Default: the domain's first.")] = None,
     detectors: Annotated[list[str] | None, typer.Option(
         "--detector", help="Repeatable; detectors that need no fitting.")] = None,
     by_transition: Annotated[bool, typer.Option(help="Also one row per transition.")] = False,
@@ -330,7 +331,7 @@ def bench_adaptation(
 
     names = detectors or ["no-detect", "oracle"]
     try:
-        rows = bench.adaptation(_registry(), domain, names, episodes, seed)
+        rows = bench.adaptation(_registry(), domain, names, episodes, seed, protocol)
     except (PluginError, MatrixError, ValueError) as exc:
         fail(f"bench adaptation: {exc}")
     if format == "json":

@@ -300,19 +300,23 @@ def adaptation(
     detectors: list[str],
     episodes: int = 48,
     seed: int = 0,
+    protocol: str | None = None,
 ) -> list[dict[str, Any]]:
     """What detection does in closed loop: every detector faces the same test episodes of
     `domain` under a matrix's default protocol (200 steps, t_s ~ U[30, 100], every ordered
-    transition balanced, the default adapter), played by the runner's episode task (the one
-    episode loop and every metric plugin that applies). Detectors must need no fitting or
-    calibration (e.g. no-detect, oracle). Rows: per detector the mean of each metric over all
-    episodes (transition "all"), then per transition. Episodes are those of a matrix cell with
-    the same domain and `seed`: tune on seeds no reported figure uses."""
+    transition balanced, the default adapter; `protocol` None: the domain's first), played by
+    the runner's episode task (the one episode loop and every metric plugin that applies).
+    Detectors must need no fitting or calibration (e.g. no-detect, oracle). Rows: per detector
+    the mean of each metric over all episodes (transition "all"), then per transition.
+    Episodes are those of a matrix cell with the same domain and `seed`: tune on seeds no
+    reported figure uses."""
     from regime.core.matrix import DetectorEntry, DomainEntry, Matrix, expand
     from regime.core.runner import DEFAULT_THRESHOLD, episode_task
 
+    if protocol is None:
+        protocol = getattr(registry.get("domain", domain), "protocols", ("single-switch",))[0]
     matrix = Matrix(name="bench-adaptation", seeds=[seed], episodes_per_seed=episodes,
-                    domains=[DomainEntry(name=domain)],
+                    domains=[DomainEntry(name=domain, protocol=protocol)],
                     detectors=[DetectorEntry(name=name) for name in detectors])
     cells = expand(matrix, registry)
     needy = [c.detector for c in cells if "training" in c.spec]

@@ -136,6 +136,29 @@ def test_partner_type_signatures(env):
     assert stats["helper"]["gap"] > max(stats["blocker"]["gap"], stats["competitor"]["gap"])
 
 
+def test_ego_strategy_before_the_first_alarm_does_not_depend_on_the_initial_type(env, registry):
+    """The ego starts every episode on the domain's initial strategy, so neither its strategy
+    nor its own first motions tell a detector the partner's initial type (issue 9)."""
+    t_s, horizon, seed = 12, 16, 31
+    start = env.info.initial_weights()
+    assert start == {**dict.fromkeys(env.info.strategies, 0.0), "proceed": 1.0}
+    early_ego = []
+    for initial in PARTNERS:
+        after = "passive" if initial != "passive" else "helper"
+        schedule = Schedule(((initial, 0), (after, t_s)))
+        oracle = make_plugin("detector", {"name": "oracle"}, registry, env.info)
+        adapter = make_plugin("adapter", {"name": "belief"}, registry, env.info)
+        closed = run_episode(env, schedule, seed, horizon, 0, oracle, adapter)
+        assert closed.alarms == [t_s + 1]
+        assert closed.strategies[: t_s + 1] == [start] * (t_s + 1)
+        assert closed.strategies[t_s + 1][env.info.strategy_of_type[after]] == 1.0
+        open_loop = run_episode(env, schedule, seed, 4)  # as in training and validation data
+        assert open_loop.strategies == [start] * 4
+        early_ego.append(np.stack([r.obs[0:3] for r in open_loop.records[:4]]))
+    for ego in early_ego[1:]:
+        np.testing.assert_array_equal(ego, early_ego[0])  # before any contact: identical
+
+
 @pytest.mark.slow
 def test_oracle_adaptation_changes_ego_and_safety(env, registry):
     def episode(detector, before, after, seed):

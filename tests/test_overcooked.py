@@ -161,6 +161,23 @@ def test_oracle_adaptation_changes_the_ego(registry, env):
     assert np.nansum(adapted.signal("soups")[after]) > np.nansum(fixed.signal("soups")[after])
 
 
+def test_ego_strategy_before_the_first_alarm_does_not_depend_on_the_first_type(registry, env):
+    """v2: whichever type the partner diverges into, the ego starts on `team` (the strategy of
+    the shared cooperative warm-up) and keeps it until the first alarm (issue 9)."""
+    t_div, t_s, horizon = 30, 45, 48
+    start = env.info.initial_weights()
+    assert start == {"team": 1.0, "solo": 0.0, "guard": 0.0}
+    for first in PARTNERS:
+        second = "lazy" if first != "lazy" else "reliable"
+        schedule = Schedule((("cooperative", 0), (first, t_div), (second, t_s)), scored=2)
+        oracle = make_plugin("detector", {"name": "oracle"}, registry, env.info)
+        adapter = make_plugin("adapter", {"name": "belief"}, registry, env.info)
+        closed = play(env, schedule, 4, horizon, detector=oracle, adapter=adapter)
+        assert closed.alarms == [t_div + 1, t_s + 1]
+        assert closed.strategies[: t_div + 1] == [start] * (t_div + 1)
+        assert play(env, schedule, 4, 5).strategies == [start] * 5  # open loop
+
+
 def test_episodes_become_a_dataset(env):
     traces = [play(env, diverging(p, 30), i, 40) for i, p in enumerate(PARTNERS[:2])]
     data = EpisodeSet.from_traces(env.info, traces)
