@@ -8,7 +8,9 @@ actions in the same control mode (pd_ee_delta_pos) with its dense reward off (re
 "none"). Both step the unwrapped ManiSkill env, so wrappers cost neither side. Then 1 vs 2
 worker processes (spawn), each running whole episodes (reset included), timed from a shared
 barrier. The environment comes from the registry, like a matrix cell's (this module imports
-nothing of the domain's). What detection does in closed loop is `regime bench adaptation`.
+nothing of the domain's). What detection does in closed loop is `regime bench adaptation`;
+`python -m regime.plugins.maniskill.bench separability` says how far one frame tells the
+partner's type.
 """
 
 from __future__ import annotations
@@ -158,6 +160,53 @@ def run(steps: int = 400, with_processes: bool = True) -> dict[str, float]:
     return figures
 
 
+def separability(episodes: int = 36, horizon: int = 120, seed: int = 0) -> dict[str, float]:
+    """How far one frame (o_t, a^c_{t-1}) tells the partner's type: open-loop episodes (the ego
+    on its initial strategy, balanced transitions, t_s ~ U[30, 60]), classifiers trained on the
+    first two thirds of the episodes, accuracy on the rest (chance: 1 / number of types)."""
+    from itertools import permutations
+
+    import numpy as np
+    import torch
+    from sklearn.ensemble import RandomForestClassifier
+    from sklearn.linear_model import LogisticRegression
+    from sklearn.pipeline import make_pipeline
+    from sklearn.preprocessing import StandardScaler
+
+    from regime.core.episode import run_episode
+    from regime.core.registry import load_registry
+    from regime.core.seeding import rng
+
+    torch.set_num_threads(1)
+    env = _domain_env(load_registry())
+    types = env.info.partner_types
+    transitions = list(permutations(types, 2))
+    frames, labels = [], []
+    for i in range(episodes):
+        schedule = env.schedule(rng("separability", seed, i), i, horizon, (30, 60), transitions,
+                                "single-switch")
+        trace = run_episode(env, schedule, 9000 + 100 * seed + i, horizon)
+        prev = [np.zeros(4)] + [np.asarray(r.partner_action) for r in trace.records[1:horizon]]
+        frames.append(np.hstack([np.stack([r.obs for r in trace.records[:horizon]]),
+                                 np.stack(prev)]))
+        labels.append([types.index(r.partner_type) for r in trace.records[:horizon]])
+    env.close()
+    cut = 2 * episodes // 3
+    x_train, x_test = np.concatenate(frames[:cut]), np.concatenate(frames[cut:])
+    y_train, y_test = np.concatenate(labels[:cut]), np.concatenate(labels[cut:])
+    models = {
+        "logistic_regression": make_pipeline(StandardScaler(), LogisticRegression(max_iter=2000)),
+        "random_forest": RandomForestClassifier(n_estimators=200, random_state=0, n_jobs=1),
+    }
+    out = {"chance": 1.0 / len(types)}
+    for name, model in models.items():
+        out[name] = float(model.fit(x_train, y_train).score(x_test, y_test))
+    return out
+
+
 if __name__ == "__main__":
-    for key, value in run().items():
+    import sys
+
+    figures = separability() if sys.argv[1:] == ["separability"] else run()
+    for key, value in figures.items():
         print(f"{key}: {value:.3f}")
