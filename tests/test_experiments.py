@@ -25,3 +25,10 @@ def test_the_paper_matrices_are_shipped():
     names = {p.stem for p in EXPERIMENTS}
     assert {"quickstart", "showcase", "paper-main", "paper-extended", "paper-overcooked",
             "paper-ablation", "smoke-maniskill", "smoke-overcooked"} <= names
+
+
+def test_the_ablation_scores_maniskill_open_loop(registry):
+    path = next(p for p in EXPERIMENTS if p.stem == "paper-ablation")
+    adapters = {c.domain: c.spec["adapter"]["name"]
+                for c in expand(load_matrix(path, registry), registry)}
+    assert adapters == {"maniskill": "fixed", "overcooked": "belief"}

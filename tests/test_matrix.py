@@ -124,3 +124,21 @@ def test_training_only_domains_make_no_cells(tmp_path, registry):
     path, lines = problems(tmp_path, registry, GOOD.replace("protocol: v1", "protocol: v1\n"
                                                             "    evaluate: false"))
     assert any("at least one domain must have evaluate: true" in line for line in lines)
+
+
+def test_a_domain_entry_names_its_adapter_and_a_detector_entry_wins(tmp_path, registry):
+    text = GOOD.replace("    options: {layout: cramped_room}\n",
+                        "    options: {layout: cramped_room}\n    adapter: {name: fixed}\n")
+    text = text.replace("    params: {delay: 1}\n", "    params: {delay: 1}\n"
+                        "    adapter: {name: belief, params: {mode: blend}}\n")
+    cells = expand(load_matrix(write(tmp_path, text), registry), registry)
+    adapters = {c.detector: c.spec["adapter"]["name"] for c in cells}
+    assert adapters == {"no-detect": "fixed", "oracle": "belief"}
+    # the adapter is the cell's, not the episodes': the same episodes either way
+    plain = expand(load_matrix(write(tmp_path, GOOD, "plain.yaml"), registry), registry)
+    assert [c.episode_key for c in cells] == [c.episode_key for c in plain]
+    assert cells[0].hash != plain[0].hash
+    layout = "    options: {layout: cramped_room}\n"
+    bad = GOOD.replace(layout, layout + "    adapter: {name: fixed, params: {x: 1}}\n")
+    path, found = problems(tmp_path, registry, bad)
+    assert found == [f"{path}:10: domains[0].adapter.params.x: unknown field (not allowed here)"]
