@@ -30,3 +30,10 @@ def test_the_paper_matrices_are_shipped():
 def test_the_readme_main_job_leaves_the_committed_results_db_alone(registry):
     path = next(p for p in EXPERIMENTS if p.stem == "quickstart")
     assert Path(load_matrix(path, registry).db).name != "results.db"
+
+
+def test_the_ablation_scores_maniskill_open_loop(registry):
+    path = next(p for p in EXPERIMENTS if p.stem == "paper-ablation")
+    adapters = {c.domain: c.spec["adapter"]["name"]
+                for c in expand(load_matrix(path, registry), registry)}
+    assert adapters == {"maniskill": "fixed", "overcooked": "belief"}

@@ -235,8 +235,8 @@ class Frozen(Adapter):
     name = "frozen"
     adapts = False
 
-    def reset(self, initial_type):
-        self.strategy = {self.domain.strategy_of_type[initial_type]: 1.0}
+    def reset(self):
+        self.strategy = self.domain.initial_weights()
         return self.strategy
 
     def step(self, belief, alarm):
