@@ -1,8 +1,15 @@
 """regime: detect a partner's regime switches; measure what detection does to safety.
 
-The public API lives here; plugins import only from this module (and its documented
-submodules), never from another plugin.
+This module is the SDK: everything a plugin needs is importable from `regime`, and a plugin
+imports nothing else of regime (never `regime.core.*`, never another plugin). The interfaces
+load with it; everything else, and above all the torch-heavy learned-detector base, loads
+on first use, so `import regime` (and `regime plugins`) stays fast.
 """
+
+from __future__ import annotations
+
+import importlib
+from typing import TYPE_CHECKING, Any
 
 from regime.core.hookspecs import hookimpl
 from regime.core.interfaces import (
@@ -11,27 +18,130 @@ from regime.core.interfaces import (
     Detector,
     DetectorOutput,
     DomainInfo,
+    EmptyConfig,
     Environment,
     EpisodeContext,
     Metric,
     PartnerPolicy,
+    PluginConfig,
     Schedule,
     StepRecord,
     Truth,
 )
+from regime.core.seeding import derive_seed, rng
+
+# name -> the module that defines it, imported when the name is first used
+_LAZY: dict[str, str] = {
+    # data a detector's fit receives, and what the runner hands along
+    **dict.fromkeys(["EpisodeSet", "Splits", "cache_dir"], "regime.core.dataset"),
+    "FitContext": "regime.core.fitting",
+    "content_hash": "regime.core.matrix",
+    # the learned-detector base, the model protocol and the one training loop (torch)
+    **dict.fromkeys(
+        ["LearnedDetector", "LearnedConfig", "SequenceModel", "HeadOutput", "DomainIO",
+         "encode_backbone", "linear_scan", "linear_scan_loop", "optimise", "save_state",
+         "load_state", "data_key"],
+        "regime.core.training",
+    ),
+    # episodes, scoring and tables, for domain benchmarks, metrics, tables and figures
+    **dict.fromkeys(["EpisodeTrace", "run_episode", "alarm_onsets"], "regime.core.episode"),
+    **dict.fromkeys(["Detection", "score_episode", "switch_f1"], "regime.core.detection"),
+    **dict.fromkeys(["Column", "EmptyResult", "Stat", "Table"], "regime.core.tables"),
+    **dict.fromkeys(["PluginError", "Registry", "load_registry"], "regime.core.registry"),
+    **dict.fromkeys(["make_environment", "make_plugin"], "regime.core.factory"),
+}
+_MODULES = {"stats": "regime.core.stats"}  # statistics helpers, used as `regime.stats.f(...)`
+
+
+def __getattr__(name: str) -> Any:
+    if name in _MODULES:
+        value = importlib.import_module(_MODULES[name])
+    elif name in _LAZY:
+        value = getattr(importlib.import_module(_LAZY[name]), name)
+    else:
+        raise AttributeError(f"module 'regime' has no attribute {name!r}")
+    globals()[name] = value
+    return value
+
+
+def __dir__() -> list[str]:
+    return sorted(set(globals()) | set(_LAZY) | set(_MODULES))
+
+
+if TYPE_CHECKING:  # for type checkers and editors; at run time these load lazily
+    from regime.core import stats
+    from regime.core.dataset import EpisodeSet, Splits, cache_dir
+    from regime.core.detection import Detection, score_episode, switch_f1
+    from regime.core.episode import EpisodeTrace, alarm_onsets, run_episode
+    from regime.core.factory import make_environment, make_plugin
+    from regime.core.fitting import FitContext
+    from regime.core.matrix import content_hash
+    from regime.core.registry import PluginError, Registry, load_registry
+    from regime.core.tables import Column, EmptyResult, Stat, Table
+    from regime.core.training import (
+        DomainIO,
+        HeadOutput,
+        LearnedConfig,
+        LearnedDetector,
+        SequenceModel,
+        data_key,
+        encode_backbone,
+        linear_scan,
+        linear_scan_loop,
+        load_state,
+        optimise,
+        save_state,
+    )
 
 __all__ = [
     "Adapter",
     "Backbone",
+    "Column",
+    "Detection",
     "Detector",
     "DetectorOutput",
+    "DomainIO",
     "DomainInfo",
-    "EpisodeContext",
+    "EmptyConfig",
+    "EmptyResult",
     "Environment",
+    "EpisodeContext",
+    "EpisodeSet",
+    "EpisodeTrace",
+    "FitContext",
+    "HeadOutput",
+    "LearnedConfig",
+    "LearnedDetector",
     "Metric",
     "PartnerPolicy",
+    "PluginConfig",
+    "PluginError",
+    "Registry",
     "Schedule",
+    "SequenceModel",
+    "Splits",
+    "Stat",
     "StepRecord",
+    "Table",
     "Truth",
+    "alarm_onsets",
+    "cache_dir",
+    "content_hash",
+    "data_key",
+    "derive_seed",
+    "encode_backbone",
     "hookimpl",
+    "linear_scan",
+    "linear_scan_loop",
+    "load_registry",
+    "load_state",
+    "make_environment",
+    "make_plugin",
+    "optimise",
+    "rng",
+    "run_episode",
+    "save_state",
+    "score_episode",
+    "stats",
+    "switch_f1",
 ]

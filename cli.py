@@ -14,6 +14,7 @@ from typing import Annotated, Any
 
 import typer
 from rich.console import Console
+from rich.markup import escape
 from rich.progress import (
     BarColumn,
     MofNCompleteColumn,
@@ -249,20 +250,26 @@ def reproduce(
 def plugins(
     as_json: Annotated[bool, typer.Option("--json", help="Print JSON.")] = False,
 ) -> None:
-    """List every plugin component by kind and name, with its provider and status."""
-    rows = _registry().rows()
+    """List every plugin component by kind and name, with its provider, version and status.
+
+    Exits 1 when any plugin or component is broken (a component waiting for an optional
+    extra that is not installed is listed as unavailable, not broken)."""
+    registry = _registry()
+    rows = registry.rows()
     if as_json:
         print(json.dumps(rows, indent=2))
-        return
-    grid = RichTable(title="regime plugins")
-    for column in ("kind", "name", "provider", "plugin", "status"):
-        grid.add_column(column)
-    for row in rows:
-        status = row["status"]
-        style = "green" if status == "ok" else "red"
-        grid.add_row(row["kind"], row["name"], row["provider"], row["plugin"],
-                     f"[{style}]{status}[/{style}]")
-    out.print(grid)
+    else:
+        grid = RichTable(title="regime plugins")
+        for column in ("kind", "name", "provider", "version", "plugin", "status"):
+            grid.add_column(column)
+        for row in rows:
+            status = row["status"]
+            style = {"ok": "green", "unavailable": "yellow"}.get(status.split(":")[0], "red")
+            grid.add_row(row["kind"], row["name"], row["provider"], row["version"], row["plugin"],
+                         f"[{style}]{escape(status)}[/{style}]")
+        out.print(grid)
+    if registry.problems():
+        raise typer.Exit(1)
 
 
 def _cell(value: Any) -> str:

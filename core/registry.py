@@ -2,22 +2,30 @@
 
 Built-in plugins are entry points of the `regime` distribution and come through exactly the
 same path as a third party's. A plugin that fails to import, or whose hook raises, is
-recorded with its distribution and cause; the rest keep working. Two components of one kind
-with one name are an error naming both providers.
+recorded with its distribution, version and cause; the rest keep working. Two components of
+one kind with one name are an error naming both providers. A component is registered as a
+class or a lazy "module:Class" string; either way it must be of its kind (a detector is a
+Detector subclass) and carry the name it is registered under: class targets are checked at
+registration, lazy ones when first loaded, and a failed check is the component's status.
+A component that needs an optional extra of its distribution (`register(..., extra="x")`)
+is `unavailable` until that extra is installed, with the pip command in its status.
 """
 
 from __future__ import annotations
 
 import importlib
 import importlib.metadata as md
+import importlib.util
+import inspect
 import traceback
 from collections.abc import Iterable
 from dataclasses import dataclass, field
 from typing import Any
 
 import pluggy
+from packaging.requirements import InvalidRequirement, Requirement
 
-from regime.core import hookspecs
+from regime.core import hookspecs, interfaces
 
 ENTRY_POINT_GROUP = "regime"
 
@@ -34,8 +42,36 @@ KINDS: dict[str, str] = {
 }
 
 
+# kind -> the base class its components subclass (tables and plots are plain callables)
+BASES: dict[str, type] = {
+    "domain": interfaces.Environment,
+    "partner": interfaces.PartnerPolicy,
+    "detector": interfaces.Detector,
+    "adapter": interfaces.Adapter,
+    "backbone": interfaces.Backbone,
+    "metric": interfaces.Metric,
+}
+
+
 class PluginError(Exception):
     """A plugin problem a user can act on (unknown name, duplicate, failed import)."""
+
+
+def check_target(kind: str, name: str, obj: Any, domain: str | None = None) -> str | None:
+    """Why `obj` cannot be the `kind` component `name` (None when it can)."""
+    base = BASES.get(kind)
+    if base is None:
+        return None if callable(obj) else f"{_qualname(obj)} is not callable (a {kind} is)"
+    if not (inspect.isclass(obj) and issubclass(obj, base)):
+        return f"{_qualname(obj)} is not a {base.__name__} subclass (registered as a {kind})"
+    declared = getattr(obj, "name", None)
+    if declared != name:
+        shown = "no name" if declared is None else f"name = {declared!r}"
+        return f"registered as {name!r} but {_qualname(obj)} has {shown}"
+    if kind == "partner" and getattr(obj, "domain", None) != domain:
+        return (f"registered for domain {domain!r} but {_qualname(obj)} has domain = "
+                f"{getattr(obj, 'domain', None)!r}")
+    return None
 
 
 @dataclass
@@ -46,29 +82,37 @@ class Component:
     provider: str  # distribution name (or "<module>" for plugins registered by hand)
     plugin: str  # entry-point / plugin name
     meta: dict[str, Any] = field(default_factory=dict)
-    status: str = "ok"
+    status: str = "ok"  # "ok", "unavailable: ..." (an extra is missing) or "error: ..."
+    version: str = ""  # the provider's version
     _loaded: Any = None
 
+    @property
+    def source(self) -> str:
+        return f"{self.provider} {self.version}".strip()
+
     def load(self) -> Any:
-        """The component itself, importing a lazy target on first use."""
+        """The component itself, importing and checking a lazy target on first use."""
         if self.status != "ok":
-            raise PluginError(f"{self.kind} {self.name!r} from {self.provider}: {self.status}")
+            raise PluginError(f"{self.kind} {self.name!r} from {self.source}: {self.status}")
         if self._loaded is None:
+            obj: Any = self.target
             if isinstance(self.target, str):
                 module_name, _, attr = self.target.partition(":")
                 try:
-                    obj: Any = importlib.import_module(module_name)
+                    obj = importlib.import_module(module_name)
                     for part in attr.split("."):
                         obj = getattr(obj, part)
                 except Exception as exc:  # report, do not crash the CLI
                     self.status = f"error: {type(exc).__name__}: {exc}"
                     raise PluginError(
-                        f"{self.kind} {self.name!r} from {self.provider} failed to load: "
+                        f"{self.kind} {self.name!r} from {self.source} failed to load: "
                         f"{type(exc).__name__}: {exc}"
                     ) from exc
-                self._loaded = obj
-            else:
-                self._loaded = self.target
+                problem = check_target(self.kind, self.name, obj, self.meta.get("domain"))
+                if problem:
+                    self.status = f"error: {problem}"
+                    raise PluginError(f"{self.kind} {self.name!r} from {self.source}: {problem}")
+            self._loaded = obj
         return self._loaded
 
     def as_dict(self) -> dict[str, Any]:
@@ -77,6 +121,7 @@ class Component:
             "kind": self.kind,
             "name": self.name,
             "provider": self.provider,
+            "version": self.version,
             "plugin": self.plugin,
             "target": target,
             "status": self.status,
@@ -89,15 +134,22 @@ class PluginFailure:
     plugin: str
     provider: str
     cause: str
+    stage: str = "import"  # what failed: "import", "register" (a hook raised), "load"
+    version: str = ""
+
+    def describe(self) -> str:
+        source = f"{self.provider} {self.version}".strip()
+        return f"plugin {self.plugin!r} ({source}) failed to {self.stage}: {self.cause}"
 
     def as_dict(self) -> dict[str, Any]:
         return {
             "kind": "plugin",
             "name": self.plugin,
             "provider": self.provider,
+            "version": self.version,
             "plugin": self.plugin,
             "target": "",
-            "status": f"error: {self.cause}",
+            "status": f"error: failed to {self.stage}: {self.cause}",
         }
 
 
@@ -141,6 +193,9 @@ class Registry:
         key = self.key(kind, name, domain)
         if key not in self._index:
             known = ", ".join(sorted(self.names(kind, domain))) or "none"
+            if self.failures:  # the name may belong to a plugin that never registered
+                causes = "; ".join(f.describe() for f in self.failures)
+                raise PluginError(f"unknown {kind} {key[1]!r}: {causes} (known: {known})")
             raise PluginError(f"unknown {kind} {key[1]!r}; known: {known}")
         return self._index[key]
 
@@ -163,10 +218,11 @@ class Registry:
         return [c for c in self.components if c.kind == kind]
 
     def problems(self) -> list[str]:
-        """One line per broken plugin or duplicate name."""
-        lines = [f"plugin {f.plugin} ({f.provider}): {f.cause}" for f in self.failures]
+        """One line per broken plugin, broken component or duplicate name (a component
+        waiting for an extra that is not installed is not a problem)."""
+        lines = [f.describe() for f in self.failures]
         lines += [
-            f"{c.kind} {c.name}: {c.status}"
+            f"{c.kind} {c.name} ({c.source}): {c.status}"
             for c in self.components
             if c.status.startswith("error")
         ]
@@ -178,9 +234,61 @@ class Registry:
         return sorted(rows, key=lambda r: (order.index(r["kind"]), r["name"], r["provider"]))
 
 
-def _provider_of(ep: md.EntryPoint) -> str:
+def _provider_of(ep: md.EntryPoint) -> tuple[str, str]:
+    """The distribution behind an entry point: (name, version)."""
     dist = getattr(ep, "dist", None)
-    return dist.name if dist is not None else "?"
+    return (dist.name, dist.version) if dist is not None else ("?", "")
+
+
+def _importable(module: str) -> bool:
+    try:
+        return importlib.util.find_spec(module) is not None
+    except (ImportError, ValueError):
+        return False
+
+
+def _installed(requirement: Requirement) -> bool:
+    """The distribution is installed and its top-level modules can be found (not imported)."""
+    try:
+        dist = md.distribution(requirement.name)
+    except md.PackageNotFoundError:
+        return False
+    top = (dist.read_text("top_level.txt") or "").split()
+    return all(_importable(m) for m in top or [requirement.name.replace("-", "_")])
+
+
+def missing_for_extra(provider: str, extra: str) -> list[str]:
+    """The requirements of `provider[extra]` that are not installed (names, as declared)."""
+    try:
+        declared = md.distribution(provider).requires or []
+    except md.PackageNotFoundError:
+        return []
+    missing = []
+    for line in declared:
+        try:
+            req = Requirement(line)
+        except InvalidRequirement:
+            continue
+        if req.marker is None or not req.marker.evaluate({"extra": extra}):
+            continue
+        if req.name == provider:  # an extra made of other extras
+            missing += [m for sub in sorted(req.extras) for m in missing_for_extra(provider, sub)]
+        elif not _installed(req):
+            missing.append(req.name)
+    return list(dict.fromkeys(missing))
+
+
+def _availability(provider: str, extra: str | None, cache: dict[str, str]) -> str:
+    """ "ok", or "unavailable: ..." naming the extra to install."""
+    if extra is None:
+        return "ok"
+    if extra not in cache:
+        missing = missing_for_extra(provider, extra)
+        cache[extra] = "ok" if not missing else (
+            f"unavailable: needs the {provider}[{extra}] extra "
+            f"(pip install '{provider}[{extra}]'); not installed: {', '.join(missing)}"
+        )
+    return cache[extra]
 
 
 def _short_cause(exc: BaseException) -> str:
@@ -201,17 +309,18 @@ def load_registry(
     """
     pm = pm or get_plugin_manager()
     registry = Registry()
-    providers: dict[str, str] = {}
+    providers: dict[str, tuple[str, str]] = {}
     eps = entry_points if entry_points is not None else md.entry_points(group=ENTRY_POINT_GROUP)
     seen: dict[str, str] = {}
     for ep in sorted(eps, key=lambda e: e.name):
-        provider = _provider_of(ep)
+        provider, version = _provider_of(ep)
         if ep.name in seen and seen[ep.name] != provider:
             registry.failures.append(
                 PluginFailure(
                     ep.name,
                     provider,
                     f"entry point name {ep.name!r} is also used by {seen[ep.name]}",
+                    version=version,
                 )
             )
             continue
@@ -220,28 +329,59 @@ def load_registry(
             plugin = ep.load()
             pm.register(plugin, name=ep.name)
         except Exception as exc:
-            registry.failures.append(PluginFailure(ep.name, provider, _short_cause(exc)))
+            registry.failures.append(
+                PluginFailure(ep.name, provider, _short_cause(exc), version=version)
+            )
             continue
-        providers[ep.name] = provider
+        providers[ep.name] = (provider, version)
     for name, plugin in extra_plugins:
         pm.register(plugin, name=name)
-        providers[name] = getattr(plugin, "__name__", name)
+        providers[name] = (getattr(plugin, "__name__", name), "")
     try:
         pm.check_pending()
     except pluggy.PluginValidationError as exc:
-        registry.failures.append(PluginFailure(str(exc.plugin), "?", str(exc)))
+        registry.failures.append(PluginFailure(str(exc.plugin), "?", str(exc), "register"))
 
+    extras: dict[str, dict[str, str]] = {}  # provider -> extra -> availability
     for kind, hook_name in KINDS.items():
         hook = getattr(pm.hook, hook_name)
         for impl in reversed(hook.get_hookimpls()):  # registration order
             plugin_name = pm.get_name(impl.plugin) or "?"
-            provider = providers.get(plugin_name, "?")
+            provider, version = providers.get(plugin_name, ("?", ""))
 
-            def register(name: str, target: Any, _kind=kind, _pn=plugin_name, _pv=provider, **meta):
-                registry.add(Component(_kind, name, target, _pv, _pn, dict(meta)))
+            def register(name: Any, target: Any = None, _kind=kind, _pn=plugin_name,
+                         _pv=provider, _v=version, **meta):
+                registry.add(_component(_kind, name, target, _pv, _v, _pn, meta,
+                                        extras.setdefault(_pv, {})))
 
             try:
                 impl.function(**{arg: register for arg in impl.argnames})
             except Exception as exc:
-                registry.failures.append(PluginFailure(plugin_name, provider, _short_cause(exc)))
+                registry.failures.append(
+                    PluginFailure(plugin_name, provider, _short_cause(exc), "register", version)
+                )
     return registry
+
+
+def _component(kind: str, name: Any, target: Any, provider: str, version: str, plugin: str,
+               meta: dict[str, Any], extras: dict[str, str]) -> Component:
+    """What one `register(...)` call adds: `register(Class)` takes the name (and a partner's
+    domain) from the class; a class target is checked now, a lazy one when loaded."""
+    meta = dict(meta)
+    extra = meta.pop("extra", None)
+    if target is None:
+        target = name
+        name = getattr(target, "name", None) or getattr(target, "__name__", None)
+        if kind == "partner":
+            meta.setdefault("domain", getattr(target, "domain", None))
+    if not isinstance(name, str):
+        name = _qualname(target)
+        status = f"error: register({name}) without a name: the class has no `name`"
+    else:
+        status = _availability(provider, extra, extras)
+        if not isinstance(target, str) and status == "ok":
+            problem = check_target(kind, name, target, meta.get("domain"))
+            status = f"error: {problem}" if problem else "ok"
+    if extra is not None:
+        meta["extra"] = extra
+    return Component(kind, name, target, provider, plugin, meta, status, version)

@@ -33,7 +33,8 @@ def test_broken_plugin_is_reported_and_others_keep_working(fake_dist):
     assert "needs a missing library" in failure.cause
     assert registry.get("detector", "oracle").name == "oracle"
     listed = [r for r in registry.rows() if r["name"] == "broken"]
-    assert listed[0]["status"].startswith("error: ImportError")
+    assert listed[0]["status"].startswith("error: failed to import: ImportError")
+    assert listed[0]["version"] == "1.0"
 
 
 def test_failing_hook_is_reported(fake_dist):
@@ -116,7 +117,7 @@ def test_lazy_target_failure_is_reported_at_use(fake_dist):
     )
     registry = load_registry(entry_points=eps)
     assert registry.component("detector", "ghost").status == "ok"  # not imported yet
-    with pytest.raises(PluginError, match="lazy-plugin failed to load"):
+    with pytest.raises(PluginError, match="lazy-plugin 1.0 failed to load"):
         registry.get("detector", "ghost")
 
 

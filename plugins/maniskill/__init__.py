@@ -7,7 +7,7 @@ _PKG = "regime.plugins.maniskill"
 
 @hookimpl
 def regime_register_domains(register):
-    register("maniskill", f"{_PKG}.domain:SharedWorkspace")
+    register("maniskill", f"{_PKG}.domain:SharedWorkspace", extra="maniskill")
 
 
 @hookimpl
@@ -18,4 +18,4 @@ def regime_register_partners(register):
         ("blocker", "Blocker"),
         ("passive", "Passive"),
     ):
-        register(name, f"{_PKG}.partners:{cls}", domain="maniskill")
+        register(name, f"{_PKG}.partners:{cls}", domain="maniskill", extra="maniskill")

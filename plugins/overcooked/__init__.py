@@ -8,7 +8,7 @@ _MODULE = "regime.plugins.overcooked"
 
 @hookimpl
 def regime_register_domains(register):
-    register("overcooked", f"{_MODULE}.env:Overcooked")
+    register("overcooked", f"{_MODULE}.env:Overcooked", extra="overcooked")
 
 
 @hookimpl
@@ -19,4 +19,4 @@ def regime_register_partners(register):
         ("saboteur", "Saboteur"),
         ("erratic", "Erratic"),
     ):
-        register(name, f"{_MODULE}.partners:{cls}", domain="overcooked")
+        register(name, f"{_MODULE}.partners:{cls}", domain="overcooked", extra="overcooked")
