@@ -371,7 +371,9 @@ def _component(kind: str, name: Any, target: Any, provider: str, version: str, p
     extra = meta.pop("extra", None)
     if target is None:
         target = name
-        name = getattr(target, "name", None) or getattr(target, "__name__", None)
+        name = getattr(target, "name", None)
+        if kind not in BASES:  # a table or plot function is named by its own name
+            name = name or getattr(target, "__name__", None)
         if kind == "partner":
             meta.setdefault("domain", getattr(target, "domain", None))
     if not isinstance(name, str):

@@ -22,15 +22,19 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 
 def make_distribution(
-    root: Path, dist: str, modules: dict[str, str], entry_points: dict[str, str]
+    root: Path, dist: str, modules: dict[str, str], entry_points: dict[str, str],
+    requires: tuple[str, ...] = (),
 ) -> list[md.EntryPoint]:
-    """Write an installed-looking distribution under root and return its regime entry points."""
+    """Write an installed-looking distribution under root and return its regime entry points;
+    `requires` are its Requires-Dist lines (e.g. 'x==1; extra == "sim"')."""
     root.mkdir(parents=True, exist_ok=True)
     for module, source in modules.items():
         (root / f"{module}.py").write_text(textwrap.dedent(source))
     info = root / f"{dist.replace('-', '_')}-1.0.dist-info"
     info.mkdir(exist_ok=True)
-    (info / "METADATA").write_text(f"Metadata-Version: 2.1\nName: {dist}\nVersion: 1.0\n")
+    metadata = f"Metadata-Version: 2.1\nName: {dist}\nVersion: 1.0\n"
+    metadata += "".join(f"Requires-Dist: {line}\n" for line in requires)
+    (info / "METADATA").write_text(metadata)
     lines = "\n".join(f"{name} = {target}" for name, target in entry_points.items())
     (info / "entry_points.txt").write_text(f"[regime]\n{lines}\n")
     if str(root) not in sys.path:
@@ -45,10 +49,10 @@ def fake_dist(tmp_path):
     made: list[str] = []
     roots: list[str] = []
 
-    def factory(dist, modules, entry_points):
+    def factory(dist, modules, entry_points, requires=()):
         made.extend(modules)
         roots.append(str(tmp_path / dist))
-        return make_distribution(tmp_path / dist, dist, modules, entry_points)
+        return make_distribution(tmp_path / dist, dist, modules, entry_points, requires)
 
     yield factory
     for module in made:

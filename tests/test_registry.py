@@ -123,3 +123,143 @@ def test_lazy_target_failure_is_reported_at_use(fake_dist):
 
 def test_each_call_builds_a_fresh_manager():
     assert get_plugin_manager() is not get_plugin_manager()
+
+
+TOY = """
+from regime import Adapter, Detector, DetectorOutput, PartnerPolicy, hookimpl
+
+
+class Page(Detector):
+    name = "page"
+
+    def reset(self, context):
+        pass
+
+    def step(self, obs, partner_action, truth=None):
+        return DetectorOutput(0.0, [1.0])
+
+
+class Nameless(Detector):
+    def reset(self, context):
+        pass
+
+    def step(self, obs, partner_action, truth=None):
+        return DetectorOutput(0.0, [1.0])
+
+
+class Helper(PartnerPolicy):
+    name = "toy-helper"
+    domain = "toy"
+
+    def act(self, view):
+        return 0
+
+
+class Keep(Adapter):
+    name = "keep"
+
+    def reset(self, initial_type):
+        return {}
+
+    def step(self, belief, alarm):
+        return {}
+"""
+
+
+def toy_registry(fake_dist, hook_body: str, requires=()):
+    source = TOY + "\n\n@hookimpl\ndef regime_register_detectors(register):\n" + hook_body
+    eps = fake_dist("toy-plugin", {"toy_mod": source}, {"toy": "toy_mod"}, requires)
+    return load_registry(entry_points=eps)
+
+
+def test_register_by_class_takes_the_name_from_the_class(fake_dist):
+    registry = toy_registry(fake_dist, "    register(Page)\n")
+    component = registry.component("detector", "page")
+    assert component.status == "ok" and component.provider == "toy-plugin"
+    assert registry.get("detector", "page").__name__ == "Page"
+
+
+def test_partner_by_class_takes_its_domain_from_the_class(fake_dist):
+    source = TOY + "\n\n@hookimpl\ndef regime_register_partners(register):\n    register(Helper)\n"
+    eps = fake_dist("toy-partners", {"toy_partners": source}, {"toy": "toy_partners"})
+    registry = load_registry(entry_points=eps)
+    assert registry.names("partner", domain="toy") == ["toy-helper"]
+    assert registry.component("partner", "toy-helper", domain="toy").status == "ok"
+
+
+def test_name_mismatch_is_an_error_at_registration(fake_dist):
+    registry = toy_registry(fake_dist, "    register('other', Page)\n")
+    status = registry.component("detector", "other").status
+    assert status == "error: registered as 'other' but toy_mod:Page has name = 'page'"
+    assert any("toy-plugin 1.0" in line and "'other'" in line for line in registry.problems())
+    with pytest.raises(PluginError, match="registered as 'other'"):
+        registry.get("detector", "other")
+
+
+def test_class_without_a_name_is_an_error(fake_dist):
+    registry = toy_registry(fake_dist, "    register(Nameless)\n    register('n', Nameless)\n")
+    statuses = sorted(c.status for c in registry.of_kind("detector"))
+    assert statuses == ["error: register(toy_mod:Nameless) without a name: the class has no "
+                        "`name`", "error: registered as 'n' but toy_mod:Nameless has no name"]
+
+
+def test_wrong_kind_is_an_error_at_registration(fake_dist):
+    registry = toy_registry(fake_dist, "    register('keep', Keep)\n")
+    assert registry.component("detector", "keep").status == (
+        "error: toy_mod:Keep is not a Detector subclass (registered as a detector)")
+    with pytest.raises(PluginError, match="not a Detector subclass"):
+        registry.get("detector", "keep")
+
+
+def test_lazy_target_of_the_wrong_kind_or_name_fails_at_load(fake_dist):
+    registry = toy_registry(
+        fake_dist, "    register('keep', 'toy_mod:Keep')\n    register('pager', 'toy_mod:Page')\n")
+    assert registry.component("detector", "keep").status == "ok"  # not imported yet
+    with pytest.raises(PluginError, match="toy-plugin 1.0: toy_mod:Keep is not a Detector"):
+        registry.get("detector", "keep")
+    assert registry.component("detector", "keep").status.startswith("error: toy_mod:Keep")
+    with pytest.raises(PluginError, match="registered as 'pager' but toy_mod:Page has name"):
+        registry.get("detector", "pager")
+    assert len(registry.problems()) == 2
+
+
+def test_unknown_name_names_the_plugin_that_failed_to_import(fake_dist):
+    eps = fake_dist(
+        "regime-foo",
+        {"regime_foo": "raise ImportError('needs libfoo')\n"},
+        {"foo": "regime_foo"},
+    )
+    registry = load_registry(entry_points=builtin_entry_points() + eps)
+    with pytest.raises(PluginError) as info:
+        registry.get("detector", "x")
+    assert str(info.value).startswith(
+        "unknown detector 'x': plugin 'foo' (regime-foo 1.0) failed to import: ImportError: "
+        "needs libfoo")
+    assert "known: " in str(info.value) and "oracle" in str(info.value)
+
+
+def test_component_needing_a_missing_extra_is_unavailable_not_broken(fake_dist):
+    registry = toy_registry(
+        fake_dist,
+        "    register(Page, extra='sim')\n    register('pg', 'toy_mod:Page', extra='light')\n",
+        requires=('regime-no-such-dist==1.0; extra == "sim"', 'pluggy; extra == "light"',
+                  'toy-plugin[sim]; extra == "all"'),
+    )
+    expected = ("unavailable: needs the toy-plugin[sim] extra (pip install 'toy-plugin[sim]'); "
+                "not installed: regime-no-such-dist")
+    assert registry.component("detector", "page").status == expected
+    assert registry.component("detector", "pg").status == "ok"  # pluggy is installed
+    assert registry.problems() == []
+    with pytest.raises(PluginError, match=r"pip install 'toy-plugin\[sim\]'"):
+        registry.get("detector", "page")
+    from regime.core.registry import missing_for_extra
+
+    assert missing_for_extra("toy-plugin", "all") == ["regime-no-such-dist"]
+
+
+def test_every_builtin_component_loads_and_passes_its_checks():
+    registry = load_registry(entry_points=builtin_entry_points())
+    for component in registry.components:
+        component.load()
+    assert registry.problems() == []
+    assert {c.version for c in registry.components} == {md.version("regime")}

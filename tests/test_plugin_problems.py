@@ -1,0 +1,147 @@
+"""Plugin problems are visible from the command line (issue 11 item 7), and the framework
+works without a domain's extra (issue 12 item 6)."""
+
+import json
+import subprocess
+import sys
+
+from typer.testing import CliRunner
+
+from regime.cli import app
+
+runner = CliRunner()
+
+BROKEN = {"regime_foo": "raise ImportError('needs libfoo')\n"}
+
+WRONG_KIND = """
+from regime import Adapter, hookimpl
+
+
+class Keep(Adapter):
+    name = "keep"
+
+    def reset(self, initial_type):
+        return {}
+
+    def step(self, belief, alarm):
+        return {}
+
+
+@hookimpl
+def regime_register_detectors(register):
+    register("keep", Keep)
+"""
+
+
+def matrix(tmp_path, detector: str, domain: str = "overcooked"):
+    path = tmp_path / "m.yaml"
+    protocol = "v1" if domain == "overcooked" else "single-switch"
+    path.write_text(
+        "name: m\nseeds: [0]\nepisodes_per_seed: 2\nhorizon: 70\nswitch_window: [30, 45]\n"
+        "training: {train_episodes: 4, val_episodes: 4}\n"
+        f"domains:\n  - {{name: {domain}, protocol: {protocol}}}\n"
+        f"detectors:\n  - name: {detector}\n"
+    )
+    return path
+
+
+def test_plugins_exits_0_and_shows_versions_when_all_is_well():
+    result = runner.invoke(app, ["plugins", "--json"])
+    assert result.exit_code == 0, result.output
+    rows = json.loads(result.stdout)
+    assert {r["version"] for r in rows if r["provider"] == "regime"} == {"0.1.0"}
+    table = runner.invoke(app, ["plugins"])
+    assert table.exit_code == 0 and "version" in table.stdout and "0.1.0" in table.stdout
+
+
+def test_plugins_exits_1_with_a_broken_plugin(fake_dist):
+    fake_dist("regime-foo", BROKEN, {"foo": "regime_foo"})
+    result = runner.invoke(app, ["plugins", "--json"])
+    assert result.exit_code == 1
+    (row,) = [r for r in json.loads(result.stdout) if r["name"] == "foo"]
+    assert row["version"] == "1.0" and row["provider"] == "regime-foo"
+    assert row["status"].startswith("error: failed to import: ImportError: needs libfoo")
+    table = runner.invoke(app, ["plugins"])
+    assert table.exit_code == 1 and "regime-foo" in table.stdout
+
+
+def test_plugins_exits_1_with_a_component_of_the_wrong_kind(fake_dist):
+    fake_dist("regime-keep", {"regime_keep": WRONG_KIND}, {"keep": "regime_keep"})
+    result = runner.invoke(app, ["plugins", "--json"])
+    assert result.exit_code == 1
+    (row,) = [r for r in json.loads(result.stdout) if r["name"] == "keep"]
+    assert row["status"] == ("error: regime_keep:Keep is not a Detector subclass (registered "
+                             "as a detector)")
+
+
+def test_validate_and_run_name_the_failed_plugin_behind_an_unknown_name(fake_dist, tmp_path):
+    fake_dist("regime-foo", BROKEN, {"foo": "regime_foo"})
+    path = matrix(tmp_path, "foo")
+    db = tmp_path / "out.db"
+    for args in (["validate", str(path)], ["run", str(path), "--db", str(db)]):
+        result = runner.invoke(app, args)
+        assert result.exit_code == 2, result.output
+        (line,) = result.stderr.strip().splitlines()
+        assert line.startswith(
+            f"{path}:10: detectors[0].name: unknown detector 'foo': plugin 'foo' (regime-foo 1.0) "
+            "failed to import: ImportError: needs libfoo")
+        assert "Traceback" not in result.output
+    assert not db.exists()
+
+
+def test_validate_names_a_class_of_the_wrong_kind(fake_dist, tmp_path):
+    fake_dist("regime-keep", {"regime_keep": WRONG_KIND}, {"keep": "regime_keep"})
+    result = runner.invoke(app, ["validate", str(matrix(tmp_path, "keep"))])
+    assert result.exit_code == 2
+    assert "detector 'keep' from regime-keep 1.0: error: regime_keep:Keep is not a Detector " \
+           "subclass" in result.stderr
+
+
+# A Python whose import system cannot find ManiSkill or SAPIEN, as after
+# `pip install regime[overcooked]`: every regime command runs through it.
+WITHOUT_MANISKILL = """
+import importlib.abc, sys
+
+class Missing(importlib.abc.MetaPathFinder):
+    def find_spec(self, name, path=None, target=None):
+        if name.partition(".")[0] in ("mani_skill", "sapien"):
+            raise ModuleNotFoundError(f"No module named {name!r}", name=name)
+        return None
+
+sys.meta_path.insert(0, Missing())
+from regime.cli import app
+try:
+    app(sys.argv[1:])
+finally:
+    assert not {"mani_skill", "sapien"} & set(sys.modules)
+"""
+
+
+def without_maniskill(*args, cwd):
+    return subprocess.run([sys.executable, "-c", WITHOUT_MANISKILL, *args], capture_output=True,
+                          text=True, cwd=cwd)
+
+
+def test_the_framework_works_without_maniskill(tmp_path):
+    result = without_maniskill("plugins", "--json", cwd=tmp_path)
+    assert result.returncode == 0, result.stderr[-2000:]
+    rows = {(r["kind"], r["name"]): r for r in json.loads(result.stdout)}
+    expected = ("unavailable: needs the regime[maniskill] extra (pip install "
+                "'regime[maniskill]'); not installed: mani-skill, sapien")
+    assert rows["domain", "maniskill"]["status"] == expected
+    assert rows["partner", "helper"]["status"] == expected
+    assert rows["domain", "overcooked"]["status"] == "ok"
+    assert rows["detector", "gru"]["status"] == "ok"
+
+    result = without_maniskill("validate", str(matrix(tmp_path, "oracle", "maniskill")),
+                               cwd=tmp_path)
+    assert result.returncode == 2
+    assert "domains[0].name: domain 'maniskill' from regime 0.1.0: " + expected in result.stderr
+
+    path = matrix(tmp_path, "oracle")
+    result = without_maniskill("validate", str(path), cwd=tmp_path)
+    assert result.returncode == 0, result.stderr[-2000:]
+    db = tmp_path / "o.db"
+    result = without_maniskill("run", str(path), "--db", str(db), cwd=tmp_path)
+    assert result.returncode == 0, result.stderr[-2000:]
+    assert "2 episodes run" in result.stdout
