@@ -71,7 +71,7 @@ class BToMModels(SequenceModel):
 
     def forward(self, z: Tensor, prev: Tensor, types: Tensor | None = None) -> HeadOutput:
         out = self.per_type(z, prev)
-        if types is not None:
+        if types is not None and self.training:  # eval mode never reads labels
             index = types[..., None, None].expand(*out.shape[:-2], 1, out.shape[-1])
             action = out.gather(-2, index)[..., 0, :]
         else:  # eval without labels: the uniform mixture (only the validation loss reads it)
