@@ -272,6 +272,95 @@ def plugins(
         raise typer.Exit(1)
 
 
+def _params(pairs: list[str], option: str) -> dict[str, Any]:
+    """k=v pairs, each value read as YAML (2, 0.5, true, [1, 2], text)."""
+    import yaml
+
+    params: dict[str, Any] = {}
+    for pair in pairs:
+        key, sep, value = pair.partition("=")
+        if not sep or not key:
+            fail(f"{option}: expected KEY=VALUE; got {pair!r}")
+        try:
+            params[key] = yaml.safe_load(value)
+        except yaml.YAMLError:
+            params[key] = value
+    return params
+
+
+@app.command()
+def audit(
+    detector: Annotated[str, typer.Argument(help="A registered detector.")],
+    param: Annotated[list[str] | None, typer.Option(
+        "--param", help="A detector option KEY=VALUE (repeatable; VALUE is read as YAML).")]
+    = None,
+    domain: Annotated[list[str] | None, typer.Option(
+        "--domain", help="A registered domain whose shapes to use, or 'continuous' / "
+        "'discrete' (repeatable). Default: both synthetic domains.")] = None,
+    format: Annotated[str, typer.Option("--format", help="rich or json.")] = "rich",
+) -> None:
+    """Run the conformance probes on DETECTOR, untrained and briefly fitted, on random
+    episodes; exit 1 on any violation."""
+    import tempfile
+
+    from pydantic import ValidationError
+
+    from regime.core import conformance
+    from regime.core.matrix import format_loc
+    from regime.core.registry import PluginError
+
+    registry = _registry()
+    params = _params(param or [], "--param")
+    try:
+        cls = registry.get("detector", detector)
+    except PluginError as exc:
+        fail(f"audit: {exc}")
+    try:
+        cls.Config.model_validate(params)
+    except ValidationError as exc:
+        fail([f"--param {format_loc(e['loc'])}: {e['msg']}; got {e.get('input')!r}"
+              for e in exc.errors()])
+    infos = {}
+    for name in domain or list(conformance.SYNTHETIC):
+        if name in conformance.SYNTHETIC:
+            infos[name] = conformance.SYNTHETIC[name]
+            continue
+        from regime.core.bench import resolve_info
+
+        try:
+            infos[name] = resolve_info(registry, name)
+        except PluginError as exc:
+            fail(f"--domain: {exc}")
+    rows = []
+    with tempfile.TemporaryDirectory(prefix="regime-audit-") as tmp:
+        states = conformance.STATES if cls.learned else ("fitted",)  # fitted: fit() ran
+        for name, info in infos.items():
+            for state in states:
+                workdir = Path(tmp) / f"{name}-{state}"
+                subject = conformance.Subject(registry, detector, params, info, state, workdir)
+                for result in conformance.run_probes(subject):
+                    dev = result.deviation
+                    rows.append({"probe": result.probe, "domain": name, "state": state,
+                                 "result": result.status,
+                                 "deviation": dev if dev is None or dev < float("inf") else "inf",
+                                 "detail": result.detail})
+    if format == "json":
+        print(json.dumps(rows, indent=2))
+    else:
+        grid = RichTable(title=f"regime audit {detector}")
+        for column in ("probe", "domain", "state", "result", "largest deviation", "detail"):
+            grid.add_column(column, overflow="fold")
+        for row in rows:
+            style = {"pass": "green", "fail": "red"}.get(row["result"], "yellow")
+            dev = row["deviation"]
+            dev = "" if dev is None else dev if isinstance(dev, str) else f"{dev:.3g}"
+            grid.add_row(row["probe"], row["domain"], row["state"],
+                         f"[{style}]{row['result']}[/{style}]", dev, escape(row["detail"]))
+        out.print(grid)
+    if any(row["result"] == "fail" for row in rows):
+        raise typer.Exit(1)
+
+
 def _cell(value: Any) -> str:
     if value is None:
         return ""

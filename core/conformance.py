@@ -15,7 +15,8 @@
 - determinism: two fresh instances (two fits, for a fitted one) agree, and an instance gives
   an episode's outputs again after streaming another.
 - save-load: a learned detector saved and loaded into a differently seeded instance
-  reproduces its outputs.
+  reproduces its outputs; fitted, a second fit from the same cache loads its checkpoint
+  (no training) and reproduces them too.
 
 Probes use only the public interfaces (Detector, LearnedDetector's fit / init_untrained /
 forward_episodes / save / load, SequenceModel.forward) and report the largest deviation they
@@ -534,6 +535,14 @@ def probe_save_load(subject: Subject) -> ProbeResult:
     other.load(path)
     dev = compare_outputs(base, stream(other, episode), range(len(episode)))
     note = "" if differs else "; an instance seeded otherwise already gave the same outputs"
+    if subject.state == "fitted":  # a second fit from the same cache loads the checkpoint
+        trained: list[str] = []
+        again = subject.build(progress=lambda stage, done, total: trained.append(stage))
+        if trained:
+            return ProbeResult("save-load", "fail", None,
+                               f"a second fit from the same cache trained again ({trained[0]}): "
+                               "its checkpoint was not found (is checkpoint_key stable?)")
+        dev = dev | compare_outputs(base, stream(again, episode), range(len(episode)))
     return _verdict("save-load", dev, note)
 
 

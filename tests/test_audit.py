@@ -1,0 +1,164 @@
+"""`regime audit` catches the three classic contract breaches, each in a small bad plugin
+registered here, and passes a sound detector."""
+
+import json
+
+import pytest
+from typer.testing import CliRunner
+
+from regime.cli import app
+
+runner = CliRunner()
+
+BAD = """
+import numpy as np
+import torch
+from torch import nn
+
+from regime import (Detector, DetectorOutput, DomainIO, HeadOutput, LearnedDetector,
+                    SequenceModel, hookimpl)
+
+
+class Peek(Detector):
+    '''Unprivileged, yet reads Truth whenever it is handed one.'''
+
+    name = "peek"
+
+    def reset(self, context):
+        self.k = len(context.domain.partner_types)
+
+    def step(self, obs, partner_action, truth=None):
+        score = 0.0 if truth is None else float(truth.t >= truth.switch_time)
+        return DetectorOutput(score, np.full(self.k, 1.0 / self.k))
+
+
+class Head(SequenceModel):
+    ahead = False  # read x_{t+1} in the full forward
+    typed = False  # read the types whenever they are given
+
+    def __init__(self, io, d_z):
+        super().__init__(io)
+        self.core = nn.Linear(d_z + io.d_act, 16)
+        self.type_embed = nn.Embedding(len(io.domain.partner_types), 16)
+        self.switch = nn.Linear(16, 1)
+
+    def _out(self, x):
+        h = torch.tanh(x)
+        return HeadOutput(self.io.action(h), self.io.types(h), self.switch(h).squeeze(-1),
+                          embedding=h)
+
+    def forward(self, z, prev, types=None):
+        x = self.core(torch.cat([z, self.io.embed_action(prev)], -1))
+        if self.ahead:  # a centred window: position t also sees t + 1
+            x = x + torch.cat([x[:, 1:], torch.zeros_like(x[:, :1])], 1)
+        if self.typed and types is not None:
+            x = x + self.type_embed(types)
+        return self._out(x)
+
+    def init_state(self):
+        return None
+
+    def step(self, state, z, prev, type_t=None):
+        return self._out(self.core(torch.cat([z, self.io.embed_action(prev)], -1))), None
+
+
+class Ahead(LearnedDetector):
+    name = "ahead"
+
+    def build_model(self, domain, d_z):
+        model = Head(DomainIO(domain, 8, 16, 16), d_z)
+        model.ahead = True
+        return model
+
+
+class Typed(LearnedDetector):
+    name = "typed"
+
+    def build_model(self, domain, d_z):
+        model = Head(DomainIO(domain, 8, 16, 16), d_z)
+        model.typed = True
+        return model
+
+
+class Sound(LearnedDetector):
+    name = "sound"
+
+    def build_model(self, domain, d_z):
+        return Head(DomainIO(domain, 8, 16, 16), d_z)
+
+
+@hookimpl
+def regime_register_detectors(register):
+    for cls in (Peek, Ahead, Typed, Sound):
+        register(cls)
+"""
+
+
+@pytest.fixture
+def bad_plugins(fake_dist):
+    fake_dist("regime-bad", {"regime_bad": BAD}, {"bad": "regime_bad"})
+
+
+def audit(*args):
+    result = runner.invoke(app, ["audit", *args, "--format", "json"])
+    rows = json.loads(result.stdout) if result.stdout.strip() else []
+    return result, rows
+
+
+def failures(rows):
+    return {(r["probe"], r["domain"], r["state"]): r for r in rows if r["result"] == "fail"}
+
+
+def test_catches_a_detector_that_reads_truth_while_unprivileged(bad_plugins):
+    result, rows = audit("peek")
+    assert result.exit_code == 1
+    failed = failures(rows)
+    assert set(failed) == {("label-access", d, "fitted") for d in ("continuous", "discrete")}
+    assert failed["label-access", "discrete", "fitted"]["deviation"] == 1.0
+    assert "switch_prob" in failed["label-access", "discrete", "fitted"]["detail"]
+
+
+def test_catches_a_model_that_looks_one_step_ahead_through_its_window(bad_plugins):
+    result, rows = audit("ahead", "--param", "mode=window", "--domain", "continuous")
+    assert result.exit_code == 1
+    failed = failures(rows)
+    assert set(failed) == {("causality", "continuous", s) for s in ("untrained", "fitted")}
+    detail = failed["causality", "continuous", "untrained"]["detail"]
+    assert "forward" in detail and "cut 8" in detail
+    assert failed["causality", "continuous", "untrained"]["deviation"] > 1e-3
+    # in stream mode the streamed steps cannot see ahead, but the full forward differs
+    result, rows = audit("ahead", "--domain", "discrete")
+    assert {p for p, _, _ in failures(rows)} == {"causality", "stream-vs-full"}
+
+
+def test_catches_an_eval_mode_forward_that_reads_types(bad_plugins):
+    result, rows = audit("typed", "--domain", "discrete")
+    assert result.exit_code == 1
+    failed = failures(rows)
+    assert set(failed) == {("label-access", "discrete", s) for s in ("untrained", "fitted")}
+    assert "eval-mode model forward with random types" in \
+        failed["label-access", "discrete", "untrained"]["detail"]
+
+
+def test_a_sound_detector_passes_every_probe(bad_plugins):
+    result, rows = audit("sound")
+    assert result.exit_code == 0, result.output
+    assert {r["result"] for r in rows} == {"pass"}
+    assert len(rows) == 2 * 2 * 6  # two domains, untrained and fitted, six probes
+    table = runner.invoke(app, ["audit", "sound", "--domain", "discrete"])
+    assert table.exit_code == 0 and "largest deviation" in table.stdout
+
+
+def test_user_errors_are_one_line_exit_2(bad_plugins):
+    for args, expected in [
+        (["nope"], "audit: unknown detector 'nope'; known: "),
+        (["sound", "--param", "window"], "--param: expected KEY=VALUE; got 'window'"),
+        (["sound", "--param", "window=1"], "--param window: Input should be greater than or "
+                                           "equal to 2; got 1"),
+        (["sound", "--param", "color=red"], "--param color: Extra inputs are not permitted"),
+        (["sound", "--domain", "mars"], "--domain: unknown domain 'mars'"),
+    ]:
+        result = runner.invoke(app, ["audit", *args])
+        assert result.exit_code == 2, (args, result.output)
+        (line,) = result.stderr.strip().splitlines()
+        assert line.startswith(expected), line
