@@ -229,14 +229,17 @@ def head_fields(out: Any, row: int = 0) -> dict[str, Any]:
     return {k: None if v is None else v[row].detach().double().numpy() for k, v in fields.items()}
 
 
-def compare_heads(a: Any, b: Any, steps: slice, label: str,
+def compare_heads(a: Any, b: Any, steps: range, label: str,
                   tol: tuple[float, float] = FORWARD) -> Deviation:
+    """Two full forwards' fields at the given steps (batch row 0)."""
     fa, fb = head_fields(a), head_fields(b)
     total = Deviation()
     for name in sorted(set(fa) | set(fb)):
         x, y = fa.get(name), fb.get(name)
-        total = total | field_deviation(None if x is None else x[steps],
-                                        None if y is None else y[steps], f"{label} {name}", tol)
+        for t in steps:
+            total = total | field_deviation(None if x is None else x[t],
+                                            None if y is None else y[t],
+                                            f"{label} t={t} {name}", tol)
     return total
 
 
@@ -438,7 +441,7 @@ def probe_causality(subject: Subject) -> ProbeResult:
         dev = dev | compare_outputs(base, outs, range(cut + 1))
         responds |= compare_outputs(base, outs, range(cut + 1, len(episode))).value > 0
         if subject.learned:
-            upto = slice(0, cut + 1)
+            upto = range(cut + 1)
             dev = dev | compare_heads(full_base, _full(det, changed), upto,
                                       f"forward_episodes, cut {cut}:")
             dev = dev | compare_heads(model_base, _forward(det, [changed]), upto,
@@ -468,7 +471,7 @@ def probe_label_access(subject: Subject) -> ProbeResult:
         shape = (1, len(episode))
         random_types = torch.from_numpy(r.integers(0, k, shape).astype(np.int64))
         dev = dev | compare_heads(_forward(det, [episode], None),
-                                  _forward(det, [episode], random_types), slice(None),
+                                  _forward(det, [episode], random_types), range(len(episode)),
                                   "eval-mode model forward with random types:", FORWARD)
     return _verdict("label-access", dev)
 

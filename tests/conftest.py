@@ -23,16 +23,19 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 def make_distribution(
     root: Path, dist: str, modules: dict[str, str], entry_points: dict[str, str],
-    requires: tuple[str, ...] = (),
+    requires: tuple[str, ...] = (), version: str = "1.0",
 ) -> list[md.EntryPoint]:
-    """Write an installed-looking distribution under root and return its regime entry points;
+    """Write an installed-looking distribution under root and return its regime entry points.
+    `modules` maps a file path without .py ("mod", "pkg/__init__", "pkg/sub") to its source;
     `requires` are its Requires-Dist lines (e.g. 'x==1; extra == "sim"')."""
     root.mkdir(parents=True, exist_ok=True)
     for module, source in modules.items():
-        (root / f"{module}.py").write_text(textwrap.dedent(source))
-    info = root / f"{dist.replace('-', '_')}-1.0.dist-info"
+        path = root / f"{module}.py"
+        path.parent.mkdir(parents=True, exist_ok=True)
+        path.write_text(textwrap.dedent(source))
+    info = root / f"{dist.replace('-', '_')}-{version}.dist-info"
     info.mkdir(exist_ok=True)
-    metadata = f"Metadata-Version: 2.1\nName: {dist}\nVersion: 1.0\n"
+    metadata = f"Metadata-Version: 2.1\nName: {dist}\nVersion: {version}\n"
     metadata += "".join(f"Requires-Dist: {line}\n" for line in requires)
     (info / "METADATA").write_text(metadata)
     lines = "\n".join(f"{name} = {target}" for name, target in entry_points.items())
@@ -49,10 +52,11 @@ def fake_dist(tmp_path):
     made: list[str] = []
     roots: list[str] = []
 
-    def factory(dist, modules, entry_points, requires=()):
-        made.extend(modules)
+    def factory(dist, modules, entry_points, requires=(), version="1.0"):
+        made.extend(m.removesuffix("/__init__").replace("/", ".") for m in modules)
         roots.append(str(tmp_path / dist))
-        return make_distribution(tmp_path / dist, dist, modules, entry_points, requires)
+        return make_distribution(tmp_path / dist, dist, modules, entry_points, requires,
+                                 version)
 
     yield factory
     for module in made:
