@@ -3,7 +3,9 @@
 A plugin is a module (or object) exposed through the `regime` entry-point group; it
 implements any subset of these hooks with `@regime.hookimpl`. `register(name, target)` takes
 a component name and either the class itself or a lazy ``"package.module:Class"`` string,
-imported only when a matrix uses it (so `regime plugins` stays fast with torch-heavy plugins).
+imported only when a matrix uses it (so `regime plugins` stays fast with torch-heavy plugins);
+`register(Class)` takes the name from the class. `extra="x"` marks a component that needs
+its distribution's optional extra `x` (core/registry.py).
 New keyword arguments may be added to these hooks; pluggy passes each implementation only
 the arguments it names, so old plugins keep working.
 """
