@@ -560,13 +560,20 @@ RUNNERS: dict[str, Callable[[Subject], ProbeResult]] = {
 
 
 def run_probe(subject: Subject, probe: str) -> ProbeResult:
-    """One probe; a detector that raises fails it with the exception as the detail."""
+    """One probe, single-threaded as the runner's workers run; a detector that raises fails
+    it with the exception as the detail."""
+    import torch
+
     if subject.state == "untrained" and not subject.learned:
         return ProbeResult(probe, "n/a", None, "not learned: nothing to train (see fitted)")
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)
     try:
         return RUNNERS[probe](subject)
     except Exception as exc:  # the detector under test broke: that is the finding
         return ProbeResult(probe, "fail", None, f"raised {type(exc).__name__}: {exc}")
+    finally:
+        torch.set_num_threads(threads)
 
 
 def run_probes(subject: Subject, probes: Sequence[str] = PROBES) -> list[ProbeResult]:

@@ -42,6 +42,7 @@ def fit_twice(name: str, info: DomainInfo, tmp_path):
     are identical; returns the first fit and its data."""
     subject = conformance.Subject(REGISTRY, name, {"epochs": 2}, info, "fitted", tmp_path,
                                   training={"batch_size": 4, **TRAINING})
-    a, b = (subject.build(tag=tag).model.state_dict() for tag in "ab")
+    first, second = subject.build(tag="a"), subject.build(tag="b")
+    a, b = first.model.state_dict(), second.model.state_dict()
     assert all(torch.equal(a[k], b[k]) for k in a)
-    return subject.build(tag="a"), subject.splits
+    return first, subject.splits
