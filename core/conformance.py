@@ -437,7 +437,8 @@ def probe_causality(subject: Subject) -> ProbeResult:
     dev, responds = Deviation(), False
     for i, cut in enumerate(cut_points(len(episode))):
         changed = perturb(episode, subject.domain, cut, seed=i)
-        outs = stream(det, changed)
+        outs = stream(subject.build(), changed)  # a fresh instance: state kept across
+        # episodes is the determinism probe's finding, not this one's
         dev = dev | compare_outputs(base, outs, range(cut + 1))
         responds |= compare_outputs(base, outs, range(cut + 1, len(episode))).value > 0
         if subject.learned:
@@ -463,7 +464,7 @@ def probe_label_access(subject: Subject) -> ProbeResult:
     random_truths = [Truth(names[int(r.integers(len(names)))], int(r.integers(1, len(episode))),
                            t) for t in range(len(episode))]
     dev = compare_outputs(stream(det, episode, [None] * len(episode)),
-                          stream(det, episode, random_truths), range(len(episode)))
+                          stream(subject.build(), episode, random_truths), range(len(episode)))
     if subject.learned:
         import torch
 
@@ -485,13 +486,13 @@ def probe_stream_vs_full(subject: Subject) -> ProbeResult:
                            f"mode {mode!r} re-runs the model over a window; checked in stream mode")
     import torch
 
-    det = subject.build()
     discrete = subject.domain.action_kind == "discrete"
     dev = Deviation()
     for episode in subject.episodes:
         # forward_episodes takes no episode seeds: a stochastic detector (BToM's particle
         # filter) runs each episode as if seeded 0, so the stream is seeded 0 too
         episode = replace(episode, seed=0)
+        det = subject.build()
         outs = stream(det, episode)
         full = head_fields(_full(det, episode))
         action = torch.from_numpy(full["action"])

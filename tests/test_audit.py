@@ -1,5 +1,5 @@
-"""`regime audit` catches the three classic contract breaches, each in a small bad plugin
-registered here, and passes a sound detector."""
+"""`regime audit` catches each contract breach in a small bad plugin registered here, and
+passes a sound detector."""
 
 import json
 
@@ -30,6 +30,36 @@ class Peek(Detector):
     def step(self, obs, partner_action, truth=None):
         score = 0.0 if truth is None else float(truth.t >= truth.switch_time)
         return DetectorOutput(score, np.full(self.k, 1.0 / self.k))
+
+
+class Alias(Detector):
+    '''Returns its running buffer itself as the embedding, then updates it in place: an
+    output already handed back changes with later inputs.'''
+
+    name = "alias"
+
+    def reset(self, context):
+        self.k = len(context.domain.partner_types)
+        self.buffer = np.zeros(3)
+
+    def step(self, obs, partner_action, truth=None):
+        self.buffer *= 0.5
+        self.buffer += np.asarray(obs[:3], dtype=float)
+        return DetectorOutput(0.0, np.full(self.k, 1.0 / self.k), embedding=self.buffer)
+
+
+class Leaky(Detector):
+    '''Forgets to reset its statistic between episodes.'''
+
+    name = "leaky"
+    total = 0.0
+
+    def reset(self, context):
+        self.k = len(context.domain.partner_types)
+
+    def step(self, obs, partner_action, truth=None):
+        self.total += float(np.abs(obs).mean())
+        return DetectorOutput(1.0 - np.exp(-self.total / 50), np.full(self.k, 1.0 / self.k))
 
 
 class Head(SequenceModel):
@@ -80,6 +110,27 @@ class Typed(LearnedDetector):
         return model
 
 
+class Forgetful(LearnedDetector):
+    '''Keeps a fitted offset outside the model, so save/load loses it.'''
+
+    name = "forgetful"
+
+    def build_model(self, domain, d_z):
+        self.offset = float(torch.randn(()))  # seeded by the fit context
+        return Head(DomainIO(domain, 8, 16, 16), d_z)
+
+    def step(self, obs, partner_action, truth=None):
+        out = super().step(obs, partner_action, truth)
+        logit = np.log(out.switch_prob) - np.log1p(-out.switch_prob) + self.offset
+        out.switch_prob = float(1 / (1 + np.exp(-logit)))
+        return out
+
+    def forward_episodes(self, obs, prev, types=None):
+        out = super().forward_episodes(obs, prev, types)
+        out.switch_logits = out.switch_logits + self.offset
+        return out
+
+
 class Sound(LearnedDetector):
     name = "sound"
 
@@ -89,7 +140,7 @@ class Sound(LearnedDetector):
 
 @hookimpl
 def regime_register_detectors(register):
-    for cls in (Peek, Ahead, Typed, Sound):
+    for cls in (Peek, Alias, Leaky, Ahead, Typed, Forgetful, Sound):
         register(cls)
 """
 
@@ -124,7 +175,7 @@ def test_catches_a_model_that_looks_one_step_ahead_through_its_window(bad_plugin
     failed = failures(rows)
     assert set(failed) == {("causality", "continuous", s) for s in ("untrained", "fitted")}
     detail = failed["causality", "continuous", "untrained"]["detail"]
-    assert "forward" in detail and "cut 8" in detail
+    assert "forward" in detail and "cut 8: t=8 " in detail  # the step at the cut sees t + 1
     assert failed["causality", "continuous", "untrained"]["deviation"] > 1e-3
     # in stream mode the streamed steps cannot see ahead, but the full forward differs
     result, rows = audit("ahead", "--domain", "discrete")
@@ -138,6 +189,26 @@ def test_catches_an_eval_mode_forward_that_reads_types(bad_plugins):
     assert set(failed) == {("label-access", "discrete", s) for s in ("untrained", "fitted")}
     assert "eval-mode model forward with random types" in \
         failed["label-access", "discrete", "untrained"]["detail"]
+
+
+def test_catches_an_output_changed_after_it_was_returned(bad_plugins):
+    result, rows = audit("alias", "--domain", "continuous")
+    assert result.exit_code == 1
+    (failed,) = failures(rows).values()
+    assert failed["probe"] == "causality" and "t=0 embedding" in failed["detail"]
+
+
+def test_catches_state_kept_across_episodes(bad_plugins):
+    result, rows = audit("leaky", "--domain", "discrete")
+    assert result.exit_code == 1
+    (failed,) = failures(rows).values()
+    assert failed["probe"] == "determinism" and "switch_prob" in failed["detail"]
+
+
+def test_catches_fitted_state_that_save_load_loses(bad_plugins):
+    result, rows = audit("forgetful", "--domain", "continuous")
+    assert result.exit_code == 1
+    assert set(failures(rows)) == {("save-load", "continuous", s) for s in ("untrained", "fitted")}
 
 
 def test_a_sound_detector_passes_every_probe(bad_plugins):
