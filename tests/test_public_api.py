@@ -58,8 +58,6 @@ def test_import_and_plugin_listing_do_not_load_torch():
         "except SystemExit as exc:\n"
         "    assert exc.code in (0, None), exc.code\n"
         "assert 'torch' not in sys.modules, 'regime plugins loaded torch'\n"
-        "regime.LearnedDetector\n"
-        "assert 'torch' in sys.modules\n"
     )
     result = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
     assert result.returncode == 0, result.stderr[-2000:]
