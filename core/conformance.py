@@ -33,11 +33,13 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+import torch
 
 from regime.core.dataset import EpisodeSet, Splits
 from regime.core.fitting import FitContext
 from regime.core.interfaces import Detector, DetectorOutput, DomainInfo, EpisodeContext, Truth
 from regime.core.registry import Registry
+from regime.core.training import encode_backbone
 
 PROBES = ("shapes", "causality", "label-access", "stream-vs-full", "determinism", "save-load")
 STATES = ("untrained", "fitted")
@@ -86,10 +88,6 @@ class ProbeResult:
     status: str  # "pass", "fail" or "n/a"
     deviation: float | None = None  # the largest deviation seen (what the tolerance bounds)
     detail: str = ""
-
-    @property
-    def ok(self) -> bool:
-        return self.status != "fail"
 
     def line(self) -> str:
         dev = "" if self.deviation is None else f" (largest deviation {self.deviation:.3g})"
@@ -317,10 +315,6 @@ def _verdict(probe: str, dev: Deviation, note: str = "") -> ProbeResult:
 
 def _model_inputs(det: Any, episodes: Sequence[Episode]) -> tuple[Any, Any, Any]:
     """z, encoded a^c_{t-1} and true types of whole episodes, as a learned model reads them."""
-    import torch
-
-    from regime.core.training import encode_backbone
-
     obs = np.stack([e.obs for e in episodes])
     first = np.zeros(obs.shape[:2], dtype=bool)
     first[:, 0] = True
@@ -329,12 +323,13 @@ def _model_inputs(det: Any, episodes: Sequence[Episode]) -> tuple[Any, Any, Any]
     return z, prev, torch.from_numpy(np.stack([e.types for e in episodes]).astype(np.int64))
 
 
-def _forward(det: Any, episodes: Sequence[Episode], types: Any = "auto") -> Any:
-    """The model's full forward in eval mode; `types` default: the true ones if privileged."""
-    import torch
+TRUE_TYPES = object()  # _forward's default: the true types if the model is privileged
 
+
+def _forward(det: Any, episodes: Sequence[Episode], types: Any = TRUE_TYPES) -> Any:
+    """The model's full forward in eval mode, given `types` (a tensor or None)."""
     z, prev, true_types = _model_inputs(det, episodes)
-    if isinstance(types, str):
+    if types is TRUE_TYPES:
         types = true_types if det.model.privileged else None
     det.model.eval()
     with torch.inference_mode():
@@ -385,8 +380,6 @@ def _output_problems(out: Any, domain: DomainInfo, t: int, embed: list[int]) -> 
 
 def _head_problems(det: Any, episodes: Sequence[Episode], domain: DomainInfo) -> list[str]:
     """The full forward as training calls it (train mode, true types, batch of 2)."""
-    import torch
-
     z, prev, types = _model_inputs(det, episodes)
     b, h = types.shape
     k, a = len(domain.partner_types), domain.action_dim
@@ -466,8 +459,6 @@ def probe_label_access(subject: Subject) -> ProbeResult:
     dev = compare_outputs(stream(det, episode, [None] * len(episode)),
                           stream(subject.build(), episode, random_truths), range(len(episode)))
     if subject.learned:
-        import torch
-
         k = len(names)
         shape = (1, len(episode))
         random_types = torch.from_numpy(r.integers(0, k, shape).astype(np.int64))
@@ -484,8 +475,6 @@ def probe_stream_vs_full(subject: Subject) -> ProbeResult:
     if mode != "stream":
         return ProbeResult("stream-vs-full", "n/a", None,
                            f"mode {mode!r} re-runs the model over a window; checked in stream mode")
-    import torch
-
     discrete = subject.domain.action_kind == "discrete"
     dev = Deviation()
     for episode in subject.episodes:
@@ -563,8 +552,6 @@ RUNNERS: dict[str, Callable[[Subject], ProbeResult]] = {
 def run_probe(subject: Subject, probe: str) -> ProbeResult:
     """One probe, single-threaded as the runner's workers run; a detector that raises fails
     it with the exception as the detail."""
-    import torch
-
     if subject.state == "untrained" and not subject.learned:
         return ProbeResult(probe, "n/a", None, "not learned: nothing to train (see fitted)")
     threads = torch.get_num_threads()

@@ -134,7 +134,7 @@ class PluginFailure:
     plugin: str
     provider: str
     cause: str
-    stage: str = "import"  # what failed: "import", "register" (a hook raised), "load"
+    stage: str = "import"  # what failed: "import", or "register" (a hook raised)
     version: str = ""
 
     def describe(self) -> str:
@@ -384,6 +384,4 @@ def _component(kind: str, name: Any, target: Any, provider: str, version: str, p
         if not isinstance(target, str) and status == "ok":
             problem = check_target(kind, name, target, meta.get("domain"))
             status = f"error: {problem}" if problem else "ok"
-    if extra is not None:
-        meta["extra"] = extra
     return Component(kind, name, target, provider, plugin, meta, status, version)
