@@ -88,8 +88,8 @@ def test_window_mode_reruns_the_last_T_steps(name, tmp_path):
     assert abs(stream_outs[-1].switch_prob - outs[-1].switch_prob) > 1e-7  # a different mode
 
 
-def test_context_conditioned_needs_truth():
-    det = build("context-conditioned", MANISKILL, None)
+def test_context_conditioned_needs_truth(tmp_path):
+    det = build("context-conditioned", MANISKILL, tmp_path)
     det.reset(EpisodeContext(MANISKILL, 6, 0))
     with pytest.raises(RuntimeError, match="privileged"):
         det.step(np.zeros(MANISKILL.obs_dim, np.float32), None, None)
@@ -136,13 +136,13 @@ def test_context_conditioned_default_ignores_every_per_step_type(tmp_path):
     assert not np.allclose(a[-1].type_probs, c[-1].type_probs)
 
 
-def test_training_context_is_what_truth_carries():
+def test_training_context_is_what_truth_carries(tmp_path):
     """The context tensors the model trains on are the types truth_at hands it live."""
     names = MANISKILL.partner_types
     schedule = Schedule(((BEFORE, 0), (AFTER, T_S)))
     types = types_of((BEFORE, 0), (AFTER, T_S))[None]
     for params in ({}, {"context": "delayed", "delay": 2}):
-        det = build("context-conditioned", MANISKILL, None, **params)
+        det = build("context-conditioned", MANISKILL, tmp_path, **params)
         live = [names.index(truth_at(det, schedule.type_at, t).partner_type) for t in range(20)]
         assert visible_types(types, det.truth_delay)[0].tolist() == live
 
