@@ -37,6 +37,7 @@ app.add_typer(bench_app, name="bench")
 # Wide tables stay whole when piped (rich would wrap them at 80 columns).
 out = Console(width=None if sys.stdout.isatty() else 200)
 err = Console(stderr=True)
+EPISODE_BUDGET = 10**6  # regime.core.matrix.EPISODE_BUDGET (not imported: keeps --help fast)
 
 
 class UserError(Exception):
@@ -68,7 +69,19 @@ def _progress() -> Progress:
     )
 
 
-def _run_one(matrix: Path, db: Path | None, workers: int, registry: Any) -> Any:
+def _budget(yes: bool, max_episodes: int) -> int | None:
+    return None if yes else max_episodes
+
+
+YesOption = Annotated[bool, typer.Option("--yes", help="Run a matrix over the episode budget.")]
+BudgetOption = Annotated[int, typer.Option(
+    "--max-episodes", min=1, help="Refuse a matrix that would run more episodes (test and "
+    "open-loop) than this, unless --yes.")]
+
+
+def _run_one(
+    matrix: Path, db: Path | None, workers: int, registry: Any, max_episodes: int | None
+) -> Any:
     """run_matrix with progress bars; user errors become one-line messages and exit 2."""
     from regime.core.matrix import MatrixError
     from regime.core.registry import PluginError
@@ -77,7 +90,8 @@ def _run_one(matrix: Path, db: Path | None, workers: int, registry: Any) -> Any:
 
     try:
         with _progress() as progress:
-            return run_matrix(matrix, db, workers, registry, progress, " ".join(sys.argv))
+            return run_matrix(matrix, db, workers, registry, progress, " ".join(sys.argv),
+                              max_episodes=max_episodes)
     except MatrixError as exc:
         fail(exc.problems)
     except (PluginError, StoreError) as exc:
@@ -90,9 +104,11 @@ def run(
     db: Annotated[Path | None, typer.Option(help="Results db (default: the matrix's).")] = None,
     workers: Annotated[int, typer.Option(min=1, help="Worker processes.")] = 1,
     table: Annotated[str | None, typer.Option(help="Print this table when done.")] = None,
+    yes: YesOption = False,
+    max_episodes: BudgetOption = EPISODE_BUDGET,
 ) -> None:
     """Run every cell of MATRIX (skipping stored work) and store the results."""
-    summary = _run_one(matrix, db, workers, _registry())
+    summary = _run_one(matrix, db, workers, _registry(), _budget(yes, max_episodes))
     out.print(
         f"run {summary.run_id}: {summary.cells} cells, {summary.episodes_run} episodes run, "
         f"{summary.episodes_skipped} already stored -> {summary.db}"
@@ -103,13 +119,17 @@ def run(
 
 
 @app.command()
-def validate(matrix: Annotated[Path, typer.Argument(help="Experiment matrix (YAML).")]) -> None:
+def validate(
+    matrix: Annotated[Path, typer.Argument(help="Experiment matrix (YAML).")],
+    yes: YesOption = False,
+    max_episodes: BudgetOption = EPISODE_BUDGET,
+) -> None:
     """Check MATRIX and the plugins it names without running anything."""
     from regime.core.matrix import MatrixError, expand, load_matrix
 
     registry = _registry()
     try:
-        spec = load_matrix(matrix, registry)
+        spec = load_matrix(matrix, registry, _budget(yes, max_episodes))
         cells = expand(spec, registry)
     except MatrixError as exc:
         fail(exc.problems)
@@ -202,6 +222,8 @@ def reproduce(
     workers: Annotated[int, typer.Option(min=1, help="Worker processes.")] = 1,
     out_dir: Annotated[Path, typer.Option("--out", help="Tables and figures go here.")]
     = Path("paper"),
+    yes: YesOption = False,
+    max_episodes: BudgetOption = EPISODE_BUDGET,
 ) -> None:
     """Run the paper's matrices, then write every table (markdown, LaTeX) and figure."""
     from regime.core import tables
@@ -214,13 +236,13 @@ def reproduce(
     problems = []
     for path in paths:  # validate every matrix before running any
         try:
-            load_matrix(path, registry)
+            load_matrix(path, registry, _budget(yes, max_episodes))
         except MatrixError as exc:
             problems += exc.problems
     if problems:
         fail(problems)
     for path in paths:
-        summary = _run_one(path, db, workers, registry)
+        summary = _run_one(path, db, workers, registry, _budget(yes, max_episodes))
         out.print(f"{path.name}: {summary.episodes_run} episodes run, "
                   f"{summary.episodes_skipped} already stored")
     store = Store.open(db, create=False)

@@ -174,6 +174,25 @@ class Environment(ABC):
     def step(self, strategy: Mapping[str, float]) -> StepRecord:
         """Advance one control step under the ego strategy; returns the record for t + 1."""
 
+    @classmethod
+    def describe(cls, config: PluginConfig, partners: Sequence[str]) -> DomainInfo | None:
+        """The `info` an instance with these partner types will have, known without building
+        a simulator, so a matrix can be checked before it runs (adapter mappings); None: not
+        known until built. Raise ValueError for partner types the domain cannot serve."""
+        return None
+
+    @classmethod
+    def check_schedule(
+        cls, config: PluginConfig, horizon: int, switch_window: tuple[int, int], protocol: str
+    ) -> list[tuple[tuple[str, ...], str]]:
+        """Problems that stop `schedule` fitting every episode in the horizon, each as (field
+        path within the domain entry, message); checked before a matrix runs."""
+        start, end = switch_window
+        if not 0 < start <= end < horizon:
+            return [(("switch_window",), f"expected 0 < start <= end < horizon ({horizon}); "
+                     f"got {list(switch_window)}")]
+        return []
+
     def schedule(
         self,
         rng: np.random.Generator,
@@ -266,6 +285,12 @@ class Adapter(ABC):
     def __init__(self, config: PluginConfig | None, domain: DomainInfo) -> None:
         self.config = config or self.Config()
         self.domain = domain
+
+    @classmethod
+    def check(cls, config: PluginConfig, domain: DomainInfo) -> list[tuple[tuple[str, ...], str]]:
+        """Problems of these options in this domain (e.g. a mapping to a strategy the domain
+        lacks), each as (field path within params, message); checked before a matrix runs."""
+        return []
 
     @abstractmethod
     def reset(self, initial_type: str) -> dict[str, float]:

@@ -1,23 +1,52 @@
 """Experiment matrices: YAML in, validated specs and content-hashed cells out.
 
-A matrix is validated whole (core fields, then every plugin's own options) before anything
-runs; each problem becomes one line naming the file, the YAML line, the dotted field path and
-what was expected.
+A matrix is validated whole (core fields, then every plugin's own options, then the rules
+that span fields) before anything runs; each problem becomes one line naming the file, the
+YAML line, the dotted field path and what was expected. Hostile files (any bytes, any size,
+deep nesting, alias bombs) are refused in milliseconds, before any value is built.
 """
 
 from __future__ import annotations
 
 import hashlib
 import json
+import re
+import stat
 from dataclasses import dataclass
 from itertools import permutations
 from pathlib import Path
-from typing import Any, Literal
+from typing import Annotated, Any, Literal
 
 import yaml
-from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator
+from pydantic_core import PydanticCustomError
 
+from regime.core.interfaces import Environment
 from regime.core.registry import PluginError, Registry
+
+MAX_MATRIX_BYTES = 1 << 20  # a matrix is a few KB; anything larger is not one
+MAX_DEPTH = 32  # nesting levels (a matrix needs about 6)
+MAX_NODES = 100_000  # YAML values after expanding aliases (alias bombs)
+EPISODE_BUDGET = 10**6  # default; a larger matrix needs --yes (or --max-episodes)
+MAX_SEED = 2**31 - 1  # seeds feed numpy and torch generators
+MAX_HORIZON = 100_000  # steps per episode (the paper uses 200 and 300)
+
+Seed = Annotated[int, Field(ge=0, le=MAX_SEED)]
+Tolerance = Annotated[int, Field(ge=0)]
+
+
+def _invalid(message: str) -> PydanticCustomError:
+    return PydanticCustomError("matrix_rule", message)
+
+
+def _distinct(values: list, what: str) -> list:
+    seen = set()
+    for value in values:
+        key = json.dumps(value)
+        if key in seen:
+            raise _invalid(f"{what} {value!r} is listed twice; expected distinct values")
+        seen.add(key)
+    return values
 
 
 class Strict(BaseModel):
@@ -32,13 +61,27 @@ class PluginRef(Strict):
 class DomainEntry(Strict):
     name: str
     label: str | None = None
-    horizon: int | None = Field(default=None, ge=2)
+    horizon: int | None = Field(default=None, ge=2, le=MAX_HORIZON)
     switch_window: tuple[int, int] | None = None
     partners: list[str] | None = None  # default: every partner type the domain registers
     transitions: Literal["all"] | list[tuple[str, str]] = "all"
     protocol: str = "single-switch"
     options: dict[str, Any] = Field(default_factory=dict)
     evaluate: bool = True  # False: only a training source for detectors' `train_on`
+
+    @field_validator("partners")
+    @classmethod
+    def _distinct_partners(cls, value: list[str] | None) -> list[str] | None:
+        return None if value is None else _distinct(value, "partner type")
+
+    @field_validator("transitions")
+    @classmethod
+    def _some_transitions(cls, value):
+        if value != "all":
+            if not value:
+                raise _invalid("expected at least one [before, after] transition, or 'all'")
+            _distinct([list(p) for p in value], "transition")
+        return value
 
     @property
     def key(self) -> str:
@@ -89,9 +132,10 @@ class Matrix(Strict):
     name: str
     description: str = ""
     db: str = "results.db"
-    seeds: list[int] = Field(min_length=1)
+    seeds: list[Seed] = Field(min_length=1)
     episodes_per_seed: int = Field(ge=1)
-    horizon: int = Field(default=200, ge=2)  # paper Sec. "Experimental Setup": 200 steps
+    # paper Sec. "Experimental Setup": 200 steps
+    horizon: int = Field(default=200, ge=2, le=MAX_HORIZON)
     switch_window: tuple[int, int] = (30, 100)  # paper: t_s ~ U[30, 100]
     domains: list[DomainEntry] = Field(min_length=1)
     detectors: list[DetectorEntry] = Field(min_length=1)
@@ -100,19 +144,12 @@ class Matrix(Strict):
     training: Training = Training()
     calibration: Calibration = Calibration()
     traces: Traces = Traces()
-    tolerances: list[int] = Field(default_factory=lambda: [3, 5])
+    tolerances: list[Tolerance] = Field(default_factory=lambda: [3, 5], min_length=1)
 
-    @model_validator(mode="after")
-    def _unique_labels(self) -> Matrix:
-        if not any(d.evaluate for d in self.domains):
-            raise ValueError("domains: at least one domain must have evaluate: true")
-        for field_name, entries in (("domains", self.domains), ("detectors", self.detectors)):
-            seen: set[str] = set()
-            for entry in entries:
-                if entry.key in seen:
-                    raise ValueError(f"{field_name}: label {entry.key!r} is used twice")
-                seen.add(entry.key)
-        return self
+    @field_validator("seeds")
+    @classmethod
+    def _distinct_seeds(cls, value: list[int]) -> list[int]:
+        return _distinct(value, "seed")
 
 
 @dataclass(frozen=True)
@@ -183,135 +220,355 @@ def _describe(err: dict[str, Any]) -> str:
     return msg
 
 
-def _problems(path: Path, root: yaml.Node | None, exc: ValidationError, prefix=()) -> list[str]:
-    lines = []
+def _field_path(loc: tuple[Any, ...], data: Any) -> tuple[Any, ...]:
+    """pydantic's error location without the names it gives union branches (e.g. the
+    `list[tuple[str, str]]` of transitions: 'all' | list): a string part that indexes a value
+    that is not a mapping, or that names a type, is a branch."""
+    out = []
+    for part in loc:
+        if isinstance(part, str) and (not isinstance(data, dict) or "[" in part
+                                      or part.startswith("function-")):
+            continue
+        out.append(part)
+        if isinstance(data, dict):
+            data = data.get(part)
+        elif isinstance(data, list) and isinstance(part, int) and part < len(data):
+            data = data[part]
+        else:
+            data = None
+    return tuple(out)
+
+
+def _problems(path: Path, root: yaml.Node | None, exc: ValidationError, prefix=(),
+              data: Any = None) -> list[str]:
+    """One line per field: the alternatives of a union are joined by "or"."""
+    messages: dict[tuple[Any, ...], list[str]] = {}
     for err in exc.errors():
-        loc = tuple(prefix) + tuple(p for p in err["loc"] if not str(p).startswith("function-"))
-        # pydantic reports union branches (e.g. transitions: 'all' | list) as loc parts
-        loc = tuple(p for p in loc if p not in ("literal['all']", "list[tuple[str,str]]"))
+        loc = tuple(prefix) + _field_path(err["loc"], data)
+        messages.setdefault(loc, [])
+        if _describe(err) not in messages[loc]:
+            messages[loc].append(_describe(err))
+    lines = []
+    for loc, found in messages.items():
         line = _line_of(root, loc)
         where = f"{path}:{line}" if line else str(path)
-        lines.append(f"{where}: {format_loc(loc)}: {_describe(err)}")
-    return list(dict.fromkeys(lines))
+        lines.append(f"{where}: {format_loc(loc)}: {'; or '.join(found)}")
+    return lines
+
+
+class _Loader(getattr(yaml, "CSafeLoader", yaml.SafeLoader)):  # type: ignore[misc]
+    """The safe loader (libyaml where available) with YAML 1.2 scalars: only true/false are
+    booleans (`yes`, `no`, `on`, `off` stay strings, so `episodes_per_seed: yes` is an
+    error, not 1) and `1e-3` is a float."""
+
+
+_Loader.yaml_implicit_resolvers = {
+    first: [(tag, rx) for tag, rx in resolvers if tag != "tag:yaml.org,2002:bool"]
+    for first, resolvers in yaml.SafeLoader.yaml_implicit_resolvers.items()
+}
+_Loader.add_implicit_resolver(
+    "tag:yaml.org,2002:bool", re.compile(r"^(?:true|True|TRUE|false|False|FALSE)$"), list("tTfF")
+)
+_Loader.add_implicit_resolver(
+    "tag:yaml.org,2002:float",
+    re.compile(r"^[-+]?(?:[0-9]+(?:\.[0-9]*)?|\.[0-9]+)[eE][-+]?[0-9]+$"),
+    list("-+0123456789."),
+)
+
+
+def _read_text(path: Path) -> str:
+    """The file's text, refusing what cannot be a matrix before reading much of it."""
+    try:
+        info = path.stat()
+        if not stat.S_ISREG(info.st_mode):
+            raise MatrixError([f"{path}: not a regular file"])
+        if info.st_size > MAX_MATRIX_BYTES:
+            raise MatrixError([f"{path}: {info.st_size} bytes; a matrix file is at most "
+                               f"{MAX_MATRIX_BYTES} bytes"])
+        with path.open("rb") as handle:
+            raw = handle.read(MAX_MATRIX_BYTES + 1)
+    except OSError as exc:
+        raise MatrixError([f"{path}: cannot read: {exc.strerror or exc}"]) from None
+    if len(raw) > MAX_MATRIX_BYTES:
+        raise MatrixError([f"{path}: more than {MAX_MATRIX_BYTES} bytes; a matrix file is at "
+                           f"most {MAX_MATRIX_BYTES} bytes"])
+    try:
+        return raw.decode("utf-8")
+    except UnicodeDecodeError as exc:
+        line = raw.count(b"\n", 0, exc.start) + 1
+        raise MatrixError([f"{path}:{line}: not UTF-8 text (byte 0x{raw[exc.start]:02x} at "
+                           f"offset {exc.start})"]) from None
+
+
+_PLAIN_TAGS = {f"tag:yaml.org,2002:{t}" for t in ("str", "int", "float", "bool", "null", "map",
+                                                  "seq", "merge")}
+
+
+def _check_tree(path: Path, root: yaml.Node) -> None:
+    """Depth, size after alias expansion, recursive aliases and duplicate keys, checked on
+    the node graph without recursion (aliases share nodes, so the graph stays small)."""
+    problems: list[tuple[int, str]] = []
+    sizes: dict[int, int] = {}  # node id -> values in its expansion
+    heights: dict[int, int] = {}  # node id -> nesting levels in its expansion
+    stack: list[tuple[yaml.Node, int, bool]] = [(root, 1, False)]
+    open_nodes: set[int] = set()
+    while stack:
+        node, depth, done = stack.pop()
+        line = node.start_mark.line + 1
+        if done:
+            open_nodes.discard(id(node))
+            children = _children(node)
+            sizes[id(node)] = 1 + sum(sizes[id(c)] for c in children)
+            heights[id(node)] = 1 + max((heights[id(c)] for c in children), default=0)
+            if sizes[id(node)] > MAX_NODES:
+                raise MatrixError([f"{path}:{line}: more than {MAX_NODES} values once aliases "
+                                   "are expanded; a matrix is far smaller"])
+            if heights[id(node)] > MAX_DEPTH:  # aliases can nest deeper than the text
+                raise MatrixError([f"{path}:{line}: nested more than {MAX_DEPTH} levels deep"])
+            continue
+        if id(node) in sizes:
+            continue
+        if id(node) in open_nodes:
+            raise MatrixError([f"{path}:{line}: recursive alias (a value contains itself)"])
+        if depth > MAX_DEPTH:
+            raise MatrixError([f"{path}:{line}: nested more than {MAX_DEPTH} levels deep"])
+        open_nodes.add(id(node))
+        stack.append((node, depth, True))
+        if node.tag not in _PLAIN_TAGS:
+            problems.append((line, "unsupported YAML value of type "
+                             f"{node.tag.replace('tag:yaml.org,2002:', '!!')}; expected plain "
+                             "text, numbers, true/false, lists and mappings (quote a date)"))
+        if isinstance(node, yaml.MappingNode):
+            seen: dict[Any, int] = {}
+            for key, _ in node.value:
+                if isinstance(key, yaml.ScalarNode) and key.tag != "tag:yaml.org,2002:merge":
+                    if key.value in seen:
+                        problems.append((key.start_mark.line + 1, f"{key.value}: duplicate key "
+                                         f"(first at line {seen[key.value]}); each key may "
+                                         "appear once"))
+                    seen.setdefault(key.value, key.start_mark.line + 1)
+        for child in _children(node):
+            stack.append((child, depth + 1, False))
+    if problems:
+        raise MatrixError([f"{path}:{line}: {message}" for line, message in sorted(problems)])
+
+
+def _children(node: yaml.Node) -> list[yaml.Node]:
+    if isinstance(node, yaml.MappingNode):
+        return [n for pair in node.value for n in pair]
+    if isinstance(node, yaml.SequenceNode):
+        return list(node.value)
+    return []
 
 
 def read_yaml(path: Path) -> tuple[Any, yaml.Node | None]:
     """Parse with the safe loader only; also return the node tree for line numbers."""
+    text = _read_text(path)
     try:
-        text = path.read_text()
-    except OSError as exc:
-        raise MatrixError([f"{path}: cannot read: {exc.strerror}"]) from exc
-    try:
-        data = yaml.safe_load(text)
-        root = yaml.compose(text, Loader=yaml.SafeLoader)
+        root = yaml.compose(text, Loader=_Loader)
+        if root is not None:
+            _check_tree(path, root)
+            loader = _Loader("")
+            try:
+                data = loader.construct_document(root)
+            finally:
+                loader.dispose()
+        else:
+            data = None
     except yaml.YAMLError as exc:
         mark = getattr(exc, "problem_mark", None)
-        where = f"{path}:{mark.line + 1}" if mark else str(path)
+        position = getattr(exc, "position", None)  # the reader's errors (control characters)
+        if mark is not None:
+            where = f"{path}:{mark.line + 1}"
+        elif isinstance(position, int):
+            where = f"{path}:{text.count(chr(10), 0, position) + 1}"
+        else:
+            where = str(path)
         problem = getattr(exc, "problem", None) or str(exc)
-        raise MatrixError([f"{where}: not valid YAML: {problem}"]) from exc
+        raise MatrixError([f"{where}: not valid YAML: {' '.join(str(problem).split())}"]) from None
+    except RecursionError:  # the pure-Python parser, where libyaml is missing
+        raise MatrixError([f"{path}: nested too deeply to parse"]) from None
     if not isinstance(data, dict):
         raise MatrixError([f"{path}: expected a mapping of matrix fields at the top level"])
     return data, root
 
 
-def load_matrix(path: str | Path, registry: Registry) -> Matrix:
-    """Read and validate a matrix, including every plugin's options; raise MatrixError."""
+def _validated(model: type[BaseModel], data: Any) -> BaseModel:
+    """Validate as JSON in strict mode: booleans are not numbers, strings are not numbers,
+    and lists stand for tuples (as they must in YAML)."""
+    return model.model_validate_json(json.dumps(data, default=repr), strict=True)
+
+
+def load_matrix(
+    path: str | Path, registry: Registry, max_episodes: int | None = EPISODE_BUDGET
+) -> Matrix:
+    """Read and validate a matrix, including every plugin's options and the rules that span
+    fields; refuse one that would run more than `max_episodes` episodes (None: no limit).
+    Raise MatrixError with every problem."""
     path = Path(path)
     data, root = read_yaml(path)
     try:
-        matrix = Matrix.model_validate(data)
+        matrix = _validated(Matrix, data)
     except ValidationError as exc:
-        raise MatrixError(_problems(path, root, exc)) from None
+        raise MatrixError(_problems(path, root, exc, data=data)) from None
+    assert isinstance(matrix, Matrix)
     problems = validate_plugins(matrix, registry, path, root)
+    if not problems and max_episodes is not None:
+        test, open_loop = episode_count(matrix, registry)
+        if test + open_loop > max_episodes:
+            loc = ("episodes_per_seed",)
+            problems.append(
+                f"{path}:{_line_of(root, loc)}: episodes_per_seed: the matrix would run "
+                f"{test + open_loop} episodes ({test} test, {open_loop} open-loop for fitting), "
+                f"more than the budget of {max_episodes}; pass --yes to run it anyway"
+            )
     if problems:
         raise MatrixError(problems)
     return matrix
 
 
+def episode_count(matrix: Matrix, registry: Registry) -> tuple[int, int]:
+    """Test episodes, and open-loop episodes generated for fitting and calibration."""
+    evaluated = [d for d in matrix.domains if d.evaluate]
+    seeds = len(matrix.seeds)
+    test = len(evaluated) * len(matrix.detectors) * seeds * matrix.episodes_per_seed
+    sets: set[tuple[str, str]] = set()  # (training domain, evaluation domain) pairs
+    for det in matrix.detectors:
+        cls = registry.get("detector", det.name)
+        if getattr(cls, "learned", False) or getattr(cls, "calibrated", True):
+            for domain in evaluated:
+                sets.add((det.train_on or domain.key, domain.key))
+    training = matrix.training
+    trained_on = {source for source, _ in sets}
+    cross = {target for source, target in sets if source != target}
+    per_seed = (len(trained_on) * (training.train_episodes + training.val_episodes)
+                + len(cross) * training.train_episodes)
+    return test, per_seed * seeds
+
+
 def _check_config(cls: Any, params: dict, path, root, loc) -> list[str]:
     try:
-        cls.Config.model_validate(params)
+        _validated(cls.Config, params)
     except ValidationError as exc:
-        return _problems(path, root, exc, prefix=loc)
+        return _problems(path, root, exc, prefix=loc, data=params)
     return []
 
 
 def validate_plugins(matrix: Matrix, registry: Registry, path: Path, root) -> list[str]:
-    """Every plugin a matrix names exists, loads, and accepts its options."""
+    """Every plugin a matrix names exists, loads and accepts its options, and the rules that
+    span fields hold (labels, transitions, schedules within the horizon, adapter mappings)."""
     problems: list[str] = []
 
     def where(loc: tuple) -> str:
         line = _line_of(root, loc)
         return f"{path}:{line}" if line else str(path)
 
+    def report(loc: tuple, message: str) -> None:
+        problems.append(f"{where(loc)}: {format_loc(loc)}: {message}")
+
     def get(kind: str, name: str, loc: tuple, domain: str | None = None):
         try:
             return registry.get(kind, name, domain)
         except PluginError as exc:
-            problems.append(f"{where(loc)}: {format_loc(loc)}: {exc}")
+            report(loc, str(exc))
             return None
 
+    if not any(d.evaluate for d in matrix.domains):
+        report(("domains",), "at least one domain must have evaluate: true")
+    for field_name, entries in (("domains", matrix.domains), ("detectors", matrix.detectors)):
+        seen: set[str] = set()
+        for i, entry in enumerate(entries):
+            if entry.key in seen:
+                field = "label" if entry.label else "name"
+                report((field_name, i, field), f"label {entry.key!r} is used twice; "
+                       "give each entry a distinct label")
+            seen.add(entry.key)
+
     domain_keys = {d.key for d in matrix.domains}
+    described: dict[int, Any] = {}  # domain entry index -> DomainInfo (None: unknown)
     for i, entry in enumerate(matrix.domains):
         cls = get("domain", entry.name, ("domains", i, "name"))
         if cls is None:
             continue
-        problems += _check_config(cls, entry.options, path, root, ("domains", i, "options"))
+        config_problems = _check_config(cls, entry.options, path, root, ("domains", i, "options"))
+        problems += config_problems
         known = registry.names("partner", domain=entry.name)
         for j, partner in enumerate(entry.partners or []):
             if partner not in known:
-                loc = ("domains", i, "partners", j)
-                problems.append(
-                    f"{where(loc)}: {format_loc(loc)}: unknown partner type {partner!r} for "
-                    f"domain {entry.name!r}; known: {', '.join(sorted(known)) or 'none'}"
-                )
-        partners = entry.partners or known
+                report(("domains", i, "partners", j), f"unknown partner type {partner!r} for "
+                       f"domain {entry.name!r}; known: {', '.join(sorted(known)) or 'none'}")
+        partners = entry.partners or sorted(known)
         if entry.transitions != "all":
             for j, pair in enumerate(entry.transitions):
-                loc = ("domains", i, "transitions", j)
                 bad = [p for p in pair if p not in partners]
                 if bad or pair[0] == pair[1]:
-                    problems.append(
-                        f"{where(loc)}: {format_loc(loc)}: expected two different partner types "
-                        f"from {sorted(partners)}; got {list(pair)}"
-                    )
+                    report(("domains", i, "transitions", j), "expected two different partner "
+                           f"types from {sorted(partners)}; got {list(pair)}")
+        elif len(partners) < 2:
+            loc = ("domains", i, "partners") if entry.partners else ("domains", i, "name")
+            report(loc, "transitions 'all' needs at least two partner types to switch "
+                   f"between; got {list(partners)}")
         protocols = getattr(cls, "protocols", ("single-switch",))
         if entry.protocol not in protocols:
-            loc = ("domains", i, "protocol")
-            problems.append(
-                f"{where(loc)}: {format_loc(loc)}: expected one of {list(protocols)}; "
-                f"got {entry.protocol!r}"
-            )
+            report(("domains", i, "protocol"),
+                   f"expected one of {list(protocols)}; got {entry.protocol!r}")
         window = entry.switch_window or matrix.switch_window
         horizon = entry.horizon or matrix.horizon
-        if not 0 < window[0] <= window[1] < horizon:
-            loc = ("domains", i, "switch_window") if entry.switch_window else ("switch_window",)
-            problems.append(
-                f"{where(loc)}: {format_loc(loc)}: expected 0 < start <= end < horizon "
-                f"({horizon}); got {list(window)}"
-            )
+        usable = not config_problems and entry.protocol in protocols
+        # with unusable options only the rule every domain shares can be checked
+        checker = cls if usable else Environment
+        config = cls.Config.model_validate(entry.options) if usable else None
+        try:
+            for loc, message in checker.check_schedule(config, horizon, window, entry.protocol):
+                if loc[0] in ("switch_window", "horizon") and getattr(entry, loc[0]) is None:
+                    report(loc, message)  # the matrix-wide value
+                else:
+                    report(("domains", i, *loc), message)
+            if usable:
+                described[i] = cls.describe(config, tuple(partners))
+        except Exception as exc:  # a plugin's own check failing is the plugin's problem
+            report(("domains", i, "partners") if entry.partners else ("domains", i, "name"),
+                   f"{type(exc).__name__}: {exc}" if not isinstance(exc, ValueError) else str(exc))
     for i, entry in enumerate(matrix.detectors):
         cls = get("detector", entry.name, ("detectors", i, "name"))
         if cls is not None:
             problems += _check_config(cls, entry.params, path, root, ("detectors", i, "params"))
         if entry.train_on is not None and entry.train_on not in domain_keys:
-            loc = ("detectors", i, "train_on")
-            problems.append(
-                f"{where(loc)}: {format_loc(loc)}: expected the label of a domain in this "
-                f"matrix ({', '.join(sorted(domain_keys))}); got {entry.train_on!r}"
-            )
+            report(("detectors", i, "train_on"), "expected the label of a domain in this "
+                   f"matrix ({', '.join(sorted(domain_keys))}); got {entry.train_on!r}")
         if entry.adapter is not None:
             acls = get("adapter", entry.adapter.name, ("detectors", i, "adapter", "name"))
             if acls is not None:
-                problems += _check_config(
-                    acls, entry.adapter.params, path, root, ("detectors", i, "adapter", "params")
-                )
+                loc = ("detectors", i, "adapter", "params")
+                found = _check_config(acls, entry.adapter.params, path, root, loc)
+                problems += found
+                if not found:
+                    _check_adapter(acls, entry.adapter.params, described, matrix, report, loc)
     for field_name in ("adapter", "backbone"):
         ref: PluginRef = getattr(matrix, field_name)
         cls = get(field_name, ref.name, (field_name, "name"))
         if cls is not None:
-            problems += _check_config(cls, ref.params, path, root, (field_name, "params"))
-    return problems
+            found = _check_config(cls, ref.params, path, root, (field_name, "params"))
+            problems += found
+            used = any(d.adapter is None for d in matrix.detectors)
+            if field_name == "adapter" and used and not found:
+                _check_adapter(cls, ref.params, described, matrix, report, (field_name, "params"))
+    return list(dict.fromkeys(problems))
+
+
+def _check_adapter(cls, params, described, matrix, report, loc) -> None:
+    """An adapter's options against every domain it acts in (e.g. a strategy mapping that
+    names a strategy the domain does not have)."""
+    config = cls.Config.model_validate(params)
+    for i, info in described.items():
+        if info is None or not matrix.domains[i].evaluate:
+            continue
+        try:
+            found = cls.check(config, info)
+        except Exception as exc:  # a plugin's own check failing is the plugin's problem
+            found = [((), f"adapter check failed: {type(exc).__name__}: {exc}")]
+        for sub, message in found:
+            report((*loc, *sub), f"{message} (domain {matrix.domains[i].key!r})")
 
 
 # ----------------------------------------------------------------------------- cells

@@ -27,7 +27,7 @@ from regime.core.dataset import Splits, cache_dir, episode_schedule, generate
 from regime.core.episode import EpisodeTrace, run_episode
 from regime.core.factory import make_adapter, make_environment, make_plugin
 from regime.core.fitting import FitContext
-from regime.core.matrix import Cell, Matrix, content_hash, expand, load_matrix
+from regime.core.matrix import EPISODE_BUDGET, Cell, Matrix, content_hash, expand, load_matrix
 from regime.core.registry import Registry, load_registry
 from regime.core.seeding import derive_seed
 from regime.core.store import Store, to_json, to_json_rounded
@@ -372,11 +372,14 @@ def run_matrix(
     registry: Registry | None = None,
     progress: Any = None,
     command: str | None = None,
+    max_episodes: int | None = EPISODE_BUDGET,
 ) -> RunSummary:
-    """Validate, expand and run a matrix. `progress` is a rich Progress (or None)."""
+    """Validate, expand and run a matrix. `progress` is a rich Progress (or None);
+    `max_episodes` refuses larger matrices (None: no limit)."""
     matrix_path = Path(matrix_path)
     registry = registry or load_registry()
-    matrix = load_matrix(matrix_path, registry)  # raises MatrixError before anything is written
+    # raises MatrixError before anything is written
+    matrix = load_matrix(matrix_path, registry, max_episodes)
     cells = expand(matrix, registry)
     db_path = Path(db or matrix.db)
     if not db_path.is_absolute() and db is None:

@@ -1,7 +1,7 @@
 #!/usr/bin/env bash
 # One setup path for README, CI and newcomers: a venv in .venv with regime installed
-# editable (plus dev extras), and on CPU-only Debian 12 Mesa's lavapipe Vulkan driver from
-# bookworm-backports, which SAPIEN needs even for state-only simulation.
+# editable (plus the dev and ray extras), and on CPU-only Debian 12 Mesa's lavapipe Vulkan
+# driver from bookworm-backports, which SAPIEN needs even for state-only simulation.
 # Idempotent: a second run checks and returns in seconds.
 set -euo pipefail
 cd "$(dirname "$0")/.."
@@ -66,7 +66,7 @@ if ! "$VENV/bin/python" -c "import torch" 2>/dev/null; then
 fi
 if ! "$VENV/bin/python" -c "import regime, sapien, overcooked_ai_py" 2>/dev/null || [ pyproject.toml -nt "$VENV/.regime-installed" ]; then
   say "installing regime and its dependencies"
-  pip_install -e '.[dev]'
+  pip_install -e '.[dev,ray]'
   touch "$VENV/.regime-installed"
 fi
 install_lavapipe || true

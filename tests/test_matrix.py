@@ -109,7 +109,9 @@ def test_yaml_syntax_and_shape_errors(tmp_path, registry):
 
 def test_yaml_tags_are_not_executed(tmp_path, registry):
     path, lines = problems(tmp_path, registry, "name: !!python/object/apply:os.system [echo]\n")
-    assert "not valid YAML" in lines[0]
+    assert lines == [f"{path}:1: unsupported YAML value of type "
+                     "!!python/object/apply:os.system; expected plain text, numbers, "
+                     "true/false, lists and mappings (quote a date)"]
 
 
 def test_training_only_domains_make_no_cells(tmp_path, registry):

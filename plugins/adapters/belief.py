@@ -13,7 +13,7 @@ from typing import Literal
 import numpy as np
 from pydantic import Field
 
-from regime import Adapter, DetectorOutput
+from regime import Adapter, DetectorOutput, DomainInfo
 from regime.core.interfaces import PluginConfig
 
 
@@ -26,6 +26,27 @@ class BeliefConfig(PluginConfig):
 class BeliefAdapter(Adapter):
     name = "belief"
     Config = BeliefConfig
+
+    @classmethod
+    def check(cls, config: BeliefConfig, domain: DomainInfo) -> list[tuple[tuple[str, ...], str]]:
+        """An overriding mapping covers every partner type with one of the domain's
+        strategies (the ego looks a type up at every alarm)."""
+        mapping = config.strategy_of_type
+        if mapping is None:
+            return []
+        problems = []
+        missing = [t for t in domain.partner_types if t not in mapping]
+        if missing:
+            problems.append((("strategy_of_type",), f"no strategy for partner types {missing}; "
+                             f"expected one for each of {list(domain.partner_types)}"))
+        for partner_type, strategy in mapping.items():
+            if partner_type not in domain.partner_types:
+                problems.append((("strategy_of_type", partner_type), "unknown partner type; "
+                                 f"expected one of {list(domain.partner_types)}"))
+            elif strategy not in domain.strategies:
+                problems.append((("strategy_of_type", partner_type), "expected one of "
+                                 f"{list(domain.strategies)}; got {strategy!r}"))
+        return problems
 
     def _strategy_of(self, partner_type: str) -> str:
         mapping = self.config.strategy_of_type or self.domain.strategy_of_type

@@ -8,7 +8,7 @@ the episode seed: cube, goals and each segment's partner style.
 
 from __future__ import annotations
 
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from typing import Any
 
 import numpy as np
@@ -69,21 +69,25 @@ class SharedWorkspace(Environment):
         self, config: SharedWorkspaceConfig | None, partners: Mapping[str, PartnerPolicy]
     ) -> None:
         super().__init__(config, partners)
-        missing = set(self.partners) - set(STRATEGY_OF_TYPE)
+        self.info = self.describe(self.config, tuple(self.partners))
+        self._sim: Any = None
+        self._to_base = [_base_frame(y) for y in BASE_YAW]
+
+    @classmethod
+    def describe(cls, config: SharedWorkspaceConfig, partners: Sequence[str]) -> DomainInfo:
+        missing = set(partners) - set(STRATEGY_OF_TYPE)
         if missing:
             raise ValueError(f"no ego strategy for partner types {sorted(missing)}")
-        self.info = DomainInfo(
+        return DomainInfo(
             name="maniskill",
             obs_dim=OBS_DIM,
             action_kind="continuous",
             action_dim=4,  # partner's world-frame [dx, dy, dz, gripper]
-            partner_types=tuple(self.partners),
+            partner_types=tuple(partners),
             strategies=STRATEGIES,
-            strategy_of_type={k: STRATEGY_OF_TYPE[k] for k in self.partners},
+            strategy_of_type={k: STRATEGY_OF_TYPE[k] for k in partners},
             control_dt=0.05,  # 20 Hz (paper Sec. "Metrics": 50 ms control loop)
         )
-        self._sim: Any = None
-        self._to_base = [_base_frame(y) for y in BASE_YAW]
 
     # ------------------------------------------------------------------ simulator
     def _make(self) -> Any:

@@ -73,8 +73,14 @@ class Overcooked(Environment):
 
     def __init__(self, config: PluginConfig | None, partners: Mapping[str, PartnerPolicy]):
         super().__init__(config, partners)
-        types = (WARMUP, *(p for p in self.partners if p != WARMUP))
-        self.info = DomainInfo(
+        self.info = self.describe(self.config, tuple(self.partners))
+        self.kitchen = compat.load_layout(self.config.layout)
+        self.game = compat.make_env(self.kitchen, horizon=10**9)
+
+    @classmethod
+    def describe(cls, config: OvercookedConfig, partners: Sequence[str]) -> DomainInfo:
+        types = (WARMUP, *(p for p in partners if p != WARMUP))
+        return DomainInfo(
             name="overcooked",
             obs_dim=192,
             action_kind="discrete",
@@ -83,12 +89,28 @@ class Overcooked(Environment):
             strategies=tuple(STRATEGIES),
             # a third party's partner type gets the safe default: cook alone
             strategy_of_type={t: STRATEGY_OF_TYPE.get(t, "solo") for t in types},
-            control_dt=self.config.control_dt,
+            control_dt=config.control_dt,
         )
-        self.kitchen = compat.load_layout(self.config.layout)
-        self.game = compat.make_env(self.kitchen, horizon=10**9)
 
     # ------------------------------------------------------------------ schedules
+
+    @classmethod
+    def check_schedule(
+        cls, config: OvercookedConfig, horizon: int, switch_window: tuple[int, int],
+        protocol: str,
+    ) -> list[tuple[tuple[str, ...], str]]:
+        """The divergence (v1) and the switch after it (v2) happen inside the horizon."""
+        problems = super().check_schedule(config, horizon, switch_window, protocol)
+        hi = config.divergence_window[1]
+        if hi >= horizon:
+            problems.append((("options", "divergence_window"), "expected the divergence "
+                             f"before the horizon ({horizon}); "
+                             f"got {list(config.divergence_window)}"))
+        elif protocol == "v2" and max(switch_window[1], hi + config.min_gap) >= horizon:
+            problems.append((("options", "min_gap"), "v2 switches at least min_gap steps "
+                             f"after the divergence: divergence_window end {hi} + min_gap "
+                             f"{config.min_gap} must stay below the horizon ({horizon})"))
+        return problems
 
     def schedule(
         self,
