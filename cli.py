@@ -7,6 +7,7 @@ problem on stderr and exit with code 2; they never show a traceback.
 from __future__ import annotations
 
 import json
+import sqlite3
 import sys
 from enum import StrEnum
 from pathlib import Path
@@ -79,23 +80,50 @@ BudgetOption = Annotated[int, typer.Option(
     "open-loop) than this, unless --yes.")]
 
 
+class ExecutorName(StrEnum):
+    local = "local"
+    ray = "ray"
+
+
+ExecutorOption = Annotated[ExecutorName, typer.Option(
+    "--executor", help="local: --workers processes here; ray: tasks on a Ray cluster.")]
+AddressOption = Annotated[str | None, typer.Option(
+    "--address", help="Ray cluster: auto (the one this machine belongs to) or HOST:PORT; "
+    "default: the running one, else a new local one.")]
+
+
 def _run_one(
-    matrix: Path, db: Path | None, workers: int, registry: Any, max_episodes: int | None
+    matrix: Path, db: Path | None, workers: int, registry: Any, max_episodes: int | None,
+    executor: str = "local", address: str | None = None,
 ) -> Any:
     """run_matrix with progress bars; user errors become one-line messages and exit 2."""
     from regime.core.matrix import MatrixError
     from regime.core.registry import PluginError
-    from regime.core.runner import run_matrix
+    from regime.core.runner import RunError, run_matrix
     from regime.core.store import StoreError
 
     try:
         with _progress() as progress:
             return run_matrix(matrix, db, workers, registry, progress, " ".join(sys.argv),
-                              max_episodes=max_episodes)
+                              max_episodes=max_episodes, executor=executor, address=address)
     except MatrixError as exc:
         fail(exc.problems)
-    except (PluginError, StoreError) as exc:
+    except PluginError as exc:
         fail(f"{matrix}: {exc}")
+    except (StoreError, RunError) as exc:  # names the db file / the option
+        fail(str(exc))
+
+
+def _report_failures(summary: Any) -> bool:
+    """Print a run's failed cells on stderr; True when there were any."""
+    if not summary.failed:
+        return False
+    err.print(f"{len(summary.failed)} of {summary.cells} cells failed (every other cell is "
+              "stored; run again to retry them; tracebacks are in the db's failures table):",
+              markup=False, highlight=False, soft_wrap=True)
+    for failure in summary.failed:
+        err.print(f"  {failure.describe()}", markup=False, highlight=False, soft_wrap=True)
+    return True
 
 
 @app.command()
@@ -106,9 +134,13 @@ def run(
     table: Annotated[str | None, typer.Option(help="Print this table when done.")] = None,
     yes: YesOption = False,
     max_episodes: BudgetOption = EPISODE_BUDGET,
+    executor: ExecutorOption = ExecutorName.local,
+    address: AddressOption = None,
 ) -> None:
-    """Run every cell of MATRIX (skipping stored work) and store the results."""
-    summary = _run_one(matrix, db, workers, _registry(), _budget(yes, max_episodes))
+    """Run every cell of MATRIX (skipping stored work) and store the results. Exit code 1
+    when some cells failed (the others are stored)."""
+    summary = _run_one(matrix, db, workers, _registry(), _budget(yes, max_episodes),
+                       executor.value, address)
     out.print(
         f"run {summary.run_id}: {summary.cells} cells, {summary.episodes_run} episodes run, "
         f"{summary.episodes_skipped} already stored -> {summary.db}"
@@ -116,6 +148,8 @@ def run(
     if table:
         _print_table(summary.db, table, summary.matrix.tolerances[0], False, "rich",
                      summary.matrix.name)
+    if _report_failures(summary):
+        raise typer.Exit(1)
 
 
 @app.command()
@@ -148,7 +182,7 @@ class Format(StrEnum):
 def _print_table(db: Path, name: str, tolerance: int, ci: bool, fmt: str, matrix: str | None):
     from regime.core import tables
     from regime.core.registry import PluginError
-    from regime.core.store import Store, StoreError
+    from regime.core.store import Store, StoreError, describe_error
 
     try:
         store = Store.open(db, create=False)
@@ -162,6 +196,8 @@ def _print_table(db: Path, name: str, tolerance: int, ci: bool, fmt: str, matrix
         result = builder(store.db, tolerance=tolerance, ci=ci, matrix=matrix)
     except tables.EmptyResult as exc:
         fail(f"{db}: {exc}")
+    except sqlite3.DatabaseError as exc:  # e.g. a corrupted page met while querying
+        fail(f"{db}: {describe_error(exc)}")
     if fmt == "rich":
         out.print(tables.render_rich(result))
     else:
@@ -192,7 +228,7 @@ def plot(
     """Draw one of the paper's figures from stored results (PNG and PDF)."""
     from regime.core import tables
     from regime.core.registry import PluginError
-    from regime.core.store import Store, StoreError
+    from regime.core.store import Store, StoreError, describe_error
 
     try:
         builder = _registry().get("plot", name)
@@ -206,6 +242,8 @@ def plot(
         fail(str(exc))
     except tables.EmptyResult as exc:
         fail(f"{db}: {exc}")
+    except sqlite3.DatabaseError as exc:
+        fail(f"{db}: {describe_error(exc)}")
     for path in paths:
         out.print(str(path))
 
@@ -224,8 +262,11 @@ def reproduce(
     = Path("paper"),
     yes: YesOption = False,
     max_episodes: BudgetOption = EPISODE_BUDGET,
+    executor: ExecutorOption = ExecutorName.local,
+    address: AddressOption = None,
 ) -> None:
-    """Run the paper's matrices, then write every table (markdown, LaTeX) and figure."""
+    """Run the paper's matrices, then write every table (markdown, LaTeX) and figure. Exit
+    code 1 when some cells failed (the rest is stored and reported)."""
     from regime.core import tables
     from regime.core.matrix import MatrixError, load_matrix
     from regime.core.store import Store
@@ -241,10 +282,13 @@ def reproduce(
             problems += exc.problems
     if problems:
         fail(problems)
+    failed = False
     for path in paths:
-        summary = _run_one(path, db, workers, registry, _budget(yes, max_episodes))
+        summary = _run_one(path, db, workers, registry, _budget(yes, max_episodes),
+                           executor.value, address)
         out.print(f"{path.name}: {summary.episodes_run} episodes run, "
                   f"{summary.episodes_skipped} already stored")
+        failed = _report_failures(summary) or failed
     store = Store.open(db, create=False)
     (out_dir / "tables").mkdir(parents=True, exist_ok=True)
     (out_dir / "figures").mkdir(parents=True, exist_ok=True)
@@ -265,6 +309,8 @@ def reproduce(
                 out.print(f"figure {name}: {written}")
         except tables.EmptyResult as exc:
             out.print(f"figure {name}: skipped ({exc})")
+    if failed:
+        raise typer.Exit(1)
 
 
 @app.command()
@@ -340,20 +386,27 @@ def bench_latency(
 ) -> None:
     """Per-step latency (mean, P99) at batch 1 for each detector: the inference table."""
     from regime.core import bench
-    from regime.core.store import Store
+    from regime.core.store import Store, StoreError
 
     registry = _registry()
     names = detectors or sorted(registry.names("detector"))
+    try:
+        store = Store.open(db) if db is not None else None  # a bad db fails before the bench
+    except StoreError as exc:
+        fail(str(exc))
     rows = bench.latency(registry, names, domain, steps)
-    if db is not None:
+    if store is not None:
         import socket
 
-        Store.open(db).write_benchmarks(
-            {"kind": "latency", "name": r["detector"], "host": socket.gethostname(),
-             "params": r.get("params"), "mean_ms": r.get("mean_ms"), "p99_ms": r.get("p99_ms"),
-             "mode": r.get("mode"), "figures": json.dumps(r)}
-            for r in rows
-        )
+        try:
+            store.write_benchmarks(
+                {"kind": "latency", "name": r["detector"], "host": socket.gethostname(),
+                 "params": r.get("params"), "mean_ms": r.get("mean_ms"),
+                 "p99_ms": r.get("p99_ms"), "mode": r.get("mode"), "figures": json.dumps(r)}
+                for r in rows
+            )
+        except StoreError as exc:
+            fail(str(exc))
     _print_figures(rows, format, f"bench latency ({domain} shapes, batch 1, one thread)",
                    ["detector", "mode", "params", "mean_ms", "p99_ms", "budget_pct",
                     "window_speedup", "error"])

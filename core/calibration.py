@@ -13,7 +13,7 @@ import numpy as np
 
 from regime.core.dataset import EpisodeSet
 from regime.core.detection import switch_f1
-from regime.core.episode import alarm_onsets
+from regime.core.episode import alarm_onsets, detector_step
 from regime.core.interfaces import Detector, EpisodeContext, Truth
 
 
@@ -29,7 +29,8 @@ def stream_scores(detector: Detector, data: EpisodeSet) -> np.ndarray:
             truth = None
             if detector.privileged:
                 truth = Truth(names[int(data.types[n, t])], int(data.switch_times[n]), t)
-            scores[n, t] = detector.step(data.obs[n, t], action, truth).switch_prob
+            output = detector_step(detector, data.domain, data.obs[n, t], action, truth, t, n)
+            scores[n, t] = output.switch_prob
     return scores
 
 

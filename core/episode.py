@@ -9,8 +9,10 @@ adapters and metrics see t = 0..horizon-1.
 
 from __future__ import annotations
 
+import math
 from collections.abc import Mapping
 from dataclasses import dataclass, field
+from typing import Any
 
 import numpy as np
 
@@ -59,6 +61,71 @@ class EpisodeTrace:
         return np.array([o.switch_prob for o in self.outputs], dtype=float)
 
 
+class StepError(Exception):
+    """A detector step that raised or returned an invalid output, with where it happened
+    (`episode` indexes the episode set being streamed, `t` the step)."""
+
+    def __init__(self, episode: int, t: int, cause: str) -> None:
+        super().__init__(f"step {t}: {cause}")
+        self.episode, self.t, self.cause = episode, t, cause
+
+
+SUM_TOLERANCE = 1e-4  # |sum(type_probs) - 1|; float32 softmax errs by ~1e-7
+
+
+def output_problem(output: Any, domain: DomainInfo) -> str | None:
+    """Why a step's output cannot be used, or None: a finite switch score, a probability
+    vector over the domain's partner types, and an action prediction of the domain's shape
+    when there is one. A NaN score would otherwise be stored as "never alarms", and a type
+    vector of the wrong length would make the adapter pick a wrong strategy."""
+    if not isinstance(output, DetectorOutput):
+        return f"returned {type(output).__name__}; expected a DetectorOutput"
+    try:
+        score = float(output.switch_prob)
+    except (TypeError, ValueError):
+        return f"switch_prob {output.switch_prob!r} is not a number"
+    if not math.isfinite(score):
+        return f"switch_prob is {score}; expected a finite number"
+    k = len(domain.partner_types)
+    try:
+        probs = np.asarray(output.type_probs, dtype=float)
+    except (TypeError, ValueError):
+        return f"type_probs {output.type_probs!r} is not a vector of numbers"
+    if probs.shape != (k,):
+        return (f"type_probs has shape {probs.shape}; expected ({k},), one probability per "
+                f"partner type {list(domain.partner_types)}")
+    if not np.isfinite(probs).all():
+        return f"type_probs {probs.tolist()} is not finite"
+    if (probs < -SUM_TOLERANCE).any() or abs(probs.sum() - 1.0) > SUM_TOLERANCE:
+        return f"type_probs {probs.tolist()} is not a probability vector (sum {probs.sum():.6g})"
+    if output.action_pred is not None:
+        try:
+            pred = np.asarray(output.action_pred, dtype=float)
+        except (TypeError, ValueError):
+            return "action_pred is not a vector of numbers"
+        if pred.shape != (domain.action_dim,):
+            return f"action_pred has shape {pred.shape}; expected ({domain.action_dim},)"
+        if not np.isfinite(pred).all():
+            return "action_pred is not finite"
+    return None
+
+
+def detector_step(
+    detector: Detector, domain: DomainInfo, obs: np.ndarray, partner_action: Any,
+    truth: Truth | None, t: int, episode: int,
+) -> DetectorOutput:
+    """One detector step, its output checked; any failure becomes a StepError saying where.
+    Every live episode and every calibration stream steps detectors through here."""
+    try:
+        output = detector.step(obs, partner_action, truth)
+    except Exception as exc:
+        raise StepError(episode, t, f"{type(exc).__name__}: {exc}") from exc
+    problem = output_problem(output, domain)
+    if problem is not None:
+        raise StepError(episode, t, problem)
+    return output
+
+
 def alarm_onsets(switch_probs: np.ndarray, threshold: float, warmup: int) -> list[int]:
     """Steps where s_t reaches the threshold from below, counting from the warm-up.
 
@@ -103,7 +170,8 @@ def run_episode(
             truth = None
             if detector.privileged:
                 truth = Truth(record.partner_type, schedule.switch_time, t)
-            output = detector.step(record.obs, record.partner_action, truth)
+            output = detector_step(detector, env.info, record.obs, record.partner_action,
+                                   truth, t, index)
             s = float(output.switch_prob)
             alarm = t >= detector.warmup and s >= threshold and (
                 t == detector.warmup or previous < threshold

@@ -8,29 +8,34 @@ results do not depend on the worker count or completion order.
 
 from __future__ import annotations
 
+import contextlib
 import importlib.metadata as md
+import logging
+import os
 import platform
 import socket
 import subprocess
 import sys
 import threading
 import time
-from collections.abc import Callable, Iterable
+import traceback
+from collections.abc import Callable, Iterator
 from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
-from dataclasses import dataclass
+from concurrent.futures.process import BrokenProcessPool
+from dataclasses import dataclass, field
 from multiprocessing import get_context
 from pathlib import Path
 from typing import Any
 
 from regime.core.calibration import calibrate
 from regime.core.dataset import Splits, cache_dir, episode_schedule, generate
-from regime.core.episode import EpisodeTrace, run_episode
+from regime.core.episode import EpisodeTrace, StepError, run_episode
 from regime.core.factory import make_adapter, make_environment, make_plugin
 from regime.core.fitting import FitContext
 from regime.core.matrix import EPISODE_BUDGET, Cell, Matrix, content_hash, expand, load_matrix
 from regime.core.registry import Registry, load_registry
 from regime.core.seeding import derive_seed
-from regime.core.store import Store, to_json, to_json_rounded
+from regime.core.store import Store, StoreError, to_json, to_json_rounded
 
 DEFAULT_THRESHOLD = 0.5  # for detectors that are not calibrated (Oracle, No-Detect)
 TRACE_DIGITS = 6  # significant digits kept in per-step traces (episode rows keep all)
@@ -138,12 +143,64 @@ def _fitted_detector(
     return detector, info, splits
 
 
+@dataclass
+class TaskFailure:
+    """Why a task failed, worked out where it ran: its stage (dataset, fit, calibration,
+    episode), the episode and step where known, a one-line cause and the traceback."""
+
+    stage: str
+    episode: int | None
+    step: int | None
+    cause: str
+    traceback: str
+
+
+class _InStage(Exception):
+    """Carries the stage an exception was raised in out of a task (see `_stage`)."""
+
+    def __init__(self, stage: str) -> None:
+        super().__init__(stage)
+        self.stage = stage
+
+
+@contextlib.contextmanager
+def _stage(name: str) -> Iterator[None]:
+    try:
+        yield
+    except Exception as exc:
+        raise _InStage(name) from exc
+
+
+def _one_line(text: str, limit: int = 300) -> str:
+    line = " ".join(text.split())
+    return line if len(line) <= limit else line[: limit - 3] + "..."
+
+
+def run_task(fn: Callable, stage: str, *args: Any) -> Any:
+    """fn(*args) in a worker, or a TaskFailure: one failing cell never stops a worker."""
+    try:
+        return fn(*args)
+    except Exception as exc:
+        if isinstance(exc, _InStage) and exc.__cause__ is not None:
+            stage, exc = exc.stage, exc.__cause__
+        episode = step = None
+        if isinstance(exc, StepError):
+            episode, step = exc.episode, exc.t
+            cause = f"step {exc.t}: {exc.cause}"
+        else:
+            cause = f"{type(exc).__name__}: {exc}"
+        return TaskFailure(stage, episode, step, _one_line(cause),
+                           "".join(traceback.format_exception(exc)))
+
+
 def prepare_task(cell: Cell) -> dict[str, Any]:
     """Fit and calibrate a cell's detector; returns the cell fields to store."""
-    detector, info, splits = _fitted_detector(cell, report=True)
+    with _stage("fit"):
+        detector, info, splits = _fitted_detector(cell, report=True)
     threshold = DEFAULT_THRESHOLD
     if type(detector).calibrated and splits is not None:
-        result = calibrate(detector, splits.val, cell.spec["calibration"]["tolerance"])
+        with _stage("calibration"):
+            result = calibrate(detector, splits.val, cell.spec["calibration"]["tolerance"])
         threshold = result["threshold"]
         info["calibration"] = result
     return {
@@ -254,6 +311,27 @@ def trace_rows(
 
 
 @dataclass
+class CellFailure:
+    """A failed cell as `regime run` reports it: its first failure and how many tasks failed."""
+
+    cell: Cell
+    stage: str
+    episode: int | None
+    step: int | None
+    cause: str
+    count: int = 1
+
+    def describe(self) -> str:
+        where = self.stage
+        if self.episode is not None:
+            kind = "validation episode" if self.stage == "calibration" else "episode"
+            where += f", {kind} {self.episode}"
+        many = f" ({self.count} tasks failed)" if self.count > 1 else ""
+        return (f"{self.cell.detector_label} on {self.cell.domain_label}, seed "
+                f"{self.cell.seed}: {where}: {self.cause}{many}")
+
+
+@dataclass
 class RunSummary:
     run_id: int
     db: Path
@@ -261,6 +339,7 @@ class RunSummary:
     episodes_run: int
     episodes_skipped: int
     matrix: Matrix
+    failed: list[CellFailure] = field(default_factory=list)
 
 
 def provenance(matrix_path: Path, matrix: Matrix, command: str) -> dict[str, Any]:
@@ -308,53 +387,77 @@ class _QueueReport:
         self.queue.put(item)
 
 
+def _drain(get: Callable[[], Any], on_report: Callable[[tuple], None]) -> None:
+    """Forward worker progress to the progress bars until the sender stops (None)."""
+    while True:
+        try:
+            item = get()
+        except (EOFError, OSError):
+            return
+        if item is None:
+            return
+        on_report(item)
+
+
 class _Executor:
-    """A spawn-based process pool, or the calling process itself for one worker."""
+    """Runs tasks: a spawn-based process pool, or the calling process for one worker.
+
+    submit(fn, stage, *args) returns a handle; wait() blocks until at least one task ends
+    and returns (handle, result) pairs, a result being what fn returned or a TaskFailure.
+    """
 
     def __init__(self, workers: int, on_report: Callable[[tuple], None] | None = None):
-        self.pool = None
+        self.workers = workers
+        self.pool: ProcessPoolExecutor | None = None
         self.manager = None
-        self.drain: threading.Thread | None = None
+        self.report = None
+        self.queue: list[tuple[int, Callable, str, tuple]] = []  # in-process: not yet run
+        self.counter = 0
+        self.futures: dict[Future, int] = {}
         if workers > 1:
             context = get_context("spawn")
-            report = None
             if on_report is not None:
                 self.manager = context.Manager()
                 queue = self.manager.Queue()
-                report = _QueueReport(queue)
-                self.drain = threading.Thread(
-                    target=self._drain, args=(queue, on_report), daemon=True
-                )
-                self.drain.start()
-            self.pool = ProcessPoolExecutor(
-                workers, mp_context=context, initializer=_init_worker, initargs=(report,)
-            )
+                self.report = _QueueReport(queue)
+                threading.Thread(target=_drain, args=(queue.get, on_report), daemon=True).start()
+            self._start_pool()
         else:
             _init_worker(on_report)
 
-    @staticmethod
-    def _drain(queue: Any, on_report: Callable[[tuple], None]) -> None:
-        while True:
-            try:
-                item = queue.get()
-            except (EOFError, OSError):
-                return
-            if item is None:
-                return
-            on_report(item)
+    def _start_pool(self) -> None:
+        self.pool = ProcessPoolExecutor(self.workers, mp_context=get_context("spawn"),
+                                        initializer=_init_worker, initargs=(self.report,))
 
-    def map(self, fn: Callable, jobs: Iterable[tuple], on_done: Callable[[tuple, Any], None]):
-        """Run fn(*job) for each job, calling on_done(job, result) in the parent as each ends."""
+    def submit(self, fn: Callable, stage: str, *args: Any) -> int:
+        self.counter += 1
         if self.pool is None:
-            for job in jobs:
-                on_done(job, fn(*job))
-            return
-        pending: dict[Future, tuple] = {self.pool.submit(fn, *job): job for job in jobs}
-        while pending:
-            done, _ = wait(pending, return_when=FIRST_COMPLETED)
-            for future in done:
-                job = pending.pop(future)
-                on_done(job, future.result())
+            self.queue.append((self.counter, fn, stage, args))
+        else:
+            try:
+                future = self.pool.submit(run_task, fn, stage, *args)
+            except BrokenProcessPool:  # a worker died (killed, out of memory): start afresh
+                self._start_pool()
+                assert self.pool is not None
+                future = self.pool.submit(run_task, fn, stage, *args)
+            self.futures[future] = self.counter
+        return self.counter
+
+    def wait(self) -> list[tuple[int, Any]]:
+        if self.pool is None:
+            handle, fn, stage, args = self.queue.pop(0)
+            return [(handle, run_task(fn, stage, *args))]
+        done, _ = wait(self.futures, return_when=FIRST_COMPLETED)
+        out = []
+        for future in done:
+            handle = self.futures.pop(future)
+            try:
+                out.append((handle, future.result()))
+            except Exception as exc:  # the worker process itself died under the task
+                out.append((handle, TaskFailure("worker", None, None, _one_line(
+                    f"{type(exc).__name__}: {exc or 'a worker process died'}"),
+                    "".join(traceback.format_exception(exc)))))
+        return out
 
     def close(self, cancel: bool = False) -> None:
         if self.pool is not None:
@@ -365,6 +468,94 @@ class _Executor:
             self.manager = None
 
 
+def _ray_task(report: Any, fn: Callable, stage: str, *args: Any) -> Any:
+    """A Ray task: a worker process Ray reuses, set up on its first task."""
+    global _report
+    if _registry is None:
+        _init_worker()
+    _report = report
+    return run_task(fn, stage, *args)
+
+
+class _RayExecutor:
+    """Tasks on a Ray cluster (Ray schedules them); results and progress come back to this
+    process, the only one that writes the db. The same interface as _Executor."""
+
+    def __init__(self, address: str | None, on_report: Callable[[tuple], None] | None = None):
+        try:
+            import ray
+        except ImportError:
+            raise RunError("--executor ray needs Ray: pip install 'regime[ray]'") from None
+        self.ray = ray
+        env = {k: os.environ[k] for k in ("REGIME_CACHE",) if k in os.environ}
+        try:
+            ray.init(address=address, include_dashboard=False, logging_level=logging.WARNING,
+                     runtime_env={"env_vars": env} if env else None)
+        except (ConnectionError, RuntimeError, ValueError) as exc:
+            raise RunError(f"--address {address or '(default)'}: cannot start or reach a Ray "
+                           f"cluster: {_one_line(str(exc), 200)}") from None
+        self.remote = ray.remote(num_cpus=1)(_ray_task)
+        self.refs: dict[Any, int] = {}
+        self.counter = 0
+        self.queue = None
+        self.stop = threading.Event()
+        if on_report is not None:
+            from ray.util.queue import Empty, Queue
+
+            self.queue = Queue(actor_options={"num_cpus": 0})
+
+            def get() -> Any:
+                while not self.stop.is_set():
+                    try:
+                        return self.queue.get(timeout=0.5)
+                    except Empty:
+                        continue
+                    except Exception:  # the queue's actor is gone: the run is closing
+                        return None
+                return None
+
+            self.drain = threading.Thread(target=_drain, args=(get, on_report), daemon=True)
+            self.drain.start()
+        self.report = _QueueReport(self.queue) if self.queue is not None else None
+
+    def submit(self, fn: Callable, stage: str, *args: Any) -> int:
+        self.counter += 1
+        self.refs[self.remote.remote(self.report, fn, stage, *args)] = self.counter
+        return self.counter
+
+    def wait(self) -> list[tuple[int, Any]]:
+        ready, _ = self.ray.wait(list(self.refs), num_returns=1)
+        out = []
+        for ref in ready:
+            handle = self.refs.pop(ref)
+            try:
+                out.append((handle, self.ray.get(ref)))
+            except Exception as exc:  # Ray lost the task (a node or worker died)
+                out.append((handle, TaskFailure("worker", None, None, _one_line(
+                    f"{type(exc).__name__}: {exc}"), "".join(traceback.format_exception(exc)))))
+        return out
+
+    def close(self, cancel: bool = False) -> None:
+        if self.stop.is_set():
+            return
+        if cancel:
+            for ref in self.refs:
+                with contextlib.suppress(Exception):
+                    self.ray.cancel(ref, force=True)
+        self.stop.set()
+        if self.queue is not None:
+            with contextlib.suppress(Exception):
+                self.queue.shutdown()
+        self.ray.shutdown()
+
+
+class RunError(Exception):
+    """A problem with how a run was asked for (e.g. no Ray cluster at --address)."""
+
+
+STAGES = ("dataset", "fit", "calibration", "episode", "worker")
+
+
 def run_matrix(
     matrix_path: str | Path,
     db: str | Path | None = None,
@@ -373,9 +564,18 @@ def run_matrix(
     progress: Any = None,
     command: str | None = None,
     max_episodes: int | None = EPISODE_BUDGET,
+    executor: str = "local",
+    address: str | None = None,
 ) -> RunSummary:
     """Validate, expand and run a matrix. `progress` is a rich Progress (or None);
-    `max_episodes` refuses larger matrices (None: no limit)."""
+    `max_episodes` refuses larger matrices (None: no limit); `executor` "local" runs
+    `workers` processes here, "ray" runs tasks on the Ray cluster at `address`.
+
+    Tasks flow as their inputs are ready: datasets, then each cell's fit and calibration,
+    then its test episodes. A task that fails marks its cell `failed` (with the stage,
+    episode, cause and traceback in the failures table) and every other task goes on; each
+    result is stored as it arrives, so no completed work is lost.
+    """
     matrix_path = Path(matrix_path)
     registry = registry or load_registry()
     # raises MatrixError before anything is written
@@ -422,66 +622,136 @@ def run_matrix(
             fit_tasks[key] = progress.add_task(f"  {label}: {stage}", total=total)
         progress.update(fit_tasks[key], completed=done, total=total)
 
-    executor = _Executor(workers, on_report)
+    if executor == "ray":
+        pool: _Executor | _RayExecutor = _RayExecutor(address, on_report)
+    else:
+        pool = _Executor(workers, on_report)
     status = "failed"
     ran = skipped = 0
+    failures: dict[str, list[TaskFailure]] = {}
     try:
+        by_hash = {c.hash: c for c in cells}
         to_prepare = [c for c in cells if store.cell(c.hash)["threshold"] is None]
-        # 1. open-loop datasets for fitting and calibration, one per (domain, seed, split)
-        datasets = {}
+        # open-loop datasets for fitting and calibration, one per (domain, seed, split)
+        datasets: dict[str, tuple] = {}
+        needs: dict[str, set[str]] = {}  # cell hash -> dataset keys it waits for
         for cell in to_prepare:
+            needs[cell.hash] = set()
             if "training" in cell.spec:
                 tr = cell.spec["training"]
-                for split, n in (("train", tr["train_episodes"]), ("val", tr["val_episodes"])):
-                    key = content_hash([tr["domain"], cell.seed, split, n])
-                    datasets[key] = (tr["domain"], cell.seed, split, n)
+                wanted = [(tr["domain"], "train", tr["train_episodes"]),
+                          (tr["domain"], "val", tr["val_episodes"])]
                 if "backbone" in cell.spec and _cross_domain(cell.spec):
-                    n = tr["train_episodes"]  # the evaluation domain's backbone data
-                    key = content_hash([cell.spec["domain"], cell.seed, "train", n])
-                    datasets[key] = (cell.spec["domain"], cell.seed, "train", n)
-        t_data = task("datasets", len(datasets))
-        executor.map(dataset_task, datasets.values(), lambda job, key: advance(t_data))
-
-        # 2. fit and calibrate each cell that has no threshold yet
-        t_fit = task("fit + calibrate", len(to_prepare))
-
-        def prepared(job, fields):
-            store.upsert_cell({"hash": job[0].hash, **fields})
-            advance(t_fit)
-
-        executor.map(prepare_task, [(c,) for c in to_prepare], prepared)
-
-        # 3. closed-loop test episodes
-        jobs = []
+                    # the evaluation domain's backbone data
+                    wanted.append((cell.spec["domain"], "train", tr["train_episodes"]))
+                for domain, split, n in wanted:
+                    key = content_hash([domain, cell.seed, split, n])
+                    datasets[key] = (domain, cell.seed, split, n)
+                    needs[cell.hash].add(key)
+        episodes_of: dict[str, list[tuple]] = {}
         for cell in cells:
-            row = store.cell(cell.hash)
             done = store.done_episodes(cell.hash)
+            embeddings = matrix.traces.embeddings
+            episodes_of[cell.hash] = []
             for idx in range(cell.episodes):
                 if idx in done:
                     skipped += 1
                     continue
-                embeddings = matrix.traces.embeddings
-                jobs.append((cell, idx, row["threshold"], idx < matrix.traces.episodes,
-                             embeddings is None or idx < embeddings))
-        t_ep = task("episodes", len(jobs))
+                episodes_of[cell.hash].append(
+                    (cell, idx, idx < matrix.traces.episodes,
+                     embeddings is None or idx < embeddings))
+        t_data = task("datasets", len(datasets))
+        t_fit = task("fit + calibrate", len(to_prepare))
+        episode_total = sum(len(jobs) for jobs in episodes_of.values())
+        t_ep = task("episodes", episode_total)
+        pending: dict[int, tuple[str, Any]] = {}
 
-        def stored(job, result):
-            nonlocal ran
-            result["episode"]["run_id"] = run_id
-            store.write_episode(result["episode"], result["metrics"], result["traces"])
-            ran += 1
-            advance(t_ep)
+        def submit_episodes(cell: Cell, threshold: float) -> None:
+            for cell_, idx, keep_trace, keep_embedding in episodes_of[cell.hash]:
+                job = (cell_, idx, threshold, keep_trace, keep_embedding)
+                pending[pool.submit(episode_task, "episode", *job)] = ("episode", job)
 
-        executor.map(episode_task, jobs, stored)
+        def fail(cell: Cell, failure: TaskFailure, episode: int | None = None) -> None:
+            nonlocal episode_total
+            if failure.stage in ("episode", "worker") and failure.episode is None:
+                failure.episode = episode
+            if failure.stage in ("dataset", "fit", "calibration") or episode is None:
+                episode_total -= len(episodes_of[cell.hash])  # its episodes will not run
+                if progress is not None and t_ep is not None:
+                    progress.update(t_ep, total=episode_total)
+            failures.setdefault(cell.hash, []).append(failure)
+            store.record_failure({
+                "run_id": run_id, "cell_hash": cell.hash, "stage": failure.stage,
+                "episode": failure.episode, "step": failure.step, "cause": failure.cause,
+                "traceback": failure.traceback,
+            })
+
+        for key, job in datasets.items():
+            pending[pool.submit(dataset_task, "dataset", *job)] = ("dataset", key)
+        for cell in to_prepare:
+            if not needs[cell.hash]:
+                pending[pool.submit(prepare_task, "fit", cell)] = ("prepare", cell)
         for cell in cells:
-            if len(store.done_episodes(cell.hash)) >= cell.episodes:
+            row = store.cell(cell.hash)
+            if row["threshold"] is not None:
+                submit_episodes(cell, row["threshold"])
+        while pending:
+            for handle, result in pool.wait():
+                kind, job = pending.pop(handle)
+                if kind == "dataset":
+                    advance(t_data)
+                    for cell_hash, keys in list(needs.items()):
+                        if job not in keys:
+                            continue
+                        if isinstance(result, TaskFailure):
+                            needs.pop(cell_hash)
+                            fail(by_hash[cell_hash], result)
+                            advance(t_fit)
+                            continue
+                        keys.discard(job)
+                        if not keys:
+                            needs.pop(cell_hash)
+                            cell = by_hash[cell_hash]
+                            pending[pool.submit(prepare_task, "fit", cell)] = ("prepare", cell)
+                elif kind == "prepare":
+                    advance(t_fit)
+                    if isinstance(result, TaskFailure):
+                        fail(job, result)
+                    else:
+                        store.upsert_cell({"hash": job.hash, **result})
+                        submit_episodes(job, result["threshold"])
+                else:
+                    advance(t_ep)
+                    cell, idx = job[0], job[1]
+                    if isinstance(result, TaskFailure):
+                        fail(cell, result, idx)
+                        continue
+                    result["episode"]["run_id"] = run_id
+                    store.write_episode(result["episode"], result["metrics"], result["traces"])
+                    ran += 1
+        for cell in cells:
+            if cell.hash not in failures and (
+                len(store.done_episodes(cell.hash)) >= cell.episodes
+            ):
                 store.upsert_cell({"hash": cell.hash, "status": "done"})
-        status = "done"
-    except KeyboardInterrupt:
-        status = "interrupted"
-        executor.close(cancel=True)
+        status = "failed" if failures else "done"
+    except BaseException as exc:  # Ctrl-C, or e.g. a full disk: stop, keep what is stored
+        if isinstance(exc, KeyboardInterrupt):
+            status = "interrupted"
+        pool.close(cancel=True)
         raise
     finally:
-        executor.close()
-        store.end_run(run_id, status)
-    return RunSummary(run_id, db_path, len(cells), ran, skipped, matrix)
+        pool.close()
+        with contextlib.suppress(StoreError):  # a full or lost disk: the next open marks it
+            store.end_run(run_id, status)
+    summary = [_summarise(by_hash[h], found) for h, found in failures.items()]
+    summary.sort(key=lambda f: cells.index(f.cell))
+    return RunSummary(run_id, db_path, len(cells), ran, skipped, matrix, summary)
+
+
+def _summarise(cell: Cell, found: list[TaskFailure]) -> CellFailure:
+    """A cell's first failure in pipeline order (stage, then episode), whatever order the
+    workers finished in."""
+    first = min(found, key=lambda f: (STAGES.index(f.stage), -1 if f.episode is None
+                                      else f.episode, f.step or 0))
+    return CellFailure(cell, first.stage, first.episode, first.step, first.cause, len(found))

@@ -1,18 +1,27 @@
 """The results store: one SQLite file, plain tables and JSON text columns (datasette-ready).
 
-Schema changes live only in MIGRATIONS below (sqlite-utils Migrations, idempotent). One
-process writes (the runner's parent); each episode with its metrics and traces is one
-transaction, and primary keys make a re-run of the same cell and episode a no-op.
+Schema changes live only in MIGRATIONS below (sqlite-utils Migrations, idempotent). Every
+write is one `BEGIN IMMEDIATE` transaction (an episode with its metrics and traces, a cell, a
+run), so concurrent `regime run` processes on one file take turns within the busy timeout
+instead of failing; primary keys make a re-run of the same cell and episode a no-op. Each run
+records its pid and host, and a writer that opens the file marks the runs of processes that
+are gone `interrupted`. Anything wrong with the file itself (not a database, another
+application's, a newer regime's, corrupted, read-only, full, locked too long) is a
+StoreError with a one-line cause, raised before the file is changed.
 """
 
 from __future__ import annotations
 
+import contextlib
 import json
+import os
+import socket
 import sqlite3
-from collections.abc import Iterable
+from collections.abc import Iterable, Iterator
 from datetime import UTC, datetime
 from pathlib import Path
 from typing import Any
+from urllib.parse import quote
 
 import numpy as np
 import sqlite_utils
@@ -20,6 +29,7 @@ from sqlite_utils import Migrations
 from sqlite_utils.db import NotFoundError
 
 MIGRATIONS = Migrations("regime")
+DEFAULT_TIMEOUT_S = 30.0  # how long a writer waits for another one ($REGIME_DB_TIMEOUT)
 
 
 class StoreError(Exception):
@@ -167,54 +177,187 @@ def m001_initial(db: sqlite_utils.Database) -> None:
     db["episode_metrics"].create_index(["name"])
 
 
+def db_timeout() -> float:
+    """Seconds a writer waits for the file's lock: $REGIME_DB_TIMEOUT, else 30."""
+    value = os.environ.get("REGIME_DB_TIMEOUT", "")
+    try:
+        return max(float(value), 0.0) if value else DEFAULT_TIMEOUT_S
+    except ValueError:
+        return DEFAULT_TIMEOUT_S
+
+
+def describe_error(exc: sqlite3.Error, timeout: float = DEFAULT_TIMEOUT_S) -> str:
+    """A SQLite error as the one-line cause a user can act on."""
+    text = str(exc)
+    lowered = text.lower()
+    if "locked" in lowered or "busy" in lowered:
+        return (f"locked by another process for more than {timeout:g} s (another regime run "
+                "may be writing; try again, or set REGIME_DB_TIMEOUT to wait longer)")
+    if "readonly" in lowered or "read-only" in lowered:
+        return "read-only: regime cannot write to it (reading, e.g. `regime table`, works)"
+    if "full" in lowered:
+        return "disk full: no space left to write to it (nothing was half-written)"
+    if "not a database" in lowered:
+        return f"not a SQLite database ({text})"
+    if "malformed" in lowered or "corrupt" in lowered:
+        return f"corrupted ({text}); restore it from a copy"
+    if "unable to open" in lowered:
+        return "cannot open it (does its folder exist, and may regime write there?)"
+    if "disk i/o" in lowered:
+        return "disk I/O error while writing it (is the disk full or failing?)"
+    return text
+
+
 class Store:
     """A migrated regime database."""
 
-    def __init__(self, db: sqlite_utils.Database, path: Path | None = None) -> None:
+    def __init__(
+        self, db: sqlite_utils.Database, path: Path | None = None,
+        timeout: float = DEFAULT_TIMEOUT_S,
+    ) -> None:
         self.db = db
         self.path = path
+        self.timeout = timeout
 
     # ------------------------------------------------------------------ opening
 
     @classmethod
-    def open(cls, path: str | Path, create: bool = True) -> Store:
-        """Open (and migrate) a store; with create=False a missing file is a StoreError."""
+    def open(cls, path: str | Path, create: bool = True, timeout: float | None = None) -> Store:
+        """Open a store to write (created and migrated as needed), or with create=False to
+        read only: the file is never changed then, and read-only media work."""
         path = Path(path)
-        if not create and not path.exists():
-            raise StoreError(f"{path}: no such database (run `regime run MATRIX.yaml` first)")
-        if create:
-            path.parent.mkdir(parents=True, exist_ok=True)
+        timeout = db_timeout() if timeout is None else timeout
+        if path.exists() and not path.is_file():
+            raise StoreError(f"{path}: not a file")
+        if not create:
+            return cls._reader(path, timeout)
+        existed = path.exists()
         try:
-            conn = sqlite3.connect(path, timeout=30)
-            conn.execute("PRAGMA busy_timeout = 30000")
-            db = sqlite_utils.Database(conn)
-            db.execute("select name from sqlite_master limit 1").fetchall()
-        except sqlite3.DatabaseError as exc:
-            raise StoreError(f"{path}: not a SQLite database ({exc})") from None
-        store = cls(db, path)
-        if create:
-            db.enable_wal()
-            MIGRATIONS.apply(db)
-        elif "cells" not in db.table_names():
-            raise StoreError(f"{path}: not a regime results database (no cells table)")
+            path.parent.mkdir(parents=True, exist_ok=True)
+            conn = sqlite3.connect(path, timeout=timeout, isolation_level=None)
+        except OSError as exc:
+            raise StoreError(f"{path}: cannot create it: {exc.strerror or exc}") from None
+        except sqlite3.Error as exc:
+            raise StoreError(f"{path}: {describe_error(exc, timeout)}") from None
+        store = cls(sqlite_utils.Database(conn), path, timeout)
+        try:
+            store._check_identity()
+            if existed and conn.execute("pragma quick_check(1)").fetchone()[0] != "ok":
+                raise StoreError(f"{path}: corrupted (SQLite's quick_check fails); restore it "
+                                 "from a copy")
+            if store.db.journal_mode != "wal":
+                conn.execute("pragma journal_mode = wal")
+            with store.transaction():
+                MIGRATIONS.apply(store.db)
+            store._mark_stale_runs()
+        except sqlite3.Error as exc:
+            raise StoreError(f"{path}: {describe_error(exc, timeout)}") from None
         return store
 
     @classmethod
+    def _reader(cls, path: Path, timeout: float) -> Store:
+        if not path.exists():
+            raise StoreError(f"{path}: no such database (run `regime run MATRIX.yaml` first)")
+        uri = f"file:{quote(str(path.resolve()))}?mode=ro"
+        try:
+            try:
+                conn = sqlite3.connect(uri, uri=True, timeout=timeout, isolation_level=None)
+                conn.execute("select name from sqlite_master limit 1").fetchall()
+            except sqlite3.OperationalError as exc:
+                if "unable to open" not in str(exc):
+                    raise
+                # a WAL file on read-only media: SQLite cannot create its -shm; read the
+                # file as it is, which is exact only when no -wal holds newer transactions
+                wal = path.with_name(path.name + "-wal")
+                if wal.exists() and wal.stat().st_size > 0:
+                    raise StoreError(f"{path}: read-only, and {wal.name} holds transactions "
+                                     "not yet in the file; open it once where it is "
+                                     "writable") from None
+                conn = sqlite3.connect(uri + "&immutable=1", uri=True, isolation_level=None)
+            store = cls(sqlite_utils.Database(conn), path, timeout)
+            if not store._check_identity():
+                raise StoreError(f"{path}: not a regime results database (it is empty)")
+        except sqlite3.Error as exc:
+            raise StoreError(f"{path}: {describe_error(exc, timeout)}") from None
+        return store
+
+    def _check_identity(self) -> bool:
+        """True for a regime store, False for an empty file; StoreError for anything else."""
+        try:
+            tables = {r[0] for r in self.db.execute(
+                "select name from sqlite_master where type = 'table'").fetchall()}
+        except sqlite3.DatabaseError as exc:
+            raise StoreError(f"{self.path}: {describe_error(exc)}") from None
+        applied = []
+        if MIGRATIONS.migrations_table in tables:
+            applied = [m.name for m in MIGRATIONS.applied(self.db)]
+        if not applied:
+            if tables:
+                shown = ", ".join(sorted(tables)[:5])
+                raise StoreError(f"{self.path}: not a regime results database (it has other "
+                                 f"tables: {shown}); regime adds its tables to no other file")
+            return False
+        known = {m.name for m in MIGRATIONS._migrations}
+        unknown = [name for name in applied if name not in known]
+        if unknown:
+            raise StoreError(f"{self.path}: written by a newer regime (unknown migrations "
+                             f"{', '.join(unknown)}); upgrade regime to use it")
+        return True
+
+    def _mark_stale_runs(self) -> None:
+        """Runs still `running` whose process (on this host) is gone become `interrupted`."""
+        host = socket.gethostname()
+        rows = self.db.execute(
+            "select id, pid, started_at from runs where status = 'running' and host = ? "
+            "and pid is not null", [host]).fetchall()
+        stale = [run_id for run_id, pid, started in rows if not _alive(pid, started)]
+        if stale:
+            with self.transaction():
+                marks = ",".join("?" * len(stale))
+                self.db.execute(
+                    f"update runs set status = 'interrupted', ended_at = ? where id in "
+                    f"({marks}) and status = 'running'", [now(), *stale])
+
+    @contextlib.contextmanager
+    def transaction(self) -> Iterator[None]:
+        """One immediate write transaction: it takes the write lock first (waiting up to the
+        busy timeout for other writers), so it never fails half-way for a lock."""
+        conn = self.db.conn
+        try:
+            conn.execute("BEGIN IMMEDIATE")
+        except sqlite3.Error as exc:
+            raise StoreError(f"{self.path}: {describe_error(exc, self.timeout)}") from None
+        try:
+            yield
+            conn.execute("COMMIT")
+        except BaseException as exc:
+            if conn.in_transaction:
+                conn.execute("ROLLBACK")
+            # a fault of the file (full, locked, corrupted), not of the rows being written
+            if isinstance(exc, sqlite3.OperationalError) or type(exc) is sqlite3.DatabaseError:
+                raise StoreError(f"{self.path}: {describe_error(exc, self.timeout)}") from None
+            raise
+
+    @classmethod
     def memory(cls) -> Store:
-        db = sqlite_utils.Database(memory=True)
-        MIGRATIONS.apply(db)
-        return cls(db)
+        db = sqlite_utils.Database(sqlite3.connect(":memory:", isolation_level=None))
+        store = cls(db)
+        with store.transaction():
+            MIGRATIONS.apply(db)
+        return store
 
     # ------------------------------------------------------------------ runs
 
     def start_run(self, **fields: Any) -> int:
-        with self.db.atomic():
+        row = {"started_at": now(), "status": "running", "host": socket.gethostname(),
+               "pid": os.getpid(), **fields}
+        with self.transaction():
             table = self.db["runs"]
-            table.insert({"started_at": now(), "status": "running", **fields})
+            table.insert(row)
             return int(table.last_pk)
 
     def end_run(self, run_id: int, status: str) -> None:
-        with self.db.atomic():
+        with self.transaction():
             self.db["runs"].update(run_id, {"ended_at": now(), "status": status})
 
     # ------------------------------------------------------------------ cells
@@ -222,7 +365,7 @@ class Store:
     def upsert_cell(self, row: dict[str, Any]) -> None:
         """Insert a cell or refresh its mutable fields; its identity (hash) never changes."""
         row = {**row, "updated_at": now()}
-        with self.db.atomic():
+        with self.transaction():
             self.db["cells"].upsert(row, pk="hash")
 
     def cell(self, cell_hash: str) -> dict[str, Any] | None:
@@ -234,6 +377,13 @@ class Store:
     def done_episodes(self, cell_hash: str) -> set[int]:
         rows = self.db.execute("select idx from episodes where cell_hash = ?", [cell_hash])
         return {r[0] for r in rows.fetchall()}
+
+    def record_failure(self, row: dict[str, Any]) -> None:
+        """A cell's failed stage (fit, calibration, an episode...) with its traceback; the
+        cell is marked `failed` in the same transaction."""
+        with self.transaction():
+            self.db["failures"].insert({"created_at": now(), **row})
+            self.db["cells"].update(row["cell_hash"], {"status": "failed", "updated_at": now()})
 
     # ------------------------------------------------------------------ episodes
 
@@ -248,7 +398,7 @@ class Store:
         Returns False (writing nothing) when the episode is already stored.
         """
         key = (episode["cell_hash"], episode["idx"])
-        with self.db.atomic():
+        with self.transaction():
             exists = self.db.execute(
                 "select 1 from episodes where cell_hash = ? and idx = ?", key
             ).fetchone()
@@ -265,5 +415,57 @@ class Store:
     # ------------------------------------------------------------------ benchmarks
 
     def write_benchmarks(self, rows: Iterable[dict[str, Any]]) -> None:
-        with self.db.atomic():
+        with self.transaction():
             self.db["benchmarks"].insert_all({"created_at": now(), **r} for r in rows)
+
+
+def _alive(pid: int, started_at: str | None) -> bool:
+    """Whether the process that started a run still runs (a reused pid does not count)."""
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:
+        pass  # another user's process: alive
+    started = _process_start(pid)
+    if started is None or not started_at:
+        return True
+    try:
+        run_started = datetime.fromisoformat(started_at).timestamp()
+    except ValueError:
+        return True
+    return started <= run_started + 2  # a process born after the run began is not its own
+
+
+def _process_start(pid: int) -> float | None:
+    """A process's start time (epoch seconds) from /proc, or None where there is none."""
+    try:
+        fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+        boot = next(float(line.split()[1]) for line in Path("/proc/stat").read_text().splitlines()
+                    if line.startswith("btime "))
+        return boot + int(fields[19]) / os.sysconf("SC_CLK_TCK")
+    except (OSError, StopIteration, IndexError, ValueError):
+        return None
+
+
+@MIGRATIONS()
+def m003_failures_and_run_pids(db: sqlite_utils.Database) -> None:
+    """Failed cells keep why (stage, episode, step, one-line cause, traceback); runs keep
+    their pid so a writer can tell a stale `running` run from a live one."""
+    db["runs"].add_column("pid", int)
+    db["failures"].create(
+        {
+            "id": int,
+            "run_id": int,
+            "cell_hash": str,
+            "stage": str,  # dataset | fit | calibration | episode
+            "episode": int,  # validation episode (calibration) or test episode; NULL: none
+            "step": int,
+            "cause": str,
+            "traceback": str,
+            "created_at": str,
+        },
+        pk="id",
+        foreign_keys=[("run_id", "runs", "id"), ("cell_hash", "cells", "hash")],
+    )
+    db["failures"].create_index(["cell_hash"])

@@ -9,7 +9,7 @@ from regime.core.store import MIGRATIONS, Store, StoreError
 
 EXPECTED = {
     "runs": ["id", "matrix", "matrix_path", "matrix_json", "command", "started_at", "ended_at",
-             "status", "git_commit", "git_dirty", "host", "python", "versions_json"],
+             "status", "git_commit", "git_dirty", "host", "python", "versions_json", "pid"],
     "cells": ["hash", "matrix", "domain", "domain_label", "detector", "detector_label", "seed",
               "episodes", "spec", "threshold", "warmup", "params", "privileged", "fit_info",
               "status", "run_id", "updated_at"],
@@ -21,6 +21,8 @@ EXPECTED = {
                "action_pred", "partner_action", "strategy", "signals", "internals", "embedding"],
     "benchmarks": ["id", "kind", "name", "created_at", "host", "params", "mean_ms", "p99_ms",
                    "mode", "figures"],
+    "failures": ["id", "run_id", "cell_hash", "stage", "episode", "step", "cause", "traceback",
+                 "created_at"],
 }
 
 
@@ -42,7 +44,8 @@ def test_migrations_are_idempotent(tmp_path):
     Store.open(path)
     Store.open(path)
     db = sqlite_utils.Database(path)
-    assert [m.name for m in MIGRATIONS.applied(db)] == ["m001_initial"]
+    assert [m.name for m in MIGRATIONS.applied(db)] == ["m001_initial",
+                                                        "m003_failures_and_run_pids"]
     assert MIGRATIONS.pending(db) == []
 
 
