@@ -87,7 +87,10 @@ def load_cells(db: sqlite_utils.Database, matrix: str | None = None) -> list[Cel
     """Every cell with at least one stored episode, in storage order, episodes attached."""
     if "cells" not in db.table_names():
         raise EmptyResult("no results stored yet (run `regime run MATRIX.yaml`)")
-    where, args = ("where matrix = ?", [matrix]) if matrix else ("", [])
+    # a failed cell's stored episodes are the ones that did not fail: a biased subset
+    where, args = "where coalesce(status, '') != 'failed'", []
+    if matrix:
+        where, args = where + " and matrix = ?", [matrix]
     cells: dict[str, Cell] = {}
     for row in db.query(f"select * from cells {where} order by rowid", args):
         cells[row["hash"]] = Cell(
