@@ -744,6 +744,7 @@ def run_matrix(
         pool.close()
         with contextlib.suppress(StoreError):  # a full or lost disk: the next open marks it
             store.end_run(run_id, status)
+        store.close()
     summary = [_summarise(by_hash[h], found) for h, found in failures.items()]
     summary.sort(key=lambda f: cells.index(f.cell))
     return RunSummary(run_id, db_path, len(cells), ran, skipped, matrix, summary)

@@ -186,10 +186,14 @@ def db_timeout() -> float:
         return DEFAULT_TIMEOUT_S
 
 
-def describe_error(exc: sqlite3.Error, timeout: float = DEFAULT_TIMEOUT_S) -> str:
+def describe_error(
+    exc: sqlite3.Error, timeout: float = DEFAULT_TIMEOUT_S, path: Path | None = None
+) -> str:
     """A SQLite error as the one-line cause a user can act on."""
     text = str(exc)
     lowered = text.lower()
+    if "disk i/o" in lowered and path is not None and _free_bytes(path) < 1 << 20:
+        lowered = "full"  # SQLite says I/O error when it cannot even create its -shm file
     if "locked" in lowered or "busy" in lowered:
         return (f"locked by another process for more than {timeout:g} s (another regime run "
                 "may be writing; try again, or set REGIME_DB_TIMEOUT to wait longer)")
@@ -232,13 +236,16 @@ class Store:
         if not create:
             return cls._reader(path, timeout)
         existed = path.exists()
+        if existed and not (os.access(path, os.W_OK) and os.access(path.parent, os.W_OK)):
+            raise StoreError(f"{path}: read-only: regime cannot write to it or beside it "
+                             "(reading, e.g. `regime table`, works)")
         try:
             path.parent.mkdir(parents=True, exist_ok=True)
             conn = sqlite3.connect(path, timeout=timeout, isolation_level=None)
         except OSError as exc:
             raise StoreError(f"{path}: cannot create it: {exc.strerror or exc}") from None
         except sqlite3.Error as exc:
-            raise StoreError(f"{path}: {describe_error(exc, timeout)}") from None
+            raise StoreError(f"{path}: {describe_error(exc, timeout, path)}") from None
         store = cls(sqlite_utils.Database(conn), path, timeout)
         try:
             store._check_identity()
@@ -251,7 +258,7 @@ class Store:
                 MIGRATIONS.apply(store.db)
             store._mark_stale_runs()
         except sqlite3.Error as exc:
-            raise StoreError(f"{path}: {describe_error(exc, timeout)}") from None
+            raise StoreError(f"{path}: {describe_error(exc, timeout, path)}") from None
         return store
 
     @classmethod
@@ -278,7 +285,7 @@ class Store:
             if not store._check_identity():
                 raise StoreError(f"{path}: not a regime results database (it is empty)")
         except sqlite3.Error as exc:
-            raise StoreError(f"{path}: {describe_error(exc, timeout)}") from None
+            raise StoreError(f"{path}: {describe_error(exc, timeout, path)}") from None
         return store
 
     def _check_identity(self) -> bool:
@@ -287,7 +294,7 @@ class Store:
             tables = {r[0] for r in self.db.execute(
                 "select name from sqlite_master where type = 'table'").fetchall()}
         except sqlite3.DatabaseError as exc:
-            raise StoreError(f"{self.path}: {describe_error(exc)}") from None
+            raise self._error(exc) from None
         applied = []
         if MIGRATIONS.migrations_table in tables:
             applied = [m.name for m in MIGRATIONS.applied(self.db)]
@@ -326,7 +333,7 @@ class Store:
         try:
             conn.execute("BEGIN IMMEDIATE")
         except sqlite3.Error as exc:
-            raise StoreError(f"{self.path}: {describe_error(exc, self.timeout)}") from None
+            raise self._error(exc) from None
         try:
             yield
             conn.execute("COMMIT")
@@ -335,8 +342,15 @@ class Store:
                 conn.execute("ROLLBACK")
             # a fault of the file (full, locked, corrupted), not of the rows being written
             if isinstance(exc, sqlite3.OperationalError) or type(exc) is sqlite3.DatabaseError:
-                raise StoreError(f"{self.path}: {describe_error(exc, self.timeout)}") from None
+                raise self._error(exc) from None
             raise
+
+    def close(self) -> None:
+        """Close the connection (SQLite then folds the WAL back into the file)."""
+        self.db.conn.close()
+
+    def _error(self, exc: sqlite3.Error) -> StoreError:
+        return StoreError(f"{self.path}: {describe_error(exc, self.timeout, self.path)}")
 
     @classmethod
     def memory(cls) -> Store:
@@ -417,6 +431,14 @@ class Store:
     def write_benchmarks(self, rows: Iterable[dict[str, Any]]) -> None:
         with self.transaction():
             self.db["benchmarks"].insert_all({"created_at": now(), **r} for r in rows)
+
+
+def _free_bytes(path: Path) -> int:
+    try:
+        info = os.statvfs(path.parent)
+    except OSError:
+        return 1 << 62
+    return info.f_bavail * info.f_frsize
 
 
 def _alive(pid: int, started_at: str | None) -> bool:
