@@ -6,6 +6,7 @@ Train, validation and test episodes draw their seeds from disjoint derivations
 
 from __future__ import annotations
 
+import io
 import os
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -14,6 +15,7 @@ from typing import Any
 
 import numpy as np
 
+from regime.core.cache import read_verified, write_verified
 from regime.core.episode import EpisodeTrace, run_episode
 from regime.core.interfaces import DomainInfo, Environment, Schedule
 from regime.core.matrix import content_hash
@@ -61,9 +63,10 @@ class EpisodeSet:
         return prev
 
     def save(self, path: Path) -> None:
-        tmp = path.with_suffix(".tmp.npz")
+        """Written with its content hash (regime.core.cache)."""
+        buffer = io.BytesIO()
         np.savez_compressed(
-            tmp,
+            buffer,
             obs=self.obs,
             actions=self.actions,
             types=self.types,
@@ -72,11 +75,15 @@ class EpisodeSet:
             seeds=self.seeds,
             transitions=np.array(self.transitions),
         )
-        os.replace(tmp, path)
+        write_verified(path, buffer.getvalue())
 
     @classmethod
-    def load(cls, path: Path, domain: DomainInfo) -> EpisodeSet:
-        with np.load(path, allow_pickle=False) as z:
+    def load(cls, path: Path, domain: DomainInfo) -> EpisodeSet | None:
+        """The cached set, or None when it is missing or fails its content hash."""
+        data = read_verified(path)
+        if data is None:
+            return None
+        with np.load(io.BytesIO(data), allow_pickle=False) as z:
             return cls(
                 domain,
                 z["obs"],
@@ -149,8 +156,9 @@ def generate(
                         "version": DATASET_VERSION})
     path = cache_dir() / "datasets" / f"{domain['name']}-{split}-{key}.npz"
     path.parent.mkdir(parents=True, exist_ok=True)
-    if path.exists():
-        return EpisodeSet.load(path, env.info)
+    cached = EpisodeSet.load(path, env.info)
+    if cached is not None:
+        return cached
     base = content_hash({"domain": domain, "seed": seed, "split": split})
     traces = []
     for i in range(n):

@@ -38,6 +38,7 @@ from __future__ import annotations
 
 import copy
 import hashlib
+import io
 import math
 from collections import deque
 from collections.abc import Callable, Iterator
@@ -51,6 +52,7 @@ import torch.nn.functional as F
 from pydantic import Field
 from torch import Tensor, nn
 
+from regime.core.cache import read_verified, write_verified
 from regime.core.dataset import EpisodeSet, Splits
 from regime.core.fitting import FitContext
 from regime.core.interfaces import (
@@ -473,15 +475,19 @@ def data_key(data: EpisodeSet) -> str:
 
 
 def save_state(module: nn.Module, path: Path) -> None:
-    """A plain state_dict (no pickled objects), written atomically."""
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_suffix(".tmp")
-    torch.save(module.state_dict(), tmp)
-    tmp.replace(path)
+    """A plain state_dict (no pickled objects), written atomically with its content hash."""
+    buffer = io.BytesIO()
+    torch.save(module.state_dict(), buffer)
+    write_verified(path, buffer.getvalue())
 
 
-def load_state(module: nn.Module, path: Path) -> None:
-    module.load_state_dict(torch.load(path, weights_only=True))
+def load_state(module: nn.Module, path: Path) -> bool:
+    """Load a checkpoint; False (nothing loaded) when it is missing or fails its hash."""
+    data = read_verified(path)
+    if data is None:
+        return False
+    module.load_state_dict(torch.load(io.BytesIO(data), weights_only=True))
+    return True
 
 
 def prepare_backbone(backbone: Backbone, data: EpisodeSet, fit: FitContext) -> nn.Module:
@@ -600,9 +606,7 @@ class LearnedDetector(Detector):
         assert self.model is not None
         module = prepare_backbone(self.backbone, data.train, fit)
         path = Path(fit.cache_dir) / f"{self.name}-{self.checkpoint_key(data, fit)}.pt"
-        if path.exists():
-            load_state(self.model, path)
-        else:
+        if not load_state(self.model, path):
             cfg = self.config
             window = self.T if cfg.train_on == "windows" else None
             train = sequence_data(data.train, module, self.model.io, cfg.switch_width,
@@ -635,7 +639,8 @@ class LearnedDetector(Detector):
         save_state(self._bundle(), path)
 
     def load(self, path: Path) -> None:
-        load_state(self._bundle(), path)
+        if not load_state(self._bundle(), path):
+            raise FileNotFoundError(f"{path}: no verified checkpoint")
         self.model.eval()
         for module in self.backbones.values():
             module.eval()

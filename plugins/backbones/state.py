@@ -86,9 +86,7 @@ class StateBackbone(Backbone):
              "data": data_key(data), "seed": fit.seed, "version": VERSION}
         )
         path = Path(fit.cache_dir) / f"backbone-{self.name}-{self.cache_key}.pt"
-        if path.exists():
-            load_state(self.encoder, path)
-        else:
+        if not load_state(self.encoder, path):
             self._train(data, fit)
             save_state(self.encoder, path)
         self.encoder.eval()

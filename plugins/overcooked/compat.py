@@ -3,11 +3,15 @@
 Each fault of the package and what this domain does about it:
 
 - Planner caches are pickled into ``site-packages/overcooked_ai_py/data/planners/`` on first
-  use, so a read-only install raises PermissionError at the first ``env.step``.
-  `use_planner_dir` points the package's ``PLANNERS_DIR`` (read as a module global by
-  ``data.planners`` and ``planning.planners``) at a writable cache of ours before any
-  planner is built; `load_layout` keeps one planner per layout per process and guards the
-  on-disk pickle with a file lock so parallel workers compute it once.
+  use, so a read-only install raises PermissionError at the first ``env.step``, and they are
+  read back with ``pickle.load`` (also while planning), so anything written into that
+  folder runs code. `use_planner_dir` points the package's ``PLANNERS_DIR`` (read as a
+  module global by ``data.planners`` and ``planning.planners``) at a cache of ours and
+  routes the package's planner reads and writes through `_load_planner` / `_save_planner`:
+  each file carries a sha256 regime wrote (regime.core.cache), is read only when its bytes
+  match, and then only through an unpickler that admits the planner classes alone. A
+  planted or altered file is recomputed, never run. `load_layout` keeps one planner per
+  layout per process; a file lock makes parallel workers compute it once.
 - The ``Overcooked`` gym wrapper is broken: `make_env` wraps ``OvercookedEnv`` directly and
   hands it the cached planner, so it never recomputes one.
 - ``GreedyHumanModel.action`` draws its unstuck moves from the unseeded global
@@ -26,11 +30,13 @@ import fcntl
 import io
 import pickle
 import threading
+import warnings
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
+from regime.core.cache import CacheWarning, read_verified, write_verified
 from regime.core.dataset import cache_dir
 
 # overcooked_ai_py imports gym 0.26, which prints a deprecation banner; other modules of
@@ -67,6 +73,11 @@ def use_planner_dir(path: str | Path) -> Path:
     path.mkdir(parents=True, exist_ok=True)
     for module in (_static, _data_planners, _planners):
         module.PLANNERS_DIR = str(path)
+    # every planner file the package reads or writes goes through the verified pair
+    _planners.load_saved_action_manager = _load_planner
+    _planners.load_saved_motion_planner = _load_planner
+    MotionPlanner.save_to_file = _save_planner
+    MediumLevelActionManager.save_to_file = _save_planner
     _planner_dir = path
     return path
 
@@ -101,26 +112,57 @@ def load_layout(name: str) -> Kitchen:
             with open(folder / f"{name}.lock", "w") as lock:
                 fcntl.flock(lock, fcntl.LOCK_EX)  # one worker computes, the others then load
                 with contextlib.redirect_stdout(io.StringIO()):  # the package prints progress
-                    mlam = _load_or_compute(
-                        MediumLevelActionManager.from_pickle_or_compute, mdp, NO_COUNTERS_PARAMS
-                    )
-                    mp = _load_or_compute(
-                        MotionPlanner.from_pickle_or_compute,
-                        mdp,
-                        mdp.get_counter_locations(),
-                        custom_filename=f"{name}_counters_mp.pkl",
+                    mlam = MediumLevelActionManager.from_pickle_or_compute(mdp, NO_COUNTERS_PARAMS)
+                    mp = MotionPlanner.from_pickle_or_compute(
+                        mdp, mdp.get_counter_locations(), custom_filename=f"{name}_counters_mp.pkl"
                     )
             _layouts[key] = Kitchen(name, mdp, mlam, mp)
         return _layouts[key]
 
 
-def _load_or_compute(from_pickle_or_compute, *args, **kwargs):
-    """The package recomputes a missing or truncated pickle but not a corrupt one (a worker
-    killed while writing it): recompute that too."""
+# Every global a planner pickle (protocol 5, as `_save_planner` writes it) refers to.
+_PLANNER_GLOBALS = {
+    ("builtins", "list"),
+    ("collections", "defaultdict"),
+    ("numpy", "dtype"),
+    ("numpy.core.numeric", "_frombuffer"),
+    ("scipy.sparse._csr", "csr_matrix"),
+    ("overcooked_ai_py.mdp.overcooked_mdp", "OvercookedGridworld"),
+    ("overcooked_ai_py.planning.planners", "JointMotionPlanner"),
+    ("overcooked_ai_py.planning.planners", "MediumLevelActionManager"),
+    ("overcooked_ai_py.planning.planners", "MotionPlanner"),
+    ("overcooked_ai_py.planning.search", "Graph"),
+}
+
+
+class _PlannerUnpickler(pickle.Unpickler):
+    """Admits the classes a planner is made of and nothing else (no os.system, no eval)."""
+
+    def find_class(self, module: str, name: str):
+        if (module, name) not in _PLANNER_GLOBALS:
+            raise pickle.UnpicklingError(f"{module}.{name} is not part of a planner")
+        return super().find_class(module, name)
+
+
+def _load_planner(filename: str):
+    """The package's planner loader, made safe: only a file whose bytes match the hash
+    regime wrote, through `_PlannerUnpickler`. Anything else is FileNotFoundError, on
+    which the package computes the planner (and saves it with `_save_planner`)."""
+    path = Path(_planners.PLANNERS_DIR) / filename
+    data = read_verified(path)
+    if data is None:
+        raise FileNotFoundError(path)
     try:
-        return from_pickle_or_compute(*args, **kwargs)
-    except pickle.UnpicklingError:
-        return from_pickle_or_compute(*args, **kwargs, force_compute=True)
+        return _PlannerUnpickler(io.BytesIO(data)).load()
+    except Exception as exc:
+        warnings.warn(f"{path}: {type(exc).__name__}: {exc}; recomputing it", CacheWarning,
+                      stacklevel=2)
+        raise FileNotFoundError(path) from exc
+
+
+def _save_planner(planner, filename: str) -> None:
+    """The package's planner writer: the pickle, with its content hash beside it."""
+    write_verified(Path(filename), pickle.dumps(planner, protocol=5))
 
 
 def forget_layouts() -> None:
