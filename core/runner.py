@@ -487,6 +487,10 @@ class _RayExecutor:
         except ImportError:
             raise RunError("--executor ray needs Ray: pip install 'regime[ray]'") from None
         self.ray = ray
+        unreachable = _unreachable(address)
+        if unreachable:
+            raise RunError(f"--address {address}: cannot start or reach a Ray cluster: "
+                           f"{unreachable}")
         env = {k: os.environ[k] for k in ("REGIME_CACHE",) if k in os.environ}
         try:
             ray.init(address=address, include_dashboard=False, logging_level=logging.WARNING,
@@ -549,6 +553,18 @@ class _RayExecutor:
         self.ray.shutdown()
 
 
+def _unreachable(address: str | None) -> str | None:
+    """Why nothing listens at a HOST:PORT address (Ray itself would retry for minutes)."""
+    host, _, port = (address or "").rpartition(":")
+    if not host or not port.isdigit() or "://" in address:
+        return None  # auto, the default, or a Ray client address: Ray decides
+    try:
+        socket.create_connection((host.strip("[]"), int(port)), timeout=5).close()
+    except OSError as exc:
+        return exc.strerror or str(exc)
+    return None
+
+
 class RunError(Exception):
     """A problem with how a run was asked for (e.g. no Ray cluster at --address)."""
 
@@ -584,8 +600,30 @@ def run_matrix(
     db_path = Path(db or matrix.db)
     if not db_path.is_absolute() and db is None:
         db_path = Path.cwd() / db_path
-    store = Store.open(db_path)
-    run_id = store.start_run(**provenance(matrix_path, matrix, command or " ".join(sys.argv)))
+
+    fit_tasks: dict[tuple[str, str], Any] = {}
+
+    def on_report(item: tuple) -> None:
+        label, stage, done, total = item
+        if progress is None:
+            return
+        key = (label, stage)
+        if key not in fit_tasks:
+            fit_tasks[key] = progress.add_task(f"  {label}: {stage}", total=total)
+        progress.update(fit_tasks[key], completed=done, total=total)
+
+    # the executor first: no cluster at --address is an error before the db is touched
+    if executor == "ray":
+        pool: _Executor | _RayExecutor = _RayExecutor(address, on_report)
+    else:
+        pool = _Executor(workers, on_report)
+    try:
+        store = Store.open(db_path)
+        run_id = store.start_run(**provenance(matrix_path, matrix,
+                                              command or " ".join(sys.argv)))
+    except BaseException:
+        pool.close(cancel=True)
+        raise
     for cell in cells:
         existing = store.cell(cell.hash)
         row = {
@@ -611,21 +649,6 @@ def run_matrix(
         if progress is not None and task_id is not None:
             progress.advance(task_id, n)
 
-    fit_tasks: dict[tuple[str, str], Any] = {}
-
-    def on_report(item: tuple) -> None:
-        label, stage, done, total = item
-        if progress is None:
-            return
-        key = (label, stage)
-        if key not in fit_tasks:
-            fit_tasks[key] = progress.add_task(f"  {label}: {stage}", total=total)
-        progress.update(fit_tasks[key], completed=done, total=total)
-
-    if executor == "ray":
-        pool: _Executor | _RayExecutor = _RayExecutor(address, on_report)
-    else:
-        pool = _Executor(workers, on_report)
     status = "failed"
     ran = skipped = 0
     failures: dict[str, list[TaskFailure]] = {}

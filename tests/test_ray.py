@@ -1,0 +1,113 @@
+"""`regime run --executor ray` on a real Ray cluster gives the episode rows `--executor
+local` gives. Ray binds to the machine's interface address, so the cluster runs in network
+and PID namespaces of its own (loopback only; its processes end with the namespace)."""
+
+from __future__ import annotations
+
+import importlib.util
+import os
+import shutil
+import subprocess
+import sys
+import tempfile
+import textwrap
+from pathlib import Path
+
+import pytest
+import sqlite_utils
+
+from regime.core.runner import run_matrix
+
+MATRIX = """\
+name: ray
+seeds: [0, 1]
+episodes_per_seed: 3
+horizon: 60
+switch_window: [20, 40]
+training: {train_episodes: 3, val_episodes: 2, epochs: 1}
+traces: {episodes: 1}
+domains:
+  - {name: overcooked, protocol: v1, options: {layout: cramped_room}}
+detectors:
+  - name: no-detect
+  - name: oracle
+  - name: gru
+    params: {hidden: 16}
+"""
+VOLATILE = {"run_id", "wall_s"}
+
+
+def rows(db: Path):
+    db = sqlite_utils.Database(db)
+    return (
+        [{k: v for k, v in r.items() if k not in VOLATILE}
+         for r in db["episodes"].rows_where(order_by="cell_hash, idx")],
+        list(db["episode_metrics"].rows_where(order_by="cell_hash, idx, name")),
+        list(db["traces"].rows_where(order_by="cell_hash, idx, t")),
+        [(r["hash"], r["threshold"], r["status"]) for r in db["cells"].rows_where(
+            order_by="hash")],
+    )
+
+
+def isolated() -> list[str]:
+    """The unshare prefix for a loopback-only network and a private PID space, or skip."""
+    if importlib.util.find_spec("ray") is None:
+        pytest.skip("Ray is not installed (pip install 'regime[ray]')")
+    if shutil.which("unshare") is None:
+        pytest.skip("no unshare(1): Ray traffic cannot be kept on loopback here")
+    prefix = ["unshare", "--net", "--pid", "--fork", "--mount-proc", "--kill-child"]
+    probe = subprocess.run([*prefix, "true"], capture_output=True, text=True)
+    if probe.returncode != 0:
+        pytest.skip("cannot make network and PID namespaces (needs root or user "
+                    f"namespaces): {probe.stderr.strip()}")
+    return prefix
+
+
+def test_ray_executor_stores_the_rows_the_local_one_does(tmp_path):
+    prefix = isolated()
+    matrix = tmp_path / "ray.yaml"
+    matrix.write_text(MATRIX)
+    local = tmp_path / "local.db"
+    run_matrix(matrix, local, workers=1)
+    ray_db = tmp_path / "ray.db"
+    bin_dir = Path(sys.executable).parent
+    temp = tempfile.mkdtemp(prefix="ray", dir="/tmp")  # Ray's socket paths must stay short
+    script = textwrap.dedent(f"""\
+        set -e
+        ip link set lo up
+        {bin_dir / "ray"} start --head --port=6379 --num-cpus=2 --temp-dir={temp} \\
+            --disable-usage-stats --include-dashboard=false > {tmp_path}/ray-start.log 2>&1
+        {sys.executable} -m regime.cli run {matrix} --db {ray_db} --executor ray \\
+            --address 127.0.0.1:6379
+        """)
+    # a fresh cache: Ray's workers generate the datasets and fit the detectors themselves
+    env = {**os.environ, "REGIME_CACHE": str(tmp_path / "ray-cache")}
+    try:
+        proc = subprocess.run([*prefix, "sh", "-c", script], capture_output=True, text=True,
+                              env=env, timeout=600)
+    finally:
+        shutil.rmtree(temp, ignore_errors=True)
+    assert proc.returncode == 0, proc.stdout + proc.stderr + (
+        (tmp_path / "ray-start.log").read_text() if (tmp_path / "ray-start.log").exists() else "")
+    assert "Traceback" not in proc.stderr
+    assert "18 episodes run" in proc.stdout
+    assert list((tmp_path / "ray-cache" / "checkpoints").glob("gru-*.pt"))  # fitted there
+    assert rows(ray_db) == rows(local)
+    (run,) = sqlite_utils.Database(ray_db)["runs"].rows
+    assert run["status"] == "done" and "--executor ray" in run["command"]
+
+
+def test_no_cluster_at_the_address_is_one_line(tmp_path):
+    prefix = isolated()
+    matrix = tmp_path / "ray.yaml"
+    matrix.write_text(MATRIX)
+    db = tmp_path / "none.db"
+    proc = subprocess.run(
+        [*prefix, sys.executable, "-m", "regime.cli", "run", str(matrix), "--db", str(db),
+         "--executor", "ray", "--address", "127.0.0.1:6399"],
+        capture_output=True, text=True, timeout=300)
+    assert proc.returncode == 2, proc.stderr
+    lines = [line for line in proc.stderr.splitlines() if line.startswith("--address")]
+    assert lines and "cannot start or reach a Ray cluster" in lines[0]
+    assert "Traceback" not in proc.stderr
+    assert not db.exists()
