@@ -412,6 +412,53 @@ def bench_latency(
                     "window_speedup", "error"])
 
 
+@bench_app.command("cost")
+def bench_cost(
+    matrices: Annotated[list[Path] | None, typer.Argument(help="Default: experiments/paper-*.")]
+    = None,
+    db: Annotated[Path, typer.Option(help="Results db whose times price the work.")]
+    = Path("results.db"),
+    machines: Annotated[list[int] | None, typer.Option("--machines", min=1,
+                                                       help="Repeatable.")] = None,
+    cores: Annotated[int, typer.Option(min=1, help="Worker cores per machine.")] = 2,
+    format: Annotated[str, typer.Option("--format")] = "rich",
+) -> None:
+    """Estimate what running MATRICES costs on N machines, from the per-step and per-fit
+    times stored in DB (an estimate: see regime.core.cost)."""
+    from regime.core.cost import estimate, measured_prices, wall_hours
+    from regime.core.matrix import MatrixError, load_matrix
+    from regime.core.store import Store, StoreError
+
+    registry = _registry()
+    root = Path(__file__).resolve().parent / "experiments"
+    try:
+        prices = measured_prices(Store.open(db, create=False).db)
+        specs = [(p, load_matrix(p, registry, None))
+                 for p in matrices or [root / name for name in PAPER_MATRICES]]
+    except StoreError as exc:
+        fail(str(exc))
+    except MatrixError as exc:
+        fail(exc.problems)
+    rows, total = [], {"test_s": 0.0, "data_s": 0.0, "fit_s": 0.0, "longest_fit_s": 0.0}
+    for path, matrix in specs:
+        cost = estimate(matrix, registry, prices)
+        for key in total:
+            total[key] = max(total[key], cost[key]) if key == "longest_fit_s" else \
+                total[key] + cost[key]
+        rows.append((path.name, cost))
+    rows.append(("all", {**total, "guessed": sorted({g for _, c in rows for g in c["guessed"]})}))
+    out_rows = []
+    for name, cost in rows:
+        row = {"matrices": name, "test_cpu_h": cost["test_s"] / 3600,
+               "data_cpu_h": cost["data_s"] / 3600, "fit_cpu_h": cost["fit_s"] / 3600,
+               "longest_fit_h": cost["longest_fit_s"] / 3600}
+        for n in machines or [1, 4, 16]:
+            row[f"wall_h_{n}x{cores}"] = wall_hours(cost, n, cores)
+        row["unmeasured"] = ", ".join(cost["guessed"])
+        out_rows.append(row)
+    _print_figures(out_rows, format, f"estimated cost (priced from {db}; an estimate)")
+
+
 @bench_app.command("train")
 def bench_train(
     format: Annotated[str, typer.Option("--format")] = "rich",

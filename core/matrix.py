@@ -321,8 +321,8 @@ def _check_tree(path: Path, root: yaml.Node) -> None:
             sizes[id(node)] = 1 + sum(sizes[id(c)] for c in children)
             heights[id(node)] = 1 + max((heights[id(c)] for c in children), default=0)
             if sizes[id(node)] > MAX_NODES:
-                raise MatrixError([f"{path}:{line}: more than {MAX_NODES} values once aliases "
-                                   "are expanded; a matrix is far smaller"])
+                raise MatrixError([f"{path}:{line}: more than {MAX_NODES} values (aliases "
+                                   "expanded); a matrix is far smaller"])
             if heights[id(node)] > MAX_DEPTH:  # aliases can nest deeper than the text
                 raise MatrixError([f"{path}:{line}: nested more than {MAX_DEPTH} levels deep"])
             continue

@@ -56,7 +56,7 @@ CORPUS = [
     ("random-bytes", random.Random(0).randbytes(4096), "not UTF-8 text"),
     ("nul-byte", b"name: a\x00b\n", "not valid YAML"),
     ("control-char", "name: a\x07b\n", "not valid YAML"),
-    ("alias-bomb", bomb(), "values once aliases are expanded"),
+    ("alias-bomb", bomb(), "values (aliases expanded)"),
     ("recursive-alias", "name: &x [1, *x]\n", "recursive alias"),
     ("deep-flow", "[" * 100_000 + "]" * 100_000, "not valid YAML"),
     ("deep-block", "".join("  " * i + "a:\n" for i in range(40)) + "  " * 40 + "x\n",
