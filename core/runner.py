@@ -437,6 +437,7 @@ class _Executor:
             try:
                 future = self.pool.submit(run_task, fn, stage, *args)
             except BrokenProcessPool:  # a worker died (killed, out of memory): start afresh
+                self.pool.shutdown(wait=False, cancel_futures=True)
                 self._start_pool()
                 assert self.pool is not None
                 future = self.pool.submit(run_task, fn, stage, *args)
@@ -454,9 +455,12 @@ class _Executor:
             try:
                 out.append((handle, future.result()))
             except Exception as exc:  # the worker process itself died under the task
-                out.append((handle, TaskFailure("worker", None, None, _one_line(
-                    f"{type(exc).__name__}: {exc or 'a worker process died'}"),
-                    "".join(traceback.format_exception(exc)))))
+                cause = f"{type(exc).__name__}: {exc}"
+                if isinstance(exc, BrokenProcessPool):
+                    cause = ("BrokenProcessPool: a worker process died (killed, out of memory "
+                             "or crashed) while this task was running or queued on it")
+                out.append((handle, TaskFailure("worker", None, None, cause,
+                                                "".join(traceback.format_exception(exc)))))
         return out
 
     def close(self, cancel: bool = False) -> None:
@@ -624,23 +628,6 @@ def run_matrix(
     except BaseException:
         pool.close(cancel=True)
         raise
-    for cell in cells:
-        existing = store.cell(cell.hash)
-        row = {
-            "hash": cell.hash,
-            "matrix": cell.matrix,
-            "domain": cell.domain,
-            "domain_label": cell.domain_label,
-            "detector": cell.detector,
-            "detector_label": cell.detector_label,
-            "seed": cell.seed,
-            "episodes": max(cell.episodes, (existing or {}).get("episodes") or 0),
-            "spec": to_json(cell.spec),
-            "run_id": run_id,
-        }
-        if existing is None:
-            row["status"] = "pending"
-        store.upsert_cell(row)
 
     def task(name: str, total: int):
         return progress.add_task(name, total=total) if progress is not None else None
@@ -653,6 +640,23 @@ def run_matrix(
     ran = skipped = 0
     failures: dict[str, list[TaskFailure]] = {}
     try:
+        for cell in cells:
+            existing = store.cell(cell.hash)
+            row = {
+                "hash": cell.hash,
+                "matrix": cell.matrix,
+                "domain": cell.domain,
+                "domain_label": cell.domain_label,
+                "detector": cell.detector,
+                "detector_label": cell.detector_label,
+                "seed": cell.seed,
+                "episodes": max(cell.episodes, (existing or {}).get("episodes") or 0),
+                "spec": to_json(cell.spec),
+                "run_id": run_id,
+            }
+            if existing is None:
+                row["status"] = "pending"
+            store.upsert_cell(row)
         by_hash = {c.hash: c for c in cells}
         to_prepare = [c for c in cells if store.cell(c.hash)["threshold"] is None]
         # open-loop datasets for fitting and calibration, one per (domain, seed, split)

@@ -87,9 +87,22 @@ class CalibrationNan(_Counting):
         return self.output(float("nan") if self.t == 7 else 0.0)
 
 
+class Dies(_Counting):
+    """Kills its worker process (as a segfault or the OOM killer would)."""
+
+    name = "dies"
+
+    def step(self, obs, partner_action, truth=None):
+        if self.t == 2:
+            import os
+
+            os._exit(3)
+        return self.output()
+
+
 @hookimpl
 def regime_register_detectors(register):
-    for cls in (RaisesAt10, NanScore, ShortTypes, OddSeeds, FitFails, CalibrationNan):
+    for cls in (RaisesAt10, NanScore, ShortTypes, OddSeeds, FitFails, CalibrationNan, Dies):
         register(cls.name, cls)
 '''
 
@@ -230,3 +243,22 @@ def test_cli_summarises_failed_cells_and_exits_1(broken_plugin, tmp_path):
     stored = sqlite_utils.Database(db)["episodes"].count  # healthy cells + odd-seeds' even
     assert stored > 8
     assert result.stdout.startswith(f"run 1: 8 cells, {stored} episodes run, 0 already stored")
+
+
+def test_a_dying_worker_fails_its_tasks_and_the_run_goes_on(broken_plugin, tmp_path):
+    """A worker process that dies takes the tasks it held down with it: they are reported
+    as failed (stage "worker"), a fresh pool runs the rest, and no cell is left
+    incomplete without being listed."""
+    matrix = tmp_path / "dies.yaml"
+    matrix.write_text(MATRIX.split("  - name: raises-at-10\n")[0]
+                      + "  - name: oracle\n  - name: dies\n")
+    db = tmp_path / "d.db"
+    summary = run_matrix(matrix, db, workers=2, registry=broken_plugin)
+    failed = {f.cell.detector: f for f in summary.failed}
+    assert "dies" in failed and failed["dies"].stage == "worker"
+    assert "BrokenProcessPool" in failed["dies"].cause
+    store = sqlite_utils.Database(db)
+    for cell in store["cells"].rows:
+        stored = store.execute("select count(*) from episodes where cell_hash = ?",
+                               [cell["hash"]]).fetchone()[0]
+        assert (cell["status"] == "done" and stored == 4) or cell["detector"] in failed
