@@ -52,6 +52,8 @@ _LAZY: dict[str, str] = {
     # stored results, for tables and figures
     **dict.fromkeys(["Membership", "memberships", "read_traces"], "regime.core.store"),
     "Trace": "regime.core.traces",
+    # caches that verify what they read back
+    **dict.fromkeys(["CacheWarning", "read_verified", "write_verified"], "regime.core.cache"),
     **dict.fromkeys(["PluginError", "Registry", "load_registry"], "regime.core.registry"),
     **dict.fromkeys(["make_environment", "make_plugin"], "regime.core.factory"),
 }
@@ -75,6 +77,7 @@ def __dir__() -> list[str]:
 
 if TYPE_CHECKING:  # for type checkers and editors; at run time these load lazily
     from regime.core import stats
+    from regime.core.cache import CacheWarning, read_verified, write_verified
     from regime.core.dataset import EpisodeSet, Splits, cache_dir
     from regime.core.detection import (
         Detection,
@@ -109,6 +112,7 @@ if TYPE_CHECKING:  # for type checkers and editors; at run time these load lazil
 __all__ = [
     "Adapter",
     "Backbone",
+    "CacheWarning",
     "Column",
     "Detection",
     "Detector",
@@ -159,10 +163,12 @@ __all__ = [
     "memberships",
     "optimise",
     "read_traces",
+    "read_verified",
     "rng",
     "run_episode",
     "save_state",
     "score_episode",
     "stats",
     "switch_f1",
+    "write_verified",
 ]

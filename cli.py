@@ -7,6 +7,7 @@ problem on stderr and exit with code 2; they never show a traceback.
 from __future__ import annotations
 
 import json
+import sqlite3
 import sys
 from collections.abc import Iterable
 from enum import StrEnum
@@ -39,6 +40,7 @@ app.add_typer(bench_app, name="bench")
 # Wide tables stay whole when piped (rich would wrap them at 80 columns).
 out = Console(width=None if sys.stdout.isatty() else 200)
 err = Console(stderr=True)
+EPISODE_BUDGET = 10**6  # regime.core.matrix.EPISODE_BUDGET (not imported: keeps --help fast)
 
 
 class UserError(Exception):
@@ -70,20 +72,60 @@ def _progress() -> Progress:
     )
 
 
-def _run_one(matrix: Path, db: Path | None, workers: int, registry: Any) -> Any:
+def _budget(yes: bool, max_episodes: int) -> int | None:
+    return None if yes else max_episodes
+
+
+YesOption = Annotated[bool, typer.Option("--yes", help="Run a matrix over the episode budget.")]
+BudgetOption = Annotated[int, typer.Option(
+    "--max-episodes", min=1, help="Refuse a matrix that would run more episodes (test and "
+    "open-loop) than this, unless --yes.")]
+
+
+class ExecutorName(StrEnum):
+    local = "local"
+    ray = "ray"
+
+
+ExecutorOption = Annotated[ExecutorName, typer.Option(
+    "--executor", help="local: --workers processes here; ray: tasks on a Ray cluster.")]
+AddressOption = Annotated[str | None, typer.Option(
+    "--address", help="Ray cluster: auto (the one this machine belongs to) or HOST:PORT; "
+    "default: the running one, else a new local one.")]
+
+
+def _run_one(
+    matrix: Path, db: Path | None, workers: int, registry: Any, max_episodes: int | None,
+    executor: str = "local", address: str | None = None,
+) -> Any:
     """run_matrix with progress bars; user errors become one-line messages and exit 2."""
     from regime.core.matrix import MatrixError
     from regime.core.registry import PluginError
-    from regime.core.runner import run_matrix
+    from regime.core.runner import RunError, run_matrix
     from regime.core.store import StoreError
 
     try:
         with _progress() as progress:
-            return run_matrix(matrix, db, workers, registry, progress, " ".join(sys.argv))
+            return run_matrix(matrix, db, workers, registry, progress, " ".join(sys.argv),
+                              max_episodes=max_episodes, executor=executor, address=address)
     except MatrixError as exc:
         fail(exc.problems)
-    except (PluginError, StoreError) as exc:
+    except PluginError as exc:
         fail(f"{matrix}: {exc}")
+    except (StoreError, RunError) as exc:  # names the db file / the option
+        fail(str(exc))
+
+
+def _report_failures(summary: Any) -> bool:
+    """Print a run's failed cells on stderr; True when there were any."""
+    if not summary.failed:
+        return False
+    err.print(f"{len(summary.failed)} of {summary.cells} cells failed (every other cell is "
+              "stored; run again to retry them; tracebacks are in the db's failures table):",
+              markup=False, highlight=False, soft_wrap=True)
+    for failure in summary.failed:
+        err.print(f"  {failure.describe()}", markup=False, highlight=False, soft_wrap=True)
+    return True
 
 
 @app.command()
@@ -92,9 +134,15 @@ def run(
     db: Annotated[Path | None, typer.Option(help="Results db (default: the matrix's).")] = None,
     workers: Annotated[int, typer.Option(min=1, help="Worker processes.")] = 1,
     table: Annotated[str | None, typer.Option(help="Print this table when done.")] = None,
+    yes: YesOption = False,
+    max_episodes: BudgetOption = EPISODE_BUDGET,
+    executor: ExecutorOption = ExecutorName.local,
+    address: AddressOption = None,
 ) -> None:
-    """Run every cell of MATRIX (skipping stored work) and store the results."""
-    summary = _run_one(matrix, db, workers, _registry())
+    """Run every cell of MATRIX (skipping stored work) and store the results. Exit code 1
+    when some cells failed (the others are stored)."""
+    summary = _run_one(matrix, db, workers, _registry(), _budget(yes, max_episodes),
+                       executor.value, address)
     out.print(
         f"run {summary.run_id}: {summary.cells} cells, {summary.episodes_run} episodes run, "
         f"{summary.episodes_skipped} already stored -> {summary.db}"
@@ -102,6 +150,8 @@ def run(
     if table:
         _print_table(summary.db, table, summary.matrix.tolerances[0], False, "rich",
                      summary.matrix.name)
+    if _report_failures(summary):
+        raise typer.Exit(1)
 
 
 def _parse_params(items: list[str] | None) -> dict[str, Any]:
@@ -137,13 +187,17 @@ def _builder_options(builder: Any, what: str, superseded: bool,
 
 
 @app.command()
-def validate(matrix: Annotated[Path, typer.Argument(help="Experiment matrix (YAML).")]) -> None:
+def validate(
+    matrix: Annotated[Path, typer.Argument(help="Experiment matrix (YAML).")],
+    yes: YesOption = False,
+    max_episodes: BudgetOption = EPISODE_BUDGET,
+) -> None:
     """Check MATRIX and the plugins it names without running anything."""
     from regime.core.matrix import MatrixError, expand, load_matrix
 
     registry = _registry()
     try:
-        spec = load_matrix(matrix, registry)
+        spec = load_matrix(matrix, registry, _budget(yes, max_episodes))
         cells = expand(spec, registry)
     except MatrixError as exc:
         fail(exc.problems)
@@ -163,7 +217,7 @@ def _print_table(db: Path, name: str, tolerance: int, ci: bool, fmt: str, matrix
                  superseded: bool = False, params: dict[str, Any] | None = None):
     from regime.core import tables
     from regime.core.registry import PluginError
-    from regime.core.store import Store, StoreError
+    from regime.core.store import Store, StoreError, describe_error
 
     try:
         store = Store.open(db, create=False)
@@ -178,6 +232,8 @@ def _print_table(db: Path, name: str, tolerance: int, ci: bool, fmt: str, matrix
         result = builder(store.db, tolerance=tolerance, ci=ci, matrix=matrix, **options)
     except tables.EmptyResult as exc:
         fail(f"{db}: {exc}")
+    except sqlite3.DatabaseError as exc:  # e.g. a corrupted page met while querying
+        fail(f"{db}: {describe_error(exc)}")
     if fmt == "rich":
         out.print(tables.render_rich(result))
     else:
@@ -221,7 +277,7 @@ def plot(
     """Draw one of the paper's figures from stored results (PNG and PDF)."""
     from regime.core import tables
     from regime.core.registry import PluginError
-    from regime.core.store import Store, StoreError
+    from regime.core.store import Store, StoreError, describe_error
 
     try:
         builder = _registry().get("plot", name)
@@ -236,6 +292,8 @@ def plot(
         fail(str(exc))
     except tables.EmptyResult as exc:
         fail(f"{db}: {exc}")
+    except sqlite3.DatabaseError as exc:
+        fail(f"{db}: {describe_error(exc)}")
     for path in paths:
         out.print(str(path))
 
@@ -258,11 +316,16 @@ def reproduce(
     = Path("paper"),
     latency_steps: Annotated[int, typer.Option(min=10, help="Steps per latency benchmark.")]
     = 500,
+    yes: YesOption = False,
+    max_episodes: BudgetOption = EPISODE_BUDGET,
+    executor: ExecutorOption = ExecutorName.local,
+    address: AddressOption = None,
 ) -> None:
     """Run the matrices, then build each table and figure a matrix lists (`tables:`,
     `figures:`) from that matrix's cells alone, into OUT/MATRIX/tables and OUT/MATRIX/figures.
     A matrix that lists the `inference` table gets its detectors' latency benchmark, stored
-    in the db, first."""
+    in the db, first. Exit code 1 when some cells failed (the rest is stored and reported)
+    or a listed table or figure could not be built."""
     from regime.core import bench, tables
     from regime.core.matrix import MatrixError, load_matrix
     from regime.core.store import Store
@@ -272,16 +335,19 @@ def reproduce(
     problems, specs = [], []
     for path in paths:  # validate every matrix before running any
         try:
-            specs.append(load_matrix(path, registry))
+            specs.append(load_matrix(path, registry, _budget(yes, max_episodes)))
         except MatrixError as exc:
             problems += exc.problems
     if problems:
         fail(problems)
+    failed = False
     for path in paths:
-        summary = _run_one(path, db, workers, registry)
+        summary = _run_one(path, db, workers, registry, _budget(yes, max_episodes),
+                           executor.value, address)
         out.print(f"{path.name}: {summary.episodes_run} episodes run, "
                   f"{summary.episodes_skipped} already stored")
-    store = Store.open(db, create=False)
+        failed = _report_failures(summary) or failed
+    store = Store.open(db)  # writes the latency benchmarks
     for spec in specs:
         if any(t.name == "inference" for t in spec.tables):
             names = list(dict.fromkeys(d.name for d in spec.detectors))
@@ -289,7 +355,7 @@ def reproduce(
             _store_latency(store, bench.latency(registry, names, evaluated, latency_steps),
                            spec.name)
             out.print(f"{spec.name}: latency benchmark of {len(names)} detectors stored")
-    failed = []
+    missing = []
     for spec in specs:
         if not spec.tables and not spec.figures:
             out.print(f"{spec.name}: lists no tables or figures")
@@ -304,7 +370,7 @@ def reproduce(
                     result = builder(store.db, tolerance=tolerance, ci=True, matrix=spec.name,
                                      **entry.params)
                 except tables.EmptyResult as exc:
-                    failed.append(f"{spec.name}: table {stem}: {exc}")
+                    missing.append(f"{spec.name}: table {stem}: {exc}")
                     continue
                 for fmt, ext in (("markdown", "md"), ("latex", "tex")):
                     (folder / f"{stem}.{ext}").write_text(tables.render(result, fmt))
@@ -320,11 +386,13 @@ def reproduce(
                     written = builder(store.db, folder, tolerance=tolerance, matrix=spec.name,
                                       **entry.params)
                 except tables.EmptyResult as exc:
-                    failed.append(f"{spec.name}: figure {entry.name}: {exc}")
+                    missing.append(f"{spec.name}: figure {entry.name}: {exc}")
                     continue
                 out.print(f"{spec.name}: figure {entry.name} -> {len(written)} files in {folder}")
+    if missing:
+        fail(missing, code=1)
     if failed:
-        fail(failed, code=1)
+        raise typer.Exit(1)
 
 
 def _store_latency(store: Any, rows: list[dict[str, Any]], matrix: str | None) -> None:
@@ -387,8 +455,10 @@ def prune(
     transaction, after showing what goes."""
     from regime.core.store import FAILED, Store, StoreError, cell_listing
 
+    if not db.exists():
+        fail(f"{db}: no such database (run `regime run MATRIX.yaml` first)")
     try:
-        store = Store.open(db, create=False)
+        store = Store.open(db)  # deletes
     except StoreError as exc:
         fail(str(exc))
     doomed = [r for r in cell_listing(store.db)
@@ -674,13 +744,20 @@ def bench_latency(
 ) -> None:
     """Per-step latency (mean, P99) at batch 1 for each detector: the inference table."""
     from regime.core import bench
-    from regime.core.store import Store
+    from regime.core.store import Store, StoreError
 
     registry = _registry()
     names = detectors or sorted(registry.names("detector"))
+    try:
+        store = Store.open(db) if db is not None else None  # a bad db fails before the bench
+    except StoreError as exc:
+        fail(str(exc))
     rows = bench.latency(registry, names, domain, steps)
-    if db is not None:
-        _store_latency(Store.open(db), rows, None)
+    if store is not None:
+        try:
+            _store_latency(store, rows, None)
+        except StoreError as exc:
+            fail(str(exc))
     _print_figures(rows, format, f"bench latency ({domain} shapes, batch 1, one thread)",
                    ["detector", "mode", "params", "mean_ms", "p99_ms", "budget_pct",
                     "window_speedup", "error"])
@@ -751,6 +828,53 @@ def _projection_note(projection: dict[str, Any]) -> str:
         notes.append("estimated from the domain's largest trace: "
                      + ", ".join(sorted(projection["estimated"])))
     return "; ".join(notes)
+
+
+@bench_app.command("cost")
+def bench_cost(
+    matrices: Annotated[list[Path] | None, typer.Argument(help="Default: experiments/paper-*.")]
+    = None,
+    db: Annotated[Path, typer.Option(help="Results db whose times price the work.")]
+    = Path("results.db"),
+    machines: Annotated[list[int] | None, typer.Option("--machines", min=1,
+                                                       help="Repeatable.")] = None,
+    cores: Annotated[int, typer.Option(min=1, help="Worker cores per machine.")] = 2,
+    format: Annotated[str, typer.Option("--format")] = "rich",
+) -> None:
+    """Estimate what running MATRICES costs on N machines, from the per-step and per-fit
+    times stored in DB (an estimate: see regime.core.cost)."""
+    from regime.core.cost import estimate, measured_prices, wall_hours
+    from regime.core.matrix import MatrixError, load_matrix
+    from regime.core.store import Store, StoreError
+
+    registry = _registry()
+    root = Path(__file__).resolve().parent / "experiments"
+    try:
+        prices = measured_prices(Store.open(db, create=False).db)
+        specs = [(p, load_matrix(p, registry, None))
+                 for p in matrices or [root / name for name in PAPER_MATRICES]]
+    except StoreError as exc:
+        fail(str(exc))
+    except MatrixError as exc:
+        fail(exc.problems)
+    rows, total = [], {"test_s": 0.0, "data_s": 0.0, "fit_s": 0.0, "longest_fit_s": 0.0}
+    for path, matrix in specs:
+        cost = estimate(matrix, registry, prices)
+        for key in total:
+            total[key] = max(total[key], cost[key]) if key == "longest_fit_s" else \
+                total[key] + cost[key]
+        rows.append((path.name, cost))
+    rows.append(("all", {**total, "guessed": sorted({g for _, c in rows for g in c["guessed"]})}))
+    out_rows = []
+    for name, cost in rows:
+        row = {"matrices": name, "test_cpu_h": cost["test_s"] / 3600,
+               "data_cpu_h": cost["data_s"] / 3600, "fit_cpu_h": cost["fit_s"] / 3600,
+               "longest_fit_h": cost["longest_fit_s"] / 3600}
+        for n in machines or [1, 4, 16]:
+            row[f"wall_h_{n}x{cores}"] = wall_hours(cost, n, cores)
+        row["unmeasured"] = ", ".join(cost["guessed"])
+        out_rows.append(row)
+    _print_figures(out_rows, format, f"estimated cost (priced from {db}; an estimate)")
 
 
 @bench_app.command("train")

@@ -13,7 +13,7 @@ import numpy as np
 
 from regime.core.dataset import EpisodeSet
 from regime.core.detection import effective_warmup, onset_mask, switch_f1
-from regime.core.episode import truth_at
+from regime.core.episode import detector_step, truth_at
 from regime.core.interfaces import Detector, EpisodeContext
 
 
@@ -28,7 +28,8 @@ def stream_scores(detector: Detector, data: EpisodeSet) -> np.ndarray:
         for t in range(data.horizon):
             action = None if t == 0 else prev[n, t]
             truth = truth_at(detector, types.__getitem__, t)
-            scores[n, t] = detector.step(data.obs[n, t], action, truth).switch_prob
+            output = detector_step(detector, data.domain, data.obs[n, t], action, truth, t, n)
+            scores[n, t] = output.switch_prob
     return scores
 
 

@@ -8,6 +8,7 @@ what No-Detect does in test episodes), so its own motion never tells the partner
 
 from __future__ import annotations
 
+import io
 import os
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -16,6 +17,7 @@ from typing import Any
 
 import numpy as np
 
+from regime.core.cache import read_verified, write_verified
 from regime.core.episode import EpisodeTrace, run_episode
 from regime.core.interfaces import DomainInfo, Environment, Schedule
 from regime.core.matrix import content_hash
@@ -63,9 +65,10 @@ class EpisodeSet:
         return prev
 
     def save(self, path: Path) -> None:
-        tmp = path.with_suffix(".tmp.npz")
+        """Written with its content hash (regime.core.cache)."""
+        buffer = io.BytesIO()
         np.savez_compressed(
-            tmp,
+            buffer,
             obs=self.obs,
             actions=self.actions,
             types=self.types,
@@ -74,11 +77,15 @@ class EpisodeSet:
             seeds=self.seeds,
             transitions=np.array(self.transitions),
         )
-        os.replace(tmp, path)
+        write_verified(path, buffer.getvalue())
 
     @classmethod
-    def load(cls, path: Path, domain: DomainInfo) -> EpisodeSet:
-        with np.load(path, allow_pickle=False) as z:
+    def load(cls, path: Path, domain: DomainInfo) -> EpisodeSet | None:
+        """The cached set, or None when it is missing or fails its content hash."""
+        data = read_verified(path)
+        if data is None:
+            return None
+        with np.load(io.BytesIO(data), allow_pickle=False) as z:
             return cls(
                 domain,
                 z["obs"],
@@ -157,8 +164,9 @@ def generate(
                         "version": [DATASET_VERSION, EPISODE_VERSION], "code": code})
     path = cache_dir() / "datasets" / f"{domain['name']}-{split}-{key}.npz"
     path.parent.mkdir(parents=True, exist_ok=True)
-    if path.exists():
-        return EpisodeSet.load(path, env.info)
+    cached = EpisodeSet.load(path, env.info)
+    if cached is not None:
+        return cached
     base = content_hash({"domain": domain, "seed": seed, "split": split})
     traces = []
     for i in range(n):

@@ -23,7 +23,7 @@ from regime.core.store import (
 EXPECTED = {
     "runs": ["id", "matrix", "matrix_path", "matrix_json", "command", "started_at", "ended_at",
              "status", "git_commit", "git_dirty", "host", "python", "versions_json",
-             "git_diff_hash"],
+             "git_diff_hash", "pid"],
     "cells": ["hash", "matrix", "domain", "domain_label", "detector", "detector_label", "seed",
               "episodes", "spec", "threshold", "warmup", "params", "privileged", "fit_info",
               "status", "run_id", "updated_at", "config", "role", "adapts"],
@@ -35,8 +35,10 @@ EXPECTED = {
     "traces": ["cell_hash", "idx", "steps", "layout", "data"],
     "benchmarks": ["id", "kind", "name", "created_at", "host", "params", "mean_ms", "p99_ms",
                    "mode", "figures", "matrix", "git_commit", "git_dirty", "git_diff_hash"],
+    "failures": ["id", "run_id", "cell_hash", "stage", "episode", "step", "cause", "traceback",
+                 "created_at"],
 }
-LATEST = "m002_identity_provenance_traces"
+LATEST = ("m002_identity_provenance_traces", "m003_failures_and_run_pids")
 
 
 def test_blank_db_migrates_to_the_exact_schema(tmp_path):
@@ -58,7 +60,7 @@ def test_migrations_are_idempotent(tmp_path):
     Store.open(path)
     Store.open(path)
     db = sqlite_utils.Database(path)
-    assert [m.name for m in MIGRATIONS.applied(db)] == ["m001_initial", LATEST]
+    assert [m.name for m in MIGRATIONS.applied(db)] == ["m001_initial", *LATEST]
     assert MIGRATIONS.pending(db) == []
 
 
@@ -143,7 +145,7 @@ def test_traces_round_trip_at_their_stored_precision():
 def _old_schema_db(path):
     """A db as regime wrote it before m002: per-step JSON traces, controls by name."""
     db = sqlite_utils.Database(path)
-    MIGRATIONS.apply(db, stop_before=LATEST)
+    MIGRATIONS.apply(db, stop_before=LATEST[0])
     db["runs"].insert({"id": 1, "matrix": "old", "status": "done", "git_commit": "abc",
                        "git_dirty": 1})
     spec = {"domain": {"name": "d", "label": "d", "horizon": 6}, "detector": {"name": "oracle"},
@@ -226,7 +228,7 @@ def test_superseded_cells_and_transactional_deletion(tmp_path):
                      ("b", "other"): True}
     counts = store.delete_cells(["old"])
     assert counts == {"traces": 1, "episode_metrics": 1, "episodes": 1, "run_cells": 1,
-                      "cells": 1}
+                      "failures": 0, "cells": 1}
     assert superseded_cells(store.db) == set()
     assert store.db["episodes"].count == 3
 

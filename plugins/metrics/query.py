@@ -108,7 +108,9 @@ def load_cells(db: sqlite_utils.Database, matrix: str | None = None,
     per defining matrix, in matrix then storage order, episodes attached."""
     if "cells" not in db.table_names():
         raise EmptyResult("no results stored yet (run `regime run MATRIX.yaml`)")
-    rows = {row["hash"]: row for row in db.query("select * from cells order by rowid")}
+    # a failed cell's stored episodes are the ones that did not fail: a biased subset
+    rows = {row["hash"]: row for row in db.query(
+        "select * from cells where coalesce(status, '') != 'failed' order by rowid")}
     order = {h: i for i, h in enumerate(rows)}
     first_run = {r[0]: r[1] for r in db.execute("select matrix, min(id) from runs group by matrix")}
     members = memberships(db, superseded)
