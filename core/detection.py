@@ -189,3 +189,96 @@ def switch_f1(
 def hard_detection_rate(detections: Sequence[Detection]) -> float:
     """Fraction of episodes hard-detected (NaN for none)."""
     return float(np.mean([d.detected for d in detections])) if detections else float("nan")
+
+
+# ----------------------------------------------------------------------------- threshold-free
+
+
+@dataclass(frozen=True)
+class OperatingCurve:
+    """Hard detection at +-k against false alarms per episode at every threshold of a set of
+    open-loop episodes (`operating_curve`): thresholds descending from +inf (no alarm), with
+    the detection rate and mean false alarms per episode of the one alarm rule at each."""
+
+    thresholds: np.ndarray
+    detection: np.ndarray  # hard detection rate at +-k
+    false_alarms: np.ndarray  # false alarms per episode
+    episodes: int
+
+    def best_detection(self, budget: float | np.ndarray) -> np.ndarray:
+        """The highest detection rate of any threshold with at most `budget` false alarms
+        per episode: the curve's upper envelope, a non-decreasing step function of the
+        budget (lowering a threshold can merge alarms or move one out of the window, so the
+        raw curve need not be monotone)."""
+        order = np.argsort(self.false_alarms, kind="stable")
+        fa, best = self.false_alarms[order], np.maximum.accumulate(self.detection[order])
+        index = np.searchsorted(fa, np.asarray(budget, dtype=float), side="right") - 1
+        return np.where(index >= 0, best[np.maximum(index, 0)], 0.0)
+
+    def area(self, max_false_alarms: float = 1.0) -> float:
+        """The envelope's mean over budgets in [0, max_false_alarms]: 1 for a detector that
+        catches every switch within +-k without a false alarm, 0 for one that catches none
+        at that budget."""
+        if max_false_alarms <= 0:
+            raise ValueError(f"max_false_alarms must be > 0; got {max_false_alarms}")
+        steps = np.unique(np.concatenate([[0.0], self.false_alarms[
+            self.false_alarms < max_false_alarms]]))
+        widths = np.diff(np.append(steps, max_false_alarms))
+        return float(np.sum(self.best_detection(steps) * widths) / max_false_alarms)
+
+
+def _interval_union(lows: np.ndarray, highs: np.ndarray) -> tuple[list[float], list[float]]:
+    """The union of intervals (low, high] as disjoint intervals."""
+    merged_lo: list[float] = []
+    merged_hi: list[float] = []
+    for lo, hi in sorted(zip(lows.tolist(), highs.tolist(), strict=True)):
+        if merged_hi and lo <= merged_hi[-1]:
+            merged_hi[-1] = max(merged_hi[-1], hi)
+        else:
+            merged_lo.append(lo)
+            merged_hi.append(hi)
+    return merged_lo, merged_hi
+
+
+def operating_curve(
+    scores: np.ndarray,
+    switch_times: Sequence[int],
+    change_times: Sequence[Sequence[int]],
+    tolerance: int,
+    warmup: int = 0,
+) -> OperatingCurve:
+    """Detection at +-k and false alarms per episode (`score_episode`'s definitions, the one
+    alarm rule `onset_mask`) at every threshold, exactly, for episodes' switch scores
+    (N, H). An onset at step t exists for exactly the thresholds in (s_{t-1}, s_t] (from the
+    effective warm-up on, where the lower end is -inf), so false alarms are a sum and
+    detection a union of such intervals, evaluated at every distinct score."""
+    scores = np.asarray(scores, dtype=float)
+    n, horizon = scores.shape
+    start = effective_warmup(warmup)
+    t = np.arange(horizon)
+    low = np.concatenate([np.full((n, 1), -np.inf), scores[:, :-1]], axis=1)
+    low[:, min(start, horizon - 1)] = -np.inf  # harmless past the horizon: nothing is live
+    live = (t >= start)[None, :] & (low < scores)
+    ts = np.asarray(switch_times, dtype=int)[:, None]
+    window = live & (t >= ts - tolerance) & (t <= ts + tolerance)
+    eligible = live & (t < ts - tolerance)
+    for i, changes in enumerate(change_times):
+        for c in changes:
+            if c != switch_times[i]:
+                eligible[i] &= np.abs(t - c) > tolerance
+    fa_low, fa_high = np.sort(low[eligible]), np.sort(scores[eligible])
+    det_low: list[float] = []
+    det_high: list[float] = []
+    for i in range(n):
+        lo, hi = _interval_union(low[i][window[i]], scores[i][window[i]])
+        det_low += lo
+        det_high += hi
+    d_low, d_high = np.sort(det_low), np.sort(det_high)
+    thresholds = np.concatenate([[np.inf], np.unique(scores[:, start:])[::-1]])
+
+    def inside(lows: np.ndarray, highs: np.ndarray) -> np.ndarray:  # intervals holding each
+        return (np.searchsorted(lows, thresholds, side="left")
+                - np.searchsorted(highs, thresholds, side="left"))
+
+    return OperatingCurve(thresholds, inside(d_low, d_high) / n,
+                          inside(fa_low, fa_high) / n, n)
