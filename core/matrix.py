@@ -132,6 +132,15 @@ class Calibration(Strict):
     criterion: Literal["f1"] = "f1"
 
 
+class OpenLoop(Strict):
+    """Open-loop scoring episodes per (evaluated domain, seed), shared by every detector of
+    it (seeds disjoint from training, validation and test): each fitted, calibrated detector
+    streams them and its switch score s_t is stored, for the threshold-free detection
+    table and figure (docs/metrics.md). 0: none."""
+
+    episodes: int = Field(default=0, ge=0)
+
+
 class Traces(Strict):
     episodes: int = Field(default=4, ge=0)  # first N episodes of every cell keep step traces
     # of those, the first M also keep the detector's embedding (the bulk of a trace);
@@ -170,6 +179,7 @@ class Matrix(Strict):
     training: Training = Training()
     calibration: Calibration = Calibration()
     traces: Traces = Traces()
+    openloop: OpenLoop = OpenLoop()
     tolerances: list[Tolerance] = Field(default_factory=lambda: [3, 5], min_length=1)
     tables: list[Output] = Field(default_factory=list)  # what `regime reproduce` builds
     figures: list[Output] = Field(default_factory=list)
@@ -195,6 +205,7 @@ class Cell:
     episodes: int
     spec: dict[str, Any]  # everything that defines the results, as stored JSON
     config: str  # configuration tag: the same for every seed of one configuration
+    openloop: int = 0  # open-loop scoring episodes of its (domain, seed) to score
 
 
 class MatrixError(Exception):
@@ -450,7 +461,7 @@ def load_matrix(
             loc = ("episodes_per_seed",)
             problems.append(
                 f"{path}:{_line_of(root, loc)}: episodes_per_seed: the matrix would run "
-                f"{test + open_loop} episodes ({test} test, {open_loop} open-loop for fitting), "
+                f"{test + open_loop} episodes ({test} test, {open_loop} open-loop), "
                 f"more than the budget of {max_episodes}; pass --yes to run it anyway"
             )
     if problems:
@@ -459,7 +470,8 @@ def load_matrix(
 
 
 def episode_count(matrix: Matrix, registry: Registry) -> tuple[int, int]:
-    """Test episodes, and open-loop episodes generated for fitting and calibration."""
+    """Test episodes, and open-loop episodes generated for fitting, calibration and
+    open-loop scoring."""
     evaluated = [d for d in matrix.domains if d.evaluate]
     seeds = len(matrix.seeds)
     test = len(evaluated) * len(matrix.detectors) * seeds * matrix.episodes_per_seed
@@ -473,7 +485,8 @@ def episode_count(matrix: Matrix, registry: Registry) -> tuple[int, int]:
     trained_on = {source for source, _ in sets}
     cross = {target for source, target in sets if source != target}
     per_seed = (len(trained_on) * (training.train_episodes + training.val_episodes)
-                + len(cross) * training.train_episodes)
+                + len(cross) * training.train_episodes
+                + len(evaluated) * matrix.openloop.episodes)
     return test, per_seed * seeds
 
 
@@ -813,6 +826,7 @@ def expand(matrix: Matrix, registry: Registry) -> list[Cell]:
                         episodes=matrix.episodes_per_seed,
                         spec=cell_spec,
                         config=config_tag(cell_spec),
+                        openloop=matrix.openloop.episodes,
                     )
                 )
     return cells

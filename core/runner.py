@@ -28,7 +28,7 @@ from multiprocessing import get_context
 from pathlib import Path
 from typing import Any
 
-from regime.core.calibration import calibrate
+from regime.core.calibration import calibrate, stream_scores
 from regime.core.dataset import Splits, cache_dir, episode_schedule, generate
 from regime.core.episode import EpisodeTrace, StepError, run_episode
 from regime.core.factory import make_adapter, make_environment, make_plugin
@@ -36,9 +36,10 @@ from regime.core.fitting import FitContext
 from regime.core.matrix import EPISODE_BUDGET, Cell, Matrix, content_hash, expand, load_matrix
 from regime.core.registry import Registry, load_registry
 from regime.core.seeding import derive_seed
-from regime.core.store import Store, StoreError, to_json, trace_row
+from regime.core.store import Store, StoreError, openloop_row, to_json, trace_row
 
 DEFAULT_THRESHOLD = 0.5  # for detectors that are not calibrated (Oracle, No-Detect)
+OPENLOOP_SPLIT = "open"  # the open-loop scoring episodes' split (seeds of their own)
 
 
 # ----------------------------------------------------------------------------- worker side
@@ -221,7 +222,7 @@ def prepare_task(cell: Cell) -> dict[str, Any]:
     }
 
 
-def _live_cell(cell: Cell, threshold: float) -> dict[str, Any]:
+def _live_cell(cell: Cell, threshold: float | None = None) -> dict[str, Any]:
     if cell.hash not in _cells:
         reg = _reg()
         env = _env(cell.spec["domain"])
@@ -231,8 +232,29 @@ def _live_cell(cell: Cell, threshold: float) -> dict[str, Any]:
         _cells[cell.hash] = {"env": env, "detector": detector, "adapter": adapter,
                              "metrics": metrics}
     live = _cells[cell.hash]
-    live["threshold"] = threshold
+    if threshold is not None:
+        live["threshold"] = threshold
     return live
+
+
+def openloop_job(cell: Cell) -> tuple:
+    """The dataset job of the open-loop scoring episodes of a cell's (domain, seed): the
+    same episodes for every detector, seeds disjoint from training, validation and test."""
+    domain = cell.spec["domain"]
+    return (domain, cell.seed, OPENLOOP_SPLIT, cell.openloop, cell.spec["code"]["domain"])
+
+
+def openloop_task(cell: Cell, stored: list[int]) -> list[dict[str, Any]]:
+    """Stream the cell's fitted detector over its open-loop scoring episodes, fed as in a
+    live episode (`stream_scores`); returns the `openloop` rows not yet `stored`."""
+    domain, seed, split, n, code = openloop_job(cell)
+    data = generate(_env(domain), domain, seed, split, n, code=code)
+    with _stage("openloop"):
+        scores = stream_scores(_live_cell(cell)["detector"], data)
+    return [openloop_row(cell.hash, i, data.seeds[i], data.transitions[i],
+                         data.switch_times[i], [int(c) for c in data.change_times[i] if c >= 0],
+                         scores[i])
+            for i in range(n) if i not in set(stored)]
 
 
 def episode_seed(cell: Cell, index: int) -> int:
@@ -589,7 +611,7 @@ class RunError(Exception):
     """A problem with how a run was asked for (e.g. no Ray cluster at --address)."""
 
 
-STAGES = ("dataset", "fit", "calibration", "episode", "worker")
+STAGES = ("dataset", "fit", "calibration", "openloop", "episode", "worker")
 
 
 def run_matrix(
@@ -699,6 +721,19 @@ def run_matrix(
                     key = content_hash(job)
                     datasets[key] = job
                     needs[cell.hash].add(key)
+        # open-loop scores: each cell waits for its scoring set and its own preparation
+        open_waits: dict[str, set[str]] = {}
+        open_stored: dict[str, list[int]] = {}
+        unprepared = {c.hash for c in to_prepare}
+        for cell in cells:
+            stored = store.done_openloop(cell.hash) if cell.openloop else set()
+            if len(stored & set(range(cell.openloop))) == cell.openloop:
+                continue
+            job = openloop_job(cell)
+            key = content_hash(job)
+            datasets[key] = job
+            open_waits[cell.hash] = {key} | ({"prepared"} if cell.hash in unprepared else set())
+            open_stored[cell.hash] = sorted(stored)
         episodes_of: dict[str, list[tuple]] = {}
         for cell in cells:
             done = store.done_episodes(cell.hash)
@@ -715,6 +750,7 @@ def run_matrix(
         t_fit = task("fit + calibrate", len(to_prepare))
         episode_total = sum(len(jobs) for jobs in episodes_of.values())
         t_ep = task("episodes", episode_total)
+        t_open = task("open-loop scores", len(open_waits)) if open_waits else None
         pending: dict[int, tuple[str, Any]] = {}
 
         def submit_episodes(cell: Cell, threshold: float) -> None:
@@ -722,11 +758,13 @@ def run_matrix(
                 job = (cell_, idx, threshold, keep_trace, keep_embedding)
                 pending[pool.submit(episode_task, "episode", *job)] = ("episode", job)
 
-        def fail(cell: Cell, failure: TaskFailure, episode: int | None = None) -> None:
+        def fail(cell: Cell, failure: TaskFailure, episode: int | None = None,
+                 blocks: bool = True) -> None:
+            """`blocks`: the failure stops the cell's test episodes (not open-loop scoring)."""
             nonlocal episode_total
             if failure.stage in ("episode", "worker") and failure.episode is None:
                 failure.episode = episode
-            if failure.stage in ("dataset", "fit", "calibration") or episode is None:
+            if blocks and (failure.stage in ("dataset", "fit", "calibration") or episode is None):
                 episode_total -= len(episodes_of[cell.hash])  # its episodes will not run
                 if progress is not None and t_ep is not None:
                     progress.update(t_ep, total=episode_total)
@@ -736,6 +774,17 @@ def run_matrix(
                 "episode": failure.episode, "step": failure.step, "cause": failure.cause,
                 "traceback": failure.traceback,
             })
+
+        def open_ready(cell_hash: str, done: str) -> None:
+            waits = open_waits.get(cell_hash)
+            if waits is None:
+                return
+            waits.discard(done)
+            if not waits:
+                del open_waits[cell_hash]
+                cell = by_hash[cell_hash]
+                pending[pool.submit(openloop_task, "openloop", cell, open_stored[cell_hash])] = (
+                    "openloop", cell)
 
         for key, job in datasets.items():
             pending[pool.submit(dataset_task, "dataset", *job)] = ("dataset", key)
@@ -764,13 +813,31 @@ def run_matrix(
                             needs.pop(cell_hash)
                             cell = by_hash[cell_hash]
                             pending[pool.submit(prepare_task, "fit", cell)] = ("prepare", cell)
+                    for cell_hash, waits in list(open_waits.items()):
+                        if job not in waits:
+                            continue
+                        if isinstance(result, TaskFailure):
+                            del open_waits[cell_hash]
+                            fail(by_hash[cell_hash], result, blocks=False)
+                            advance(t_open)
+                        else:
+                            open_ready(cell_hash, job)
                 elif kind == "prepare":
                     advance(t_fit)
                     if isinstance(result, TaskFailure):
                         fail(job, result)
+                        if open_waits.pop(job.hash, None) is not None:
+                            advance(t_open)
                     else:
                         store.upsert_cell({"hash": job.hash, **result})
                         submit_episodes(job, result["threshold"])
+                        open_ready(job.hash, "prepared")
+                elif kind == "openloop":
+                    advance(t_open)
+                    if isinstance(result, TaskFailure):
+                        fail(job, result, blocks=False)
+                    else:
+                        store.write_openloop(result)
                 else:
                     advance(t_ep)
                     cell, idx = job[0], job[1]

@@ -14,7 +14,9 @@ latest run of some matrix (the highest `runs.id` of that matrix name that record
 whatever its status after that) expanded it, and *superseded* otherwise: its matrix has
 since been run with another definition (other params, code versions, detectors...). Tables
 show current cells unless asked; `regime prune` deletes superseded ones. Per-step traces
-are one binary record per episode (core/traces.py), decoded by `read_traces`.
+are one binary record per episode (core/traces.py), decoded by `read_traces`. A cell's switch
+scores on the open-loop scoring episodes of its (domain, seed) are one `openloop` row per
+episode (`read_openloop`).
 """
 
 from __future__ import annotations
@@ -621,6 +623,18 @@ class Store:
             self.db["traces"].insert_all(traces)
         return True
 
+    # ------------------------------------------------------------------ open-loop scores
+
+    def done_openloop(self, cell_hash: str) -> set[int]:
+        rows = self.db.execute("select idx from openloop where cell_hash = ?", [cell_hash])
+        return {r[0] for r in rows.fetchall()}
+
+    def write_openloop(self, rows: Iterable[dict[str, Any]]) -> None:
+        """A cell's open-loop scores (`openloop_row`), in one transaction; episodes already
+        stored are kept as they are."""
+        with self.transaction():
+            self.db["openloop"].insert_all(rows, ignore=True)
+
     # ------------------------------------------------------------------ benchmarks
 
     def write_benchmarks(self, rows: Iterable[dict[str, Any]]) -> None:
@@ -636,8 +650,9 @@ class Store:
         counts = {}
         with self.transaction():
             for table, key in (("traces", "cell_hash"), ("episode_metrics", "cell_hash"),
-                               ("episodes", "cell_hash"), ("run_cells", "cell_hash"),
-                               ("failures", "cell_hash"), ("cells", "hash")):
+                               ("episodes", "cell_hash"), ("openloop", "cell_hash"),
+                               ("run_cells", "cell_hash"), ("failures", "cell_hash"),
+                               ("cells", "hash")):
                 total = 0
                 for start in range(0, len(hashes), 500):
                     chunk = hashes[start:start + 500]
@@ -705,3 +720,64 @@ def m003_failures_and_run_pids(db: sqlite_utils.Database) -> None:
         foreign_keys=[("run_id", "runs", "id"), ("cell_hash", "cells", "hash")],
     )
     db["failures"].create_index(["cell_hash"])
+
+
+@MIGRATIONS()
+def m004_openloop_scores(db: sqlite_utils.Database) -> None:
+    """Each cell's switch score s_t on the open-loop scoring episodes of its (domain, seed)
+    (the threshold-free detection table and figure), one row per episode."""
+    db["openloop"].create(
+        {
+            "cell_hash": str,
+            "idx": int,
+            "seed": int,  # the episode's simulator seed
+            "transition": str,
+            "switch_time": int,
+            "change_times": str,  # JSON list
+            "horizon": int,
+            "scores": bytes,  # s_0..s_{H-1}, little-endian float32
+        },
+        pk=("cell_hash", "idx"),
+        foreign_keys=[("cell_hash", "cells", "hash")],
+    )
+
+
+def openloop_row(cell_hash: str, idx: int, seed: int, transition: str, switch_time: int,
+                 change_times: list[int], scores: np.ndarray) -> dict[str, Any]:
+    """The `openloop` row of one episode's switch scores."""
+    return {"cell_hash": cell_hash, "idx": idx, "seed": int(seed), "transition": transition,
+            "switch_time": int(switch_time), "change_times": to_json(list(change_times)),
+            "horizon": len(scores), "scores": np.asarray(scores, dtype="<f4").tobytes()}
+
+
+@dataclass(frozen=True)
+class OpenLoopScores:
+    """A cell's stored open-loop scores, episodes in index order."""
+
+    idx: list[int]
+    scores: np.ndarray  # (N, H)
+    switch_times: list[int]
+    change_times: list[list[int]]
+    transitions: list[str]
+
+
+def read_openloop(db: sqlite_utils.Database, cells: Iterable[str]) -> dict[str, OpenLoopScores]:
+    """The open-loop scores of `cells` (hashes) that have any, by cell hash."""
+    if "openloop" not in db.table_names():
+        return {}
+    wanted = set(cells)
+    found: dict[str, list[tuple]] = {}
+    for row in db.execute("select cell_hash, idx, transition, switch_time, change_times, "
+                          "scores from openloop order by cell_hash, idx"):
+        if row[0] in wanted:
+            found.setdefault(row[0], []).append(row[1:])
+    out = {}
+    for cell_hash, rows in found.items():
+        out[cell_hash] = OpenLoopScores(
+            idx=[int(r[0]) for r in rows],
+            scores=np.stack([np.frombuffer(r[4], dtype="<f4") for r in rows]).astype(float),
+            switch_times=[int(r[2]) for r in rows],
+            change_times=[[int(c) for c in json.loads(r[3])] for r in rows],
+            transitions=[str(r[1]) for r in rows],
+        )
+    return out

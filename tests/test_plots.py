@@ -27,7 +27,8 @@ def db():
     return _fixture_module().make_store().db
 
 
-@pytest.mark.parametrize("name", ["heatmap", "crt", "adaptation", "dynamics", "teaser"])
+@pytest.mark.parametrize("name", ["heatmap", "crt", "adaptation", "dynamics", "teaser",
+                                  "operating"])
 def test_plot_writes_png_and_pdf(db, tmp_path, name):
     paths = load_registry().get("plot", name)(db, tmp_path, tolerance=3)
     assert {p.suffix for p in paths} == {".png", ".pdf"}
@@ -37,7 +38,8 @@ def test_plot_writes_png_and_pdf(db, tmp_path, name):
     assert paths[1].read_bytes()[:4] == b"%PDF"
 
 
-@pytest.mark.parametrize("name", ["heatmap", "crt", "adaptation", "dynamics", "teaser"])
+@pytest.mark.parametrize("name", ["heatmap", "crt", "adaptation", "dynamics", "teaser",
+                                  "operating"])
 def test_plot_on_empty_store_raises_empty_result(tmp_path, name):
     with pytest.raises(EmptyResult):
         load_registry().get("plot", name)(Store.memory().db, tmp_path)

@@ -15,6 +15,8 @@ from regime.core.store import (
     Store,
     StoreError,
     memberships,
+    openloop_row,
+    read_openloop,
     read_traces,
     superseded_cells,
     trace_row,
@@ -37,8 +39,11 @@ EXPECTED = {
                    "mode", "figures", "matrix", "git_commit", "git_dirty", "git_diff_hash"],
     "failures": ["id", "run_id", "cell_hash", "stage", "episode", "step", "cause", "traceback",
                  "created_at"],
+    "openloop": ["cell_hash", "idx", "seed", "transition", "switch_time", "change_times",
+                 "horizon", "scores"],
 }
-LATEST = ("m002_identity_provenance_traces", "m003_failures_and_run_pids")
+LATEST = ("m002_identity_provenance_traces", "m003_failures_and_run_pids",
+          "m004_openloop_scores")
 
 
 def test_blank_db_migrates_to_the_exact_schema(tmp_path):
@@ -220,6 +225,13 @@ def test_superseded_cells_and_transactional_deletion(tmp_path):
     for cell in ("old", "kept", "new", "other"):
         store.write_episode({**episode_row(), "cell_hash": cell}, {"m": 1.0},
                             [trace_row(cell, 0, steps())])
+        store.write_openloop([openloop_row(cell, i, 7, "a->b", 40, [40], np.full(5, 0.25))
+                              for i in range(2)])
+    store.write_openloop([openloop_row("old", 0, 7, "a->b", 40, [40], np.zeros(5))])  # kept
+    (scores,) = read_openloop(store.db, ["old"]).values()
+    np.testing.assert_array_equal(scores.scores, np.full((2, 5), 0.25))
+    assert (scores.idx, scores.switch_times, scores.change_times) == ([0, 1], [40] * 2,
+                                                                      [[40]] * 2)
     assert superseded_cells(store.db) == {"old"}
     current = {(m.matrix, m.cell_hash): m.episodes for m in memberships(store.db)}
     assert current == {("a", "kept"): 8, ("a", "new"): 8, ("b", "other"): 2}
@@ -227,8 +239,8 @@ def test_superseded_cells_and_transactional_deletion(tmp_path):
     assert every == {("a", "old"): False, ("a", "kept"): True, ("a", "new"): True,
                      ("b", "other"): True}
     counts = store.delete_cells(["old"])
-    assert counts == {"traces": 1, "episode_metrics": 1, "episodes": 1, "run_cells": 1,
-                      "failures": 0, "cells": 1}
+    assert counts == {"traces": 1, "episode_metrics": 1, "episodes": 1, "openloop": 2,
+                      "run_cells": 1, "failures": 0, "cells": 1}
     assert superseded_cells(store.db) == set()
     assert store.db["episodes"].count == 3
 

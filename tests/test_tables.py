@@ -11,7 +11,7 @@ import pytest
 
 from regime.core import tables as T
 from regime.core.registry import load_registry
-from regime.core.store import Store, to_json, trace_row
+from regime.core.store import Store, openloop_row, to_json, trace_row
 
 HORIZON = 50
 T_S = 20
@@ -30,6 +30,17 @@ ALARMS = {
     ("no-detect", 1): [[]] * 4,
     ("ua-tom -ssm", 0): [[24], [], [], [22]],
     ("ua-tom -ssm", 1): [[21], [], [40], []],
+}
+# open-loop scores (maniskill): (t, s_t) spikes of four episodes per (label, seed); zero
+# elsewhere. ua-tom seed 0: 2/4 caught without a false alarm (above 0.7), 3/4 with 1/4 false
+# alarm per episode (down to 0.6): area up to 1 FA/ep = 0.25 * 0.5 + 0.75 * 0.75 = 0.6875.
+OPENLOOP = {
+    ("oracle", 0): [{21: 1.0}] * 4,
+    ("oracle", 1): [{21: 1.0}] * 4,
+    ("ua-tom", 0): [{21: 0.8}, {22: 0.8}, {10: 0.7, 22: 0.6}, {}],
+    ("ua-tom", 1): [{21: 0.9}] * 4,
+    ("no-detect", 0): [{}] * 4,
+    ("no-detect", 1): [{}] * 4,
 }
 DETECTOR_OF = {"ua-tom -ssm": "ua-tom"}
 POST_COLLISIONS = {"oracle": 1.0, "ua-tom": 1.0, "gru": 2.0, "no-detect": 3.0,
@@ -79,6 +90,14 @@ def make_store(extra_domain: bool = False) -> Store:
                 steps = _traces(after, detector, seed, idx)
                 store.write_episode(episode, metrics, [trace_row(cell, idx, steps)]
                                     if idx < 2 else [])
+            if domain == "maniskill" and (det_label, seed) in OPENLOOP:
+                rows = []
+                for idx, spikes in enumerate(OPENLOOP[(det_label, seed)]):
+                    scores = np.zeros(HORIZON)
+                    scores[list(spikes)] = list(spikes.values())
+                    rows.append(openloop_row(cell, idx, 500 + idx, TRANSITIONS[idx % 2], T_S,
+                                             [T_S], scores))
+                store.write_openloop(rows)
     store.write_benchmarks([
         {"kind": "latency", "name": "ua-tom", "host": "h", "params": 992_000, "mean_ms": 0.4,
          "p99_ms": 0.9, "mode": "stream", "figures": "{}"},
@@ -229,8 +248,27 @@ def test_overcooked_floor_and_cv_per_layout_and_variant(registry):
     assert build(registry, "perseed", db).columns[0].name == "Domain"
 
 
+def test_operating_known_areas_and_calibrated_points(registry, db):
+    table = build(registry, "operating", db, tolerance=3)
+    rows = rows_by(table)
+    assert list(rows) == ["oracle", "ua-tom", "no-detect"]  # gru has no open-loop scores
+    assert rows["oracle"]["Area"].mean == 1.0 and rows["no-detect"]["Area"].mean == 0.0
+    assert rows["ua-tom"]["Area"].mean == pytest.approx((0.6875 + 1.0) / 2)
+    assert rows["ua-tom"]["Area"].sd == pytest.approx((1.0 - 0.6875) / 2)
+    assert rows["ua-tom"]["Det. budget"].mean == pytest.approx((50 + 100) / 2)
+    # at the stored threshold 0.5: seed 0 detects 3/4 with 1/4 false alarm per episode
+    assert rows["ua-tom"]["Det. cal."].mean == pytest.approx((75 + 100) / 2)
+    assert rows["ua-tom"]["FA cal."].mean == pytest.approx((0.25 + 0.0) / 2)
+    assert rows["ua-tom"]["Episodes"] == 8
+    wider = rows_by(build(registry, "operating", db, max_false_alarms=0.25, budget=0.25))
+    assert wider["ua-tom"]["Area"].mean == pytest.approx((0.5 + 1.0) / 2)
+    assert wider["ua-tom"]["Det. budget"].mean == pytest.approx((75 + 100) / 2)
+    with pytest.raises(T.EmptyResult, match="max_false_alarms"):
+        build(registry, "operating", db, max_false_alarms=0)
+
+
 @pytest.mark.parametrize("name", ["perseed", "benefit", "full", "adaptation", "separability",
-                                  "ablation", "inference"])
+                                  "ablation", "operating", "inference"])
 @pytest.mark.parametrize("fmt", list(T.RENDERERS))
 def test_every_table_renders_in_every_format(registry, db, name, fmt):
     table = build(registry, name, db, tolerance=3, ci=(name == "adaptation"))
@@ -274,7 +312,7 @@ def test_json_stat_objects_and_missing_values():
 def test_empty_db_raises_empty_result(registry):
     db = Store.memory().db
     for name in ("perseed", "benefit", "full", "adaptation", "overcooked", "separability",
-                 "ablation", "inference"):
+                 "ablation", "operating", "inference"):
         with pytest.raises(T.EmptyResult):
             build(registry, name, db)
 

@@ -30,6 +30,7 @@ def regime_register_tables(register):
         "cooking",
         "separability",
         "ablation",
+        "operating",
         "inference",
     ):
         register(name, f"{_M}.tables:{name}")
@@ -38,5 +39,5 @@ def regime_register_tables(register):
 
 @hookimpl
 def regime_register_plots(register):
-    for name in ("heatmap", "crt", "adaptation", "dynamics", "teaser"):
+    for name in ("heatmap", "crt", "adaptation", "dynamics", "teaser", "operating"):
         register(name, f"{_M}.plots:{name}")

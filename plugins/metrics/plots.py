@@ -368,3 +368,45 @@ def dynamics(db: sqlite_utils.Database, out_dir: Path, tolerance: int = 3,
     if not paths:
         raise EmptyResult("no traced episodes with detector internals or beliefs")
     return paths
+
+
+# ----------------------------------------------------------------------------- operating
+
+
+def operating(db: sqlite_utils.Database, out_dir: Path, tolerance: int = 3,
+              matrix: str | None = None, superseded: bool = False,
+              max_false_alarms: float = 1.0) -> list[Path]:
+    """Hard detection at +-k against false alarms per episode on the open-loop scoring
+    episodes, one curve per method (the best detection at each budget, mean over seeds; the
+    `operating` table's area in the legend), a marker where the calibrated threshold lands."""
+    plt = _pyplot()
+    if not max_false_alarms > 0:
+        raise EmptyResult(f"operating: expected max_false_alarms > 0; got {max_false_alarms}")
+    found = q.openloop(db, q.load_cells(db, matrix, superseded), tolerance)
+    if not found:
+        raise EmptyResult("no open-loop scores stored (a matrix with openloop: {episodes: N})")
+    by_hash = {f.cell.hash: f for f in found}
+    conditions = q.group([f.cell for f in found], lambda c: c.condition)
+    budgets = np.linspace(0.0, max_false_alarms, 1001)
+    paths: list[Path] = []
+    for condition, cells in conditions.items():
+        methods = q.ordered_methods(cells)
+        colors = _colors(methods)
+        fig, ax = plt.subplots(figsize=(5.6, 4.0), layout="constrained")
+        for method, mcells in methods.items():
+            views = [by_hash[c.hash] for c in mcells]
+            best = np.mean([v.curve.best_detection(budgets) for v in views], axis=0)
+            area = np.mean([v.curve.area(max_false_alarms) for v in views])
+            ax.step(budgets, 100 * best, where="post", color=colors[method],
+                    label=f"{method} ({area:.2f})")
+            fa = float(np.mean([v.calibrated[1] for v in views]))
+            det = float(np.mean([v.calibrated[0] for v in views]))
+            if fa <= max_false_alarms:
+                ax.plot([fa], [100 * det], "o", color=colors[method], ms=5)
+        ax.set(xlabel="false alarms per episode (budget)",
+               ylabel=f"hard detection at ±{tolerance} (%)",
+               xlim=(0, max_false_alarms), ylim=(-2, 102),
+               title=f"Threshold-free detection, open loop: {condition}")
+        ax.legend(fontsize=7, title="method (area)", title_fontsize=7, loc="lower right")
+        paths += _save(fig, out_dir, _stem("operating", condition, len(conditions) > 1))
+    return paths

@@ -26,9 +26,16 @@ import numpy as np
 import sqlite_utils
 
 from regime.core import stats
-from regime.core.detection import Detection, score_episode, switch_f1
+from regime.core.detection import (
+    Detection,
+    OperatingCurve,
+    alarm_onsets,
+    operating_curve,
+    score_episode,
+    switch_f1,
+)
 from regime.core.matrix import config_tag
-from regime.core.store import Membership, memberships
+from regime.core.store import Membership, memberships, read_openloop
 from regime.core.tables import EmptyResult, Stat
 
 # Control conditions of the paper (Sec. "Baselines"), recognised by the role their detector
@@ -348,3 +355,47 @@ def f1_stat(cells: Sequence[Cell], tolerance: int) -> Stat | None:
     if not per_seed:
         return None
     return Stat(float(np.mean(per_seed)), stats.spread(per_seed))
+
+
+# ----------------------------------------------------------------------------- open loop
+
+
+@dataclass(frozen=True)
+class OpenLoop:
+    """A cell's threshold-free view on its open-loop scoring episodes: the operating curve at
+    +-k, and the operating point of its calibrated threshold (detection rate, FA/ep)."""
+
+    cell: Cell
+    curve: OperatingCurve
+    calibrated: tuple[float, float]
+
+
+def openloop(db: sqlite_utils.Database, cells: Sequence[Cell], tolerance: int) -> list[OpenLoop]:
+    """The cells of `cells` with stored open-loop scores, each with its curve (docs/metrics.md
+    "Threshold-free detection")."""
+    if not cells:
+        return []
+    hashes = sorted({c.hash for c in cells})
+    marks = ",".join("?" * len(hashes))
+    fitted = {r[0]: (r[1], r[2]) for r in db.execute(
+        f"select hash, threshold, warmup from cells where hash in ({marks})", hashes)}
+    scores = read_openloop(db, hashes)
+    out = []
+    for cell in cells:
+        found = scores.get(cell.hash)
+        if found is None or fitted.get(cell.hash, (None,))[0] is None:
+            continue
+        threshold, warmup = float(fitted[cell.hash][0]), int(fitted[cell.hash][1] or 0)
+        horizon = found.scores.shape[1]
+        hits = [score_episode(alarm_onsets(s, threshold, warmup), ts, horizon, tolerance,
+                              warmup, ch)
+                for s, ts, ch in zip(found.scores, found.switch_times, found.change_times,
+                                     strict=True)]
+        out.append(OpenLoop(
+            cell,
+            operating_curve(found.scores, found.switch_times, found.change_times, tolerance,
+                            warmup),
+            (float(np.mean([h.detected for h in hits])),
+             float(np.mean([h.false_alarms for h in hits]))),
+        ))
+    return out

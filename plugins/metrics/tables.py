@@ -519,6 +519,70 @@ def _loop(cells: list[Cell]) -> str:
     return "open-loop" if adapts == {False} else "closed-loop" if adapts == {True} else "mixed"
 
 
+# ----------------------------------------------------------------------------- operating
+
+MAX_FALSE_ALARMS = 1.0  # the area's budget: up to one false alarm per episode
+BUDGET = 0.1  # the fixed budget of the "Det. at FA <= b" column
+
+
+def operating(db: sqlite_utils.Database, tolerance: int = 3, ci: bool = False,
+              matrix: str | None = None, superseded: bool = False,
+              max_false_alarms: float = MAX_FALSE_ALARMS, budget: float = BUDGET) -> Table:
+    """Threshold-free detection on the open-loop scoring episodes: the normalised area
+    under hard detection at +-k against false alarms per episode up to `max_false_alarms`,
+    the best detection at `budget` false alarms per episode, and where the calibrated
+    threshold lands on those episodes. Mean ± sd over seeds (one curve per seed)."""
+    if not (max_false_alarms > 0 and budget >= 0):
+        raise EmptyResult(f"operating: expected max_false_alarms > 0 and budget >= 0; got "
+                          f"{max_false_alarms} and {budget}")
+    found = q.openloop(db, q.load_cells(db, matrix, superseded), tolerance)
+    if not found:
+        raise EmptyResult("no open-loop scores stored (a matrix with openloop: {episodes: N})")
+    by_hash = {f.cell.hash: f for f in found}
+    conditions = _conditions([f.cell for f in found])
+
+    def seed_stat(values: list[float], scale: float = 1.0) -> Stat:
+        return Stat(float(np.mean(values)) * scale, stats.spread(values) * scale)
+
+    def row(_method, cells):
+        views = [by_hash[c.hash] for c in cells]
+        return {
+            "Area": seed_stat([v.curve.area(max_false_alarms) for v in views]),
+            "Det. budget": seed_stat([float(v.curve.best_detection(budget)) for v in views],
+                                     100.0),
+            "Det. cal.": seed_stat([v.calibrated[0] for v in views], 100.0),
+            "FA cal.": seed_stat([v.calibrated[1] for v in views]),
+            "Episodes": sum(v.curve.episodes for v in views),
+        }
+
+    rows, rules, privileged = _method_rows(conditions, row)
+    cols = _lead(conditions) + [
+        Column("Area", header=f"Area (FA ≤ {max_false_alarms:g}) ↑", digits=3, align="c"),
+        Column("Det. budget", header=f"Det% (FA ≤ {budget:g}) ↑", digits=1, align="c"),
+        Column("Det. cal.", header="Det% (cal.)", digits=1, align="c"),
+        Column("FA cal.", header="FA/ep (cal.)", digits=2, align="c"),
+        Column("Episodes", digits=0),
+    ]
+    return Table(
+        title=f"Threshold-free detection at ±{tolerance} on open-loop episodes",
+        columns=cols,
+        rows=rows,
+        rules=rules,
+        label="tab:operating",
+        notes=_notes(
+            db, [f.cell for f in found], privileged,
+            f"Open-loop scoring episodes (the ego never adapts; seeds disjoint from training, "
+            f"validation and test), one curve per seed: hard detection at ±{tolerance} against "
+            "false alarms per episode as the threshold sweeps every score (the one alarm "
+            "rule and detection definition). Det% at a budget = the best detection of any "
+            f"threshold with at most that many false alarms per episode; Area = its mean over "
+            f"budgets 0 to {max_false_alarms:g} (1 = every switch, no false alarm). 'cal.' = "
+            "at the threshold calibrated on validation episodes. Mean ± sd over seeds"
+            + ("; no bootstrap CI (the area is not a mean over episodes)." if ci else "."),
+        ),
+    )
+
+
 # ----------------------------------------------------------------------------- inference
 
 
