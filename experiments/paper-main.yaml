@@ -16,6 +16,9 @@ training:
   val_episodes: 48
   epochs: 50
 calibration: {tolerance: 3}
+# open-loop scoring episodes per seed (4 per transition, seeds of their own) for the
+# threshold-free `operating` table and figure (not in the paper; docs/metrics.md)
+openloop: {episodes: 48}
 domains:
   - name: maniskill
 detectors:
@@ -34,5 +37,6 @@ tables:
   - benefit
   - full
   - separability
+  - operating
   - inference              # reproduce runs the latency benchmark of these detectors first
-figures: [teaser, heatmap, dynamics]
+figures: [teaser, heatmap, dynamics, operating]

@@ -9,6 +9,7 @@ seeds: [0, 1, 2, 3, 4]
 episodes_per_seed: 240
 horizon: 200
 training: {train_episodes: 240, val_episodes: 48, epochs: 50}
+openloop: {episodes: 48}  # open-loop scoring episodes per condition and seed (`operating`)
 domains:
   - {name: overcooked, label: Cramped-1, protocol: v1, options: {layout: cramped_room}}
   - {name: overcooked, label: Asym.-1, protocol: v1, options: {layout: asymmetric_advantages}}
@@ -22,5 +23,5 @@ detectors:
   - name: gru
   - name: oracle
   - name: no-detect
-tables: [overcooked, cooking]
-figures: [heatmap]
+tables: [overcooked, cooking, operating]
+figures: [heatmap, operating]

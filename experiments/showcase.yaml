@@ -13,6 +13,7 @@ horizon: 200
 switch_window: [30, 100]
 traces: {episodes: 1}
 training: {train_episodes: 96, val_episodes: 24, epochs: 30}
+openloop: {episodes: 24}  # open-loop scoring episodes per domain and seed (`operating`)
 domains:
   - name: maniskill
   - {name: overcooked, label: Cramped-1, protocol: v1, options: {layout: cramped_room}}
