@@ -943,6 +943,104 @@ def bench_sweep(
                    "validation episodes only)")
 
 
+DIAGNOSE_TRAINING = ["variant", "pos_weight", "epochs", "train_switch", "val_switch",
+                     "val_switch_min_epoch", "val_total_min_epoch", "params", "seconds"]
+DIAGNOSE_HEAD = ["variant", "threshold", "threshold_quantile", "val_f1", "detected", "late",
+                 "missed", "false_alarms", "area", "detect_at_budget", "ece", "ece_unweighted",
+                 "mean_s_switch", "mean_s_far"]
+
+
+def _curve_summary(rows: list[dict[str, Any]]) -> list[dict[str, Any]]:
+    """Per variant and loss term: the first and last epoch's values, and the validation
+    minimum with its epoch (every epoch is in --format json)."""
+    groups: dict[tuple[str, str], list[dict[str, Any]]] = {}
+    for row in rows:
+        groups.setdefault((row["variant"], row["term"]), []).append(row)
+    out = []
+    for (variant, term), found in groups.items():
+        val = [(r["val"], r["epoch"]) for r in found if r["val"] is not None]
+        train = [r["train"] for r in found if r["train"] is not None]
+        best = min(val) if val else (None, None)
+        out.append({"variant": variant, "term": term,
+                    "train first": train[0] if train else None,
+                    "train last": train[-1] if train else None,
+                    "val first": val[0][0] if val else None, "val min": best[0],
+                    "at epoch": best[1], "val last": val[-1][0] if val else None})
+    return out
+
+
+@bench_app.command("diagnose")
+def bench_diagnose(
+    matrix: Annotated[Path, typer.Argument(help="Matrix giving the domain, training settings, "
+                                           "backbone, calibration tolerance and the "
+                                           "detectors' parameters.")],
+    detectors: Annotated[list[str], typer.Option("--detector", help="Learned detector "
+                                                 "(repeatable).")],
+    domain: Annotated[str | None, typer.Option(help="Domain label in the matrix (default: "
+                                               "the first evaluated one).")] = None,
+    seed: Annotated[int, typer.Option()] = 0,
+    train: Annotated[int | None, typer.Option(min=1, help="Training episodes.")] = None,
+    val: Annotated[int | None, typer.Option(min=1, help="Validation episodes.")] = None,
+    epochs: Annotated[int | None, typer.Option(min=1)] = None,
+    vary: Annotated[list[str] | None, typer.Option(
+        "--vary", help="Variant families: pos-weight, pathways, train-on (repeatable; "
+        "default all three), or none.")] = None,
+    pos_weights: Annotated[list[float] | None, typer.Option(
+        "--pos-weight", min=0.0, help="Fixed switch weights (repeatable; default 1, 4, 16).")]
+    = None,
+    format: Annotated[str, typer.Option("--format")] = "rich",
+) -> None:
+    """Why a detector detects what it does, on training and validation episodes only:
+    learning curves per loss term, the switch head's calibration, and variants (switch
+    weighting, pathways, windows vs whole episodes) fitted like `regime run`'s cells."""
+    from regime.core import diagnose
+    from regime.core.matrix import MatrixError, load_matrix
+
+    registry = _registry()
+    try:
+        spec = load_matrix(matrix, registry)
+    except MatrixError as exc:
+        fail(exc.problems)
+    labels = [d.key for d in spec.domains if d.evaluate]
+    label = domain or labels[0]
+    if label not in labels:
+        fail(f"--domain: expected one of {labels}; got {label!r}")
+    families = list(diagnose.FAMILIES) if not vary else [] if vary == ["none"] else vary
+    unknown = [f for f in families if f not in diagnose.FAMILIES]
+    if unknown:
+        fail(f"--vary: expected {', '.join(diagnose.FAMILIES)} or none; got {unknown[0]!r}")
+    if pos_weights is not None and any(w <= 0 for w in pos_weights):
+        fail("--pos-weight: expected a weight > 0")
+    training = {k: v for k, v in (("train_episodes", train), ("val_episodes", val),
+                                  ("epochs", epochs)) if v is not None}
+    try:
+        diagnose.variants(registry, spec, detectors, families)
+    except ValueError as exc:
+        fail(str(exc))
+    result = diagnose.diagnose(
+        registry, spec, label, detectors, seed, training, families,
+        pos_weights or diagnose.POS_WEIGHTS,
+        progress=lambda line: err.print(line, markup=False, highlight=False))
+    if format == "json":
+        print(json.dumps(result, indent=2))
+        return
+    where = f"{label} of {matrix.name}, seed {seed}, validation episodes"
+    _print_figures(result["variants"], format, f"bench diagnose: training ({where})",
+                   DIAGNOSE_TRAINING)
+    _print_figures(result["variants"], format, f"switch head at the calibrated threshold and "
+                   f"threshold-free ({where})", DIAGNOSE_HEAD)
+    _print_figures(_curve_summary(result["curves"]), format, "learning curves per loss term")
+    baseline = {r["variant"] for r in result["variants"] if r["family"] == "matrix"}
+    _print_figures([r for r in result["reliability"] if r["variant"] in baseline], format,
+                   "reliability of s_t against the switch label (validation steps)")
+    profile: dict[str, dict[str, Any]] = {}
+    for row in result["profile"]:
+        if row["variant"] in baseline:
+            profile.setdefault(row["variant"], {"variant": row["variant"]})[
+                f"{row['lag']:+d}"] = row["mean_s"]
+    _print_figures(list(profile.values()), format, "mean s_t at t_s + lag (validation)")
+
+
 def main() -> None:
     app()
 

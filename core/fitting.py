@@ -22,7 +22,9 @@ class FitContext:
     type or switch label of that domain is used); progress(stage, done, total) reports long
     work to the runner's progress bars; code: the identity of the code the fit depends on
     (the cell's detector and backbone `code_version` and distribution versions, regime's
-    pipeline versions), part of every checkpoint key."""
+    pipeline versions), part of every checkpoint key; curves: record every loss term on the
+    validation episodes after each epoch too (`regime bench diagnose`; the weights do not
+    change, so it is no part of the key)."""
 
     seed: int
     training: dict[str, Any]
@@ -32,3 +34,4 @@ class FitContext:
     eval_backbone: Backbone | None = None
     progress: Callable[[str, int, int], None] = field(default=lambda stage, done, total: None)
     code: dict[str, Any] = field(default_factory=dict)
+    curves: bool = False

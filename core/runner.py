@@ -114,10 +114,11 @@ def _fit_progress(cell: Cell) -> Callable[[str, int, int], None]:
 
 
 def _fitted_detector(
-    cell: Cell, report: bool = False
+    cell: Cell, report: bool = False, curves: bool = False
 ) -> tuple[Any, dict[str, Any], Splits | None]:
     """The cell's detector, fitted (checkpoints come from the cache after the first fit),
-    with its fit record and the episodes it was fitted on (None when it needs none)."""
+    with its fit record and the episodes it was fitted on (None when it needs none);
+    `curves`: with per-epoch validation loss terms (FitContext.curves)."""
     reg = _reg()
     spec = cell.spec
     env = _env(spec["domain"])
@@ -136,6 +137,7 @@ def _fitted_detector(
             cache_dir=cache_dir() / "checkpoints",
             train_domain=splits.train.domain,
             code={k: spec["code"].get(k) for k in ("pipeline", "detector", "backbone")},
+            curves=curves,
         )
         if report:
             context.progress = _fit_progress(cell)
