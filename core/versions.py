@@ -8,7 +8,7 @@ version themselves with their class's `code_version` and their distribution's ve
 # open-loop episode sets: generation and stored layout (core/dataset.py); 2: the ego keeps the
 # domain's type-independent initial strategy (it used to start with the initial type's)
 DATASET_VERSION = 2
-TRAINING_VERSION = 2  # the one training loop (core/training.py)
+TRAINING_VERSION = 2  # the one training loop (core/training/)
 EPISODE_VERSION = 2  # the episode loop, alarm rule, calibration and per-episode rows
 
 

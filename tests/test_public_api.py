@@ -1,7 +1,6 @@
 """The public API is the SDK: complete for what the built-in plugins use, and cheap to import."""
 
 import ast
-import importlib
 import subprocess
 import sys
 from pathlib import Path
@@ -11,27 +10,39 @@ import regime
 REPO = Path(__file__).resolve().parent.parent
 
 
-def core_imports() -> set[tuple[str, str]]:
-    """(module, name) for every `from regime.core... import name` under plugins/."""
-    found = set()
-    for path in (REPO / "plugins").rglob("*.py"):
+def plugin_imports() -> list[tuple[Path, int, str, str]]:
+    """(file, line, module, name) for every import under plugins/, relative ones resolved
+    to absolute module names."""
+    found = []
+    for path in sorted((REPO / "plugins").rglob("*.py")):
+        package = ["regime", *path.relative_to(REPO).with_suffix("").parts[:-1]]
         for node in ast.walk(ast.parse(path.read_text())):
-            if isinstance(node, ast.ImportFrom) and (node.module or "").startswith("regime.core"):
-                found |= {(node.module, alias.name) for alias in node.names}
+            if isinstance(node, ast.Import):
+                found += [(path, node.lineno, alias.name, "") for alias in node.names]
+            elif isinstance(node, ast.ImportFrom):
+                module = node.module or ""
+                if node.level:
+                    base = package[: len(package) - node.level + 1]
+                    module = ".".join([*base, module] if module else base)
+                found += [(path, node.lineno, module, alias.name) for alias in node.names]
     return found
 
 
-def test_every_name_the_builtin_plugins_take_from_core_is_exported():
-    imports = core_imports()
-    assert imports, "the scan found no imports: it would pass vacuously"
-    missing = []
-    for module, name in sorted(imports):
-        obj = getattr(importlib.import_module(module), name, None)
-        if obj is None:  # `from regime.core import stats`: a submodule
-            obj = importlib.import_module(f"{module}.{name}")
-        if getattr(regime, name, None) is not obj:
-            missing.append(f"{module}.{name}")
-    assert not missing, f"not exported from regime: {missing}"
+def test_builtin_plugins_import_no_regime_core():
+    imports = plugin_imports()
+    assert any(module == "regime" for _, _, module, _ in imports), "the scan found no imports"
+    core = [f"{path.relative_to(REPO)}:{line}: {module} {name}".strip()
+            for path, line, module, name in imports
+            if module == "regime.core" or module.startswith("regime.core.")
+            or (module == "regime" and name == "core")]
+    assert not core, "plugins import regime.core (use the public `regime` API):\n" + "\n".join(core)
+
+
+def test_every_name_the_builtin_plugins_take_from_regime_is_exported():
+    names = {name for _, _, module, name in plugin_imports() if module == "regime"}
+    assert names, "the scan found no `from regime import` names: it would pass vacuously"
+    missing = sorted(names - set(regime.__all__))
+    assert not missing, f"plugins import names that regime does not export: {missing}"
 
 
 def test_all_lists_only_names_that_resolve():

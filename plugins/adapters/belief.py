@@ -19,8 +19,7 @@ from typing import ClassVar, Literal
 import numpy as np
 from pydantic import Field
 
-from regime import Adapter, DetectorOutput, DomainInfo
-from regime.core.interfaces import PluginConfig
+from regime import Adapter, DetectorOutput, DomainInfo, PluginConfig
 
 
 class BeliefConfig(PluginConfig):

@@ -20,16 +20,19 @@ import numpy as np
 import torch
 from pydantic import Field
 
-from regime import DetectorOutput, DomainInfo, EpisodeContext, Truth
-from regime.core.dataset import Splits
-from regime.core.fitting import FitContext
-from regime.core.seeding import derive_seed
-from regime.core.training import (
+from regime import (
+    DetectorOutput,
+    DomainInfo,
     DomainIO,
+    EpisodeContext,
+    FitContext,
     HeadOutput,
     LearnedConfig,
     LearnedDetector,
     SequenceModel,
+    Splits,
+    Truth,
+    derive_seed,
     encode_backbone,
 )
 from regime.plugins.agentmodels.filtering import ExactFilter, TypeParticleFilter, transition_matrix

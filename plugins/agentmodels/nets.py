@@ -12,7 +12,7 @@ import math
 import torch
 from torch import Tensor, nn
 
-from regime.core.training import DomainIO, HeadOutput, SequenceModel
+from regime import DomainIO, HeadOutput, SequenceModel
 
 
 class TypeEnsemble(nn.Module):

@@ -19,13 +19,19 @@ import torch.nn.functional as F
 from pydantic import Field
 from torch import nn
 
-from regime import Backbone, DomainInfo
-from regime.core.dataset import EpisodeSet
-from regime.core.fitting import FitContext
-from regime.core.interfaces import PluginConfig
-from regime.core.matrix import content_hash
-from regime.core.seeding import derive_seed
-from regime.core.training import data_key, load_state, optimise, save_state
+from regime import (
+    Backbone,
+    DomainInfo,
+    EpisodeSet,
+    FitContext,
+    PluginConfig,
+    content_hash,
+    data_key,
+    derive_seed,
+    load_state,
+    optimise,
+    save_state,
+)
 
 
 class StateBackboneConfig(PluginConfig):

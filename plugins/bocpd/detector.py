@@ -18,16 +18,19 @@ import torch
 from pydantic import Field
 from torch import Tensor
 
-from regime import DetectorOutput, DomainInfo, EpisodeContext, Truth
-from regime.core.dataset import Splits
-from regime.core.fitting import FitContext
-from regime.core.interfaces import PluginConfig
-from regime.core.training import (
+from regime import (
+    DetectorOutput,
+    DomainInfo,
     DomainIO,
+    EpisodeContext,
+    FitContext,
     HeadOutput,
     LearnedConfig,
     LearnedDetector,
+    PluginConfig,
     SequenceModel,
+    Splits,
+    Truth,
     encode_backbone,
 )
 from regime.plugins.bocpd.nets import GRUPredictor

@@ -5,7 +5,7 @@ from __future__ import annotations
 import torch
 from torch import Tensor, nn
 
-from regime.core.training import DomainIO, HeadOutput, SequenceModel
+from regime import DomainIO, HeadOutput, SequenceModel
 
 
 class GRUPredictor(SequenceModel):

@@ -5,8 +5,7 @@ from __future__ import annotations
 import numpy as np
 from pydantic import Field
 
-from regime import Detector, DetectorOutput, EpisodeContext, Truth
-from regime.core.interfaces import PluginConfig
+from regime import Detector, DetectorOutput, EpisodeContext, PluginConfig, Truth
 
 
 class OracleConfig(PluginConfig):

@@ -25,7 +25,7 @@ WARMUP = 20
 
 
 def _domain_env(registry: Any) -> Any:
-    from regime.core.factory import make_environment
+    from regime import make_environment
 
     partners = sorted(registry.names("partner", domain="maniskill"))
     return make_environment({"name": "maniskill", "partners": partners, "options": {}}, registry)
@@ -35,8 +35,7 @@ class _Loop:
     """The full loop: one episode of `steps` control steps per call, a switch at steps / 3."""
 
     def __init__(self) -> None:
-        from regime.core.factory import make_plugin
-        from regime.core.registry import load_registry
+        from regime import load_registry, make_plugin
 
         registry = load_registry()
         self.env = _domain_env(registry)
@@ -49,7 +48,7 @@ class _Loop:
         return self.episode(steps, seed) - self.reset_seconds(steps, seed)
 
     def episode(self, steps: int, seed: int) -> float:
-        from regime.core.episode import run_episode
+        from regime import run_episode
 
         start = time.perf_counter()
         run_episode(self.env, self._schedule(steps), seed, steps, 0, self.detector, self.adapter)
@@ -173,9 +172,7 @@ def separability(episodes: int = 36, horizon: int = 120, seed: int = 0) -> dict[
     from sklearn.pipeline import make_pipeline
     from sklearn.preprocessing import StandardScaler
 
-    from regime.core.episode import run_episode
-    from regime.core.registry import load_registry
-    from regime.core.seeding import rng
+    from regime import load_registry, rng, run_episode
 
     torch.set_num_threads(1)
     env = _domain_env(load_registry())

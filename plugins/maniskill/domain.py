@@ -14,8 +14,7 @@ from typing import Any, ClassVar
 import numpy as np
 from pydantic import Field
 
-from regime import DomainInfo, Environment, PartnerPolicy, Schedule, StepRecord
-from regime.core.interfaces import PluginConfig
+from regime import DomainInfo, Environment, PartnerPolicy, PluginConfig, Schedule, StepRecord
 
 from .ego import STRATEGIES, EgoConfig, EgoController
 from .layout import OBS_DIM, SLICES

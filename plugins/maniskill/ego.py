@@ -18,7 +18,7 @@ from collections.abc import Mapping
 import numpy as np
 from pydantic import Field
 
-from regime.core.interfaces import PluginConfig
+from regime import PluginConfig
 
 from .view import CLOSED, OPEN, holding, to_action, toward
 

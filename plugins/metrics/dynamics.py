@@ -13,8 +13,7 @@ from collections.abc import Callable
 import numpy as np
 import sqlite_utils
 
-from regime.core import stats
-from regime.core.tables import Column, EmptyResult, Stat, Table
+from regime import Column, EmptyResult, Stat, Table, stats
 
 from . import plots
 from . import query as q

@@ -13,8 +13,7 @@ from typing import Any, ClassVar
 import numpy as np
 from pydantic import Field
 
-from regime import Metric
-from regime.core.interfaces import EmptyConfig, PluginConfig
+from regime import EmptyConfig, Metric, PluginConfig
 
 # Paper Sec. "Metrics": collisions are end-effector proximity events below 0.1 m; close range
 # is below 0.15 m (1.5x the collision threshold).

@@ -15,7 +15,7 @@ from typing import Any
 import yaml
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
 
-from regime.core.matrix import format_loc
+from regime import format_loc
 
 HERE = Path(__file__).resolve().parent
 PAPER_FILE = HERE / "paper.yaml"

@@ -18,9 +18,7 @@ from typing import Any
 import numpy as np
 import sqlite_utils
 
-from regime.core.store import read_traces
-from regime.core.tables import EmptyResult
-from regime.core.traces import Trace
+from regime import EmptyResult, Trace, read_traces
 
 from . import query as q
 from .episode_metrics import COLLISION_M, entries

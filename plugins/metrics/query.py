@@ -25,11 +25,17 @@ from typing import Any
 import numpy as np
 import sqlite_utils
 
-from regime.core import stats
-from regime.core.detection import Detection, score_episode, switch_f1
-from regime.core.matrix import config_tag
-from regime.core.store import Membership, memberships
-from regime.core.tables import EmptyResult, Stat
+from regime import (
+    Detection,
+    EmptyResult,
+    Membership,
+    Stat,
+    config_tag,
+    memberships,
+    score_episode,
+    stats,
+    switch_f1,
+)
 
 # Control conditions of the paper (Sec. "Baselines"), recognised by the role their detector
 # declares (Detector.role), stored with each cell.

@@ -18,8 +18,7 @@ from typing import Any
 
 import sqlite_utils
 
-from regime.core.registry import Registry
-from regime.core.tables import EmptyResult, Stat, Table, format_value
+from regime import EmptyResult, Registry, Stat, Table, format_value
 
 from . import query as q
 from .claims import FAILS, HOLDS, NOT_COMPARABLE, Claim, Verdict, describe, judge

@@ -17,10 +17,7 @@ from typing import Any
 import numpy as np
 import sqlite_utils
 
-from regime.core import stats
-from regime.core.detection import effective_warmup
-from regime.core.store import read_traces
-from regime.core.tables import Column, EmptyResult, Stat, Table
+from regime import Column, EmptyResult, Stat, Table, effective_warmup, read_traces, stats
 
 from . import query as q
 from .episode_metrics import STRATEGY_WITHIN

@@ -12,10 +12,7 @@ import time
 
 import numpy as np
 
-from regime import Schedule
-from regime.core.episode import run_episode
-from regime.core.factory import make_environment, make_plugin
-from regime.core.registry import load_registry
+from regime import Schedule, load_registry, make_environment, make_plugin, run_episode
 from regime.plugins.overcooked import compat
 from regime.plugins.overcooked.env import OvercookedConfig
 

@@ -36,8 +36,7 @@ from pathlib import Path
 
 import numpy as np
 
-from regime.core.cache import CacheWarning, read_verified, write_verified
-from regime.core.dataset import cache_dir
+from regime import CacheWarning, cache_dir, read_verified, write_verified
 
 # overcooked_ai_py imports gym 0.26, which prints a deprecation banner; other modules of
 # this package import the game through here (Action and Direction are re-exported)

@@ -24,9 +24,15 @@ from typing import Literal
 import numpy as np
 from pydantic import Field, model_validator
 
-from regime import DomainInfo, Environment, PartnerPolicy, Schedule, StepRecord
-from regime.core.interfaces import PluginConfig
-from regime.core.seeding import derive_seed
+from regime import (
+    DomainInfo,
+    Environment,
+    PartnerPolicy,
+    PluginConfig,
+    Schedule,
+    StepRecord,
+    derive_seed,
+)
 from regime.plugins.overcooked import compat
 from regime.plugins.overcooked.compat import Action, Direction
 from regime.plugins.overcooked.cook import KitchenView, Mover, guard, server, solo

@@ -17,8 +17,7 @@ from __future__ import annotations
 import numpy as np
 from pydantic import Field
 
-from regime import PartnerPolicy
-from regime.core.interfaces import PluginConfig
+from regime import PartnerPolicy, PluginConfig
 from regime.plugins.overcooked.compat import sample_action
 from regime.plugins.overcooked.cook import (
     KitchenView,

@@ -1,5 +1,5 @@
 """Sequence-model baselines of the paper (Sec. "Baselines"): GRU, Transformer, Mamba, and the
-privileged Context-Conditioned model, all trained through regime.core.training."""
+privileged Context-Conditioned model, all trained through the one training pipeline."""
 
 from regime import hookimpl
 

@@ -8,8 +8,7 @@ from typing import Literal
 
 from pydantic import Field
 
-from regime import DomainInfo
-from regime.core.training import DomainIO, LearnedConfig, LearnedDetector, SequenceModel
+from regime import DomainInfo, DomainIO, LearnedConfig, LearnedDetector, SequenceModel
 from regime.plugins.sequence.models import ContextGRUHead, GRUHead, MambaHead, TransformerHead
 
 

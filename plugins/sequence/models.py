@@ -12,7 +12,7 @@ import torch.nn.functional as F
 from mambapy.mamba import Mamba, MambaConfig
 from torch import Tensor, nn
 
-from regime.core.training import DomainIO, HeadOutput, SequenceModel, linear_scan_loop
+from regime import DomainIO, HeadOutput, SequenceModel, linear_scan_loop
 
 
 class _Heads(SequenceModel):

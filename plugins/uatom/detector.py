@@ -5,8 +5,7 @@ from __future__ import annotations
 
 from pydantic import Field
 
-from regime import DomainInfo
-from regime.core.training import DomainIO, LearnedConfig, LearnedDetector, SequenceModel
+from regime import DomainInfo, DomainIO, LearnedConfig, LearnedDetector, SequenceModel
 from regime.plugins.uatom.model import UAToMHead
 
 

@@ -27,7 +27,7 @@ import torch
 import torch.nn.functional as F
 from torch import Tensor, nn
 
-from regime.core.training import DomainIO, HeadOutput, SequenceModel
+from regime import DomainIO, HeadOutput, SequenceModel
 
 SCALES = (1, 5, 20)  # paper Sec. "Prediction-error evidence": k in {1, 5, 20}
 

@@ -1,0 +1,55 @@
+"""Checkpoints (plain, verified state_dicts) and their data keys, and backbone preparation:
+a backbone that can be trained implements `fit(episodes, fit)` and `cache_key`; it is fitted
+once per (domain, data, seed), cached, and frozen (`prepare_backbone`)."""
+
+from __future__ import annotations
+
+import hashlib
+import io
+from pathlib import Path
+
+import numpy as np
+import torch
+from torch import nn
+
+from regime.core.cache import read_verified, write_verified
+from regime.core.dataset import EpisodeSet
+from regime.core.fitting import FitContext
+from regime.core.interfaces import Backbone
+
+
+def data_key(data: EpisodeSet) -> str:
+    """The dataset's cache key, or a hash of its arrays for sets built in memory."""
+    if data.key:
+        return data.key
+    h = hashlib.sha256()
+    for arr in (data.obs, data.actions, data.types, data.switch_times, data.seeds):
+        h.update(np.ascontiguousarray(arr).tobytes())
+    return h.hexdigest()[:16]
+
+
+def save_state(module: nn.Module, path: Path) -> None:
+    """A plain state_dict (no pickled objects), written atomically with its content hash."""
+    buffer = io.BytesIO()
+    torch.save(module.state_dict(), buffer)
+    write_verified(path, buffer.getvalue())
+
+
+def load_state(module: nn.Module, path: Path) -> bool:
+    """Load a checkpoint; False (nothing loaded) when it is missing or fails its hash."""
+    data = read_verified(path)
+    if data is None:
+        return False
+    module.load_state_dict(torch.load(io.BytesIO(data), weights_only=True))
+    return True
+
+
+def prepare_backbone(backbone: Backbone, data: EpisodeSet, fit: FitContext) -> nn.Module:
+    """Fit a trainable backbone once (it caches itself by content) and return it frozen."""
+    if hasattr(backbone, "fit") and not getattr(backbone, "fitted", True):
+        backbone.fit(data, fit)
+    module = backbone.module()
+    module.eval()
+    for p in module.parameters():
+        p.requires_grad_(False)
+    return module

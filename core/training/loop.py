@@ -1,0 +1,144 @@
+"""`optimise(...)` is the training loop itself (Adam, the paper's settings); `train_model`
+wraps it with the paper's objective L = L_act + lambda_type L_type + lambda_switch L_sw
+(+ model extras)."""
+
+from __future__ import annotations
+
+import copy
+import math
+from collections.abc import Callable, Iterator
+from typing import Any
+
+import numpy as np
+import torch
+import torch.nn.functional as F
+from torch import Tensor, nn
+
+from regime.core.training.data import SequenceData, batches
+from regime.core.training.model import SequenceModel
+
+
+def optimise(
+    module: nn.Module,
+    loss_fn: Callable[[Any], Tensor],
+    epoch_batches: Callable[[int], Iterator[Any]],
+    training: dict[str, Any],
+    progress: Callable[[str, int, int], None],
+    stage: str,
+    epochs: int | None = None,
+    val_fn: Callable[[], float] | None = None,
+) -> dict[str, Any]:
+    """The training loop: Adam(lr, weight decay) from the matrix's `training` section
+    (paper: lr 1e-3, wd 1e-4, 50 epochs), gradient norm clipped at 1. With `val_fn`, the
+    weights with the lowest validation loss are kept."""
+    epochs = epochs or int(training.get("epochs", 50))
+    params = [p for p in module.parameters() if p.requires_grad]
+    lr = float(training.get("lr", 1e-3))
+    opt = torch.optim.Adam(params, lr=lr, weight_decay=float(training.get("weight_decay", 1e-4)))
+    history: dict[str, Any] = {"train_loss": [], "val_loss": []}
+    best, best_state = math.inf, None
+    for epoch in range(epochs):
+        module.train()
+        total, count = 0.0, 0
+        for batch in epoch_batches(epoch):
+            loss = loss_fn(batch)
+            opt.zero_grad(set_to_none=True)
+            loss.backward()
+            nn.utils.clip_grad_norm_(params, 1.0)
+            opt.step()
+            total, count = total + float(loss.detach()), count + 1
+        history["train_loss"].append(total / max(count, 1))
+        if val_fn is not None:
+            module.eval()
+            with torch.no_grad():
+                val = float(val_fn())
+            history["val_loss"].append(val)
+            if val < best:
+                best, best_state = val, copy.deepcopy(module.state_dict())
+        progress(stage, epoch + 1, epochs)
+    if best_state is not None:
+        module.load_state_dict(best_state)
+        history["best_epoch"] = int(np.argmin(history["val_loss"]))
+    module.eval()
+    return history
+
+
+def objective(
+    model: SequenceModel, batch: dict, training: dict[str, Any], pos_weight: float
+) -> tuple[Tensor, dict[str, float]]:
+    """L = L_act + lambda_type L_type + lambda_switch L_sw (+ model extras), paper Sec.
+    "Training objective"; the switch CE is a weighted binary CE (class balance). Labels reach
+    the model only in training; a privileged model gets its context, never the labels."""
+    types = batch["types"] if model.training else None
+    context = {"context": batch["context"]} if model.privileged else {}
+    out = model(batch["z"], batch["prev"], types, **context)
+    l_act = model.io.action_loss(out.action, batch["actions"])
+    l_type = F.cross_entropy(
+        out.type_logits.reshape(-1, out.type_logits.shape[-1]), batch["types"].reshape(-1)
+    )
+    l_sw = F.binary_cross_entropy_with_logits(
+        out.switch_logits,
+        batch["switch"],
+        pos_weight=torch.tensor(pos_weight, dtype=out.switch_logits.dtype),
+    )
+    loss = (
+        l_act
+        + float(training.get("lambda_type", 1.0)) * l_type
+        + float(training.get("lambda_switch", 2.0)) * l_sw
+    )
+    parts = {"act": l_act.item(), "type": l_type.item(), "switch": l_sw.item()}
+    for name, value in out.extra_loss.items():
+        loss = loss + value
+        parts[name] = value.item()
+    return loss, parts
+
+
+def train_model(
+    model: SequenceModel,
+    train: SequenceData,
+    val: SequenceData | None,
+    training: dict[str, Any],
+    seed: int,
+    progress: Callable[[str, int, int], None] = lambda s, d, t: None,
+    stage: str = "train",
+    window: int | None = None,
+    pos_weight: float | None = None,
+    epochs: int | None = None,
+    select_best: bool = False,
+) -> dict[str, Any]:
+    """Fit `model` on `train` with the paper's objective; deterministic by `seed` on CPU."""
+    torch.manual_seed(seed)
+    generator = torch.Generator().manual_seed(seed)
+    if pos_weight is None:  # balanced: n_neg / n_pos over the training labels
+        pos = float(train.switch.sum())
+        pos_weight = (train.switch.numel() - pos) / max(pos, 1.0)
+    batch_size = int(training.get("batch_size", 64))
+
+    def loss_fn(batch: dict) -> Tensor:
+        return objective(model, batch, training, pos_weight)[0]
+
+    def val_fn() -> float:
+        assert val is not None
+        losses = [
+            objective(model, val.take(torch.arange(i, min(i + batch_size, len(val)))),
+                      training, pos_weight)[0]
+            for i in range(0, len(val), batch_size)
+        ]
+        return float(torch.stack(losses).mean())
+
+    history = optimise(
+        model,
+        loss_fn,
+        lambda epoch: batches(train, batch_size, generator, window),
+        training,
+        progress,
+        stage,
+        epochs=epochs,
+        val_fn=val_fn if (select_best and val is not None) else None,
+    )
+    history["pos_weight"] = pos_weight
+    if val is not None:
+        model.eval()
+        with torch.no_grad():
+            history["final_val_loss"] = val_fn()
+    return history
