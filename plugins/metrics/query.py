@@ -25,18 +25,21 @@ from typing import Any
 import numpy as np
 import sqlite_utils
 
-from regime.core import stats
-from regime.core.detection import (
+from regime import (
     Detection,
+    EmptyResult,
+    Membership,
     OperatingCurve,
+    Stat,
     alarm_onsets,
+    config_tag,
+    memberships,
     operating_curve,
+    read_openloop,
     score_episode,
+    stats,
     switch_f1,
 )
-from regime.core.matrix import config_tag
-from regime.core.store import Membership, memberships, read_openloop
-from regime.core.tables import EmptyResult, Stat
 
 # Control conditions of the paper (Sec. "Baselines"), recognised by the role their detector
 # declares (Detector.role), stored with each cell.
