@@ -111,12 +111,61 @@ def test_checkpoints_are_plain_state_dicts_keyed_by_content(tmp_path):
     det, _ = fit_gru(domain(), tmp_path)
     state = torch.load(det.checkpoint, weights_only=True)
     assert all(isinstance(v, torch.Tensor) for v in state.values())
+    written = det.checkpoint.stat().st_mtime_ns
     again, _ = fit_gru(domain(), tmp_path)
-    assert again.checkpoint == det.checkpoint and again.history == {}  # loaded, not trained
+    assert again.checkpoint == det.checkpoint and again.checkpoint.stat().st_mtime_ns == written
+    assert again.history == det.history  # loaded with the checkpoint, not trained
     other, _ = fit_gru(domain(), tmp_path, switch_width=5)
     assert other.checkpoint != det.checkpoint
     episodes_mode, _ = fit_gru(domain(), tmp_path, train_on="episodes")
     assert episodes_mode.checkpoint != det.checkpoint and episodes_mode.history["train_loss"]
+
+
+def test_learning_curves_per_term_change_nothing_and_are_cached(tmp_path):
+    cls = REGISTRY.get("detector", "ua-tom")
+    info = domain()
+    splits = Splits(episodes(info, 12, 30, 0), episodes(info, 4, 30, 1))
+    backbone_cls = REGISTRY.get("backbone", "state-mlp")
+
+    def fit(cache: Path, curves: bool):
+        det = cls(cls.Config(d_model=16, heads=2), info)
+        backbone = backbone_cls(backbone_cls.Config(epochs=1, hidden=16, out_dim=8), info)
+        epochs: list[int] = []
+        ctx = FitContext(0, dict(TRAINING), backbone, cache, info, curves=curves,
+                         progress=lambda stage, done, total: epochs.append(done)
+                         if stage == "train ua-tom" else None)
+        det.fit(splits, ctx)
+        return det, epochs
+
+    plain, trained = fit(tmp_path / "plain", False)
+    with_curves, _ = fit(tmp_path / "curves", True)
+    a, b = plain.model.state_dict(), with_curves.model.state_dict()
+    assert all(torch.equal(a[k], b[k]) for k in a)  # prototypes (buffers) included
+    terms = with_curves.history["terms"]
+    assert trained == [1, 2] and len(terms["train"]) == len(terms["val"]) == 2
+    for split in ("train", "val"):
+        assert set(terms[split][-1]) == {"act", "type", "switch", "proto", "multiscale",
+                                         "total"}
+    assert [t["total"] for t in terms["train"]] == pytest.approx(
+        with_curves.history["train_loss"])
+    assert plain.history["terms"]["val"] == []  # validation curves only when asked
+    # the validation terms are the objective of the final weights on validation episodes
+    val = sequence_data(splits.val, with_curves.backbone_module, with_curves.model.io, 3)
+    probe = with_curves.model.train()
+    with torch.no_grad():
+        _, parts = objective(probe, val.take(torch.arange(len(val))), TRAINING,
+                             with_curves.history["pos_weight"])
+    probe.eval()
+    assert parts["switch"] == pytest.approx(terms["val"][-1]["switch"], rel=1e-5)
+    assert parts["act"] == pytest.approx(terms["val"][-1]["act"], rel=1e-5)
+    # cached: the history comes back with the checkpoint; asking for curves a cached fit
+    # lacks fits again, to the same weights
+    again, trained = fit(tmp_path / "curves", True)
+    assert trained == [] and again.history == with_curves.history
+    refit, trained = fit(tmp_path / "plain", True)
+    assert trained == [1, 2] and len(refit.history["terms"]["val"]) == 2
+    c = refit.model.state_dict()
+    assert all(torch.equal(a[k], c[k]) for k in a)
 
 
 def test_window_training_and_window_mode(tmp_path):

@@ -6,7 +6,9 @@ from __future__ import annotations
 
 import hashlib
 import io
+import json
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import torch
@@ -42,6 +44,17 @@ def load_state(module: nn.Module, path: Path) -> bool:
         return False
     module.load_state_dict(torch.load(io.BytesIO(data), weights_only=True))
     return True
+
+
+def save_history(history: dict[str, Any], path: Path) -> None:
+    """A fit's history (losses and per-term learning curves) as JSON beside its checkpoint."""
+    write_verified(path, json.dumps(history).encode())
+
+
+def load_history(path: Path) -> dict[str, Any] | None:
+    """The history saved beside a checkpoint; None when it is missing or fails its hash."""
+    data = read_verified(path)
+    return None if data is None else json.loads(data)
 
 
 def prepare_backbone(backbone: Backbone, data: EpisodeSet, fit: FitContext) -> nn.Module:

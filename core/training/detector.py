@@ -33,7 +33,14 @@ from regime.core.interfaces import (
 )
 from regime.core.matrix import content_hash
 from regime.core.seeding import derive_seed
-from regime.core.training.checkpoints import data_key, load_state, prepare_backbone, save_state
+from regime.core.training.checkpoints import (
+    data_key,
+    load_history,
+    load_state,
+    prepare_backbone,
+    save_history,
+    save_state,
+)
 from regime.core.training.data import encode_backbone, sequence_data, visible_types
 from regime.core.training.loop import train_model
 from regime.core.training.model import HeadOutput, SequenceModel, fresh_parts
@@ -160,7 +167,12 @@ class LearnedDetector(Detector):
         assert self.model is not None
         module = prepare_backbone(self.backbone, data.train, fit)
         path = Path(fit.cache_dir) / f"{self.name}-{self.checkpoint_key(data, fit)}.pt"
-        if not load_state(self.model, path):
+        history_path = path.with_suffix(".history.json")
+        history = load_history(history_path)
+        # a fit asked for validation curves that its cached history lacks is redone (the
+        # weights come out identical: recording them changes nothing the training reads)
+        redo = fit.curves and not (history or {}).get("terms", {}).get("val")
+        if redo or not load_state(self.model, path):
             cfg = self.config
             window = self.T if cfg.train_on == "windows" else None
             train = sequence_data(data.train, module, self.model.io, cfg.switch_width,
@@ -179,8 +191,12 @@ class LearnedDetector(Detector):
                 pos_weight=cfg.switch_pos_weight,
                 epochs=cfg.epochs,
                 select_best=cfg.select == "best-val",
+                curves=fit.curves,
             )
             save_state(self.model, path)
+            save_history(self.history, history_path)
+        else:
+            self.history = history or {}
         self.checkpoint = path
         self._finish(fit)
 

@@ -27,10 +27,12 @@ def optimise(
     stage: str,
     epochs: int | None = None,
     val_fn: Callable[[], float] | None = None,
+    epoch_end: Callable[[int], None] | None = None,
 ) -> dict[str, Any]:
     """The training loop: Adam(lr, weight decay) from the matrix's `training` section
     (paper: lr 1e-3, wd 1e-4, 50 epochs), gradient norm clipped at 1. With `val_fn`, the
-    weights with the lowest validation loss are kept."""
+    weights with the lowest validation loss are kept; `epoch_end(epoch)` runs after each
+    epoch (learning curves)."""
     epochs = epochs or int(training.get("epochs", 50))
     params = [p for p in module.parameters() if p.requires_grad]
     lr = float(training.get("lr", 1e-3))
@@ -55,6 +57,8 @@ def optimise(
             history["val_loss"].append(val)
             if val < best:
                 best, best_state = val, copy.deepcopy(module.state_dict())
+        if epoch_end is not None:
+            epoch_end(epoch)
         progress(stage, epoch + 1, epochs)
     if best_state is not None:
         module.load_state_dict(best_state)
@@ -90,6 +94,7 @@ def objective(
     for name, value in out.extra_loss.items():
         loss = loss + value
         parts[name] = value.item()
+    parts["total"] = loss.item()
     return loss, parts
 
 
@@ -105,8 +110,13 @@ def train_model(
     pos_weight: float | None = None,
     epochs: int | None = None,
     select_best: bool = False,
+    curves: bool = False,
 ) -> dict[str, Any]:
-    """Fit `model` on `train` with the paper's objective; deterministic by `seed` on CPU."""
+    """Fit `model` on `train` with the paper's objective; deterministic by `seed` on CPU.
+    history["terms"]["train"] holds each epoch's loss terms (the objective's parts: act,
+    type, switch, a model's extras, total), averaged over its batches; with `curves`,
+    ["val"] holds them on the validation episodes after each epoch (`val_terms`: no random
+    number is drawn and nothing of the fitted model changes, so the fit is the same)."""
     torch.manual_seed(seed)
     generator = torch.Generator().manual_seed(seed)
     if pos_weight is None:  # balanced: n_neg / n_pos over the training labels
@@ -114,8 +124,35 @@ def train_model(
         pos_weight = (train.switch.numel() - pos) / max(pos, 1.0)
     batch_size = int(training.get("batch_size", 64))
 
+    sums: dict[str, list[float]] = {}  # this epoch's batch values of each term
+    terms: dict[str, list[dict[str, float]]] = {"train": [], "val": []}
+
     def loss_fn(batch: dict) -> Tensor:
-        return objective(model, batch, training, pos_weight)[0]
+        loss, parts = objective(model, batch, training, pos_weight)
+        for name, value in parts.items():
+            sums.setdefault(name, []).append(value)
+        return loss
+
+    def val_terms() -> dict[str, float]:
+        """The training objective's terms on the validation episodes: in training mode (so a
+        model's own terms, e.g. UA-ToM's prototype loss, exist) on a copy of the model, so no
+        weight or buffer of the model being fitted changes."""
+        assert val is not None
+        probe = copy.deepcopy(model).train()
+        totals: dict[str, float] = {}
+        with torch.no_grad():
+            for i in range(0, len(val), batch_size):
+                index = torch.arange(i, min(i + batch_size, len(val)))
+                for name, value in objective(probe, val.take(index), training,
+                                             pos_weight)[1].items():
+                    totals[name] = totals.get(name, 0.0) + value * len(index)
+        return {name: value / len(val) for name, value in totals.items()}
+
+    def epoch_end(epoch: int) -> None:
+        terms["train"].append({name: float(np.mean(v)) for name, v in sums.items()})
+        sums.clear()
+        if curves and val is not None:
+            terms["val"].append(val_terms())
 
     def val_fn() -> float:
         assert val is not None
@@ -135,7 +172,9 @@ def train_model(
         stage,
         epochs=epochs,
         val_fn=val_fn if (select_best and val is not None) else None,
+        epoch_end=epoch_end,
     )
+    history["terms"] = terms
     history["pos_weight"] = pos_weight
     if val is not None:
         model.eval()
