@@ -983,8 +983,8 @@ def bench_diagnose(
     val: Annotated[int | None, typer.Option(min=1, help="Validation episodes.")] = None,
     epochs: Annotated[int | None, typer.Option(min=1)] = None,
     vary: Annotated[list[str] | None, typer.Option(
-        "--vary", help="Variant families: pos-weight, pathways, train-on (repeatable; "
-        "default all three), or none.")] = None,
+        "--vary", help="Variant families: pos-weight, pathways, train-on, select "
+        "(repeatable; default all), or none.")] = None,
     pos_weights: Annotated[list[float] | None, typer.Option(
         "--pos-weight", min=0.0, help="Fixed switch weights (repeatable; default 1, 4, 16).")]
     = None,

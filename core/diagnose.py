@@ -4,7 +4,8 @@ nothing is selected.
 
 For each variant of each detector (its matrix configuration, the switch weighting
 `switch_pos_weight` at fixed values, each pathway switched off, whole episodes instead of
-windows), fitted through the runner's own path (the same datasets and checkpoints as
+windows, the weights of the epoch with the lowest validation loss instead of the last),
+fitted through the runner's own path (the same datasets and checkpoints as
 `regime run` of that matrix and seed):
 
 - learning curves: every loss term (act, type, switch, and a model's own terms such as
@@ -29,7 +30,7 @@ import numpy as np
 from regime.core.matrix import DetectorEntry, Matrix, expand
 from regime.core.registry import Registry
 
-FAMILIES = ("pos-weight", "pathways", "train-on")
+FAMILIES = ("pos-weight", "pathways", "train-on", "select")
 POS_WEIGHTS = (1.0, 4.0, 16.0)  # fixed switch weights beside the balanced default
 BINS = 10  # reliability bins of s_t on [0, 1]
 LAGS = (-5, 16)  # steps around t_s of the mean-score profile
@@ -78,6 +79,10 @@ def variants(registry: Registry, matrix: Matrix, detectors: Sequence[str],
             other = "episodes" if config.train_on == "windows" else "windows"
             out.append(Variant(f"{name} train_on={other}", name, {**base, "train_on": other},
                                "train-on", f"train_on={other}"))
+        if "select" in families:
+            other = "best-val" if config.select == "last" else "last"
+            out.append(Variant(f"{name} select={other}", name, {**base, "select": other},
+                               "select", f"select={other}"))
     return out
 
 

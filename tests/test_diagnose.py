@@ -51,7 +51,8 @@ def test_variants_curves_and_calibration_on_validation_only(matrix, tmp_path, mo
     labels = [r["variant"] for r in out["variants"]]
     assert labels == ["ua-tom", "ua-tom switch_pos_weight=2",
                       *[f"ua-tom -{p}" for p in PATHWAYS], "ua-tom train_on=episodes",
-                      "gru", "gru switch_pos_weight=2", "gru train_on=episodes"]
+                      "ua-tom select=best-val", "gru", "gru switch_pos_weight=2",
+                      "gru train_on=episodes", "gru select=best-val"]
     rows = {r["variant"]: r for r in out["variants"]}
     assert rows["ua-tom switch_pos_weight=2"]["pos_weight"] == 2.0
     assert rows["ua-tom"]["pos_weight"] > 2.0  # balanced: n_neg / n_pos
@@ -89,7 +90,7 @@ def test_fits_are_the_runners(matrix, tmp_path, monkeypatch):
 @pytest.mark.parametrize(("args", "message"), [
     (["--detector", "oracle"], "--detector oracle: expected a learned detector"),
     (["--detector", "gru", "--vary", "sizes"], "--vary: expected pos-weight, pathways, "
-                                               "train-on or none; got 'sizes'"),
+                                               "train-on, select or none; got 'sizes'"),
     (["--detector", "gru", "--domain", "nope"], "--domain: expected one of ['kitchen']"),
     (["--detector", "gru", "--pos-weight", "0"], "--pos-weight: expected a weight > 0"),
 ])
