@@ -131,6 +131,22 @@ def test_every_pathway_gets_gradient_from_switch_and_type_outputs():
     ]
 
 
+def test_without_error_gradient_the_action_head_learns_from_the_action_loss_alone():
+    z, prev, _ = batch()
+    grads = {}
+    for flag in (True, False):
+        model = with_prototypes(build(error_gradient=flag).model)
+        model.load_state_dict(with_prototypes(build().model).state_dict())
+        out = model(z, prev)
+        (out.switch_logits.sum() + out.type_logits.sum()).backward()
+        grads[flag] = model.io.act_out[INFO.name].weight.grad
+        assert model.err_embed.weight.grad.abs().sum() > 0  # e_t still reaches the outputs
+    assert grads[True].abs().sum() > 0 and (grads[False] is None or not grads[False].any())
+    with torch.no_grad():  # the forward itself is unchanged
+        a, b = (with_prototypes(build(error_gradient=f).model)(z, prev) for f in (True, False))
+    assert torch.equal(a.switch_logits, b.switch_logits)
+
+
 def test_prototypes_update_only_in_training_and_ignore_types_at_inference():
     model = build().model
     z, prev, types = batch()

@@ -25,6 +25,9 @@ class UAToMConfig(LearnedConfig):
     selective_ssm: bool = True
     contrastive_memory: bool = True
     integration_layer: bool = True
+    # e_t passes the switch and type losses' gradients on into the action head (false: the
+    # action head learns from L_act alone and e_t is its surprise; docs/fidelity.md)
+    error_gradient: bool = True
     return_attention: bool = False  # attention weights in internals (slower)
 
 
@@ -42,4 +45,5 @@ class UAToM(LearnedDetector):
             use_error=c.prediction_error, use_attention=c.causal_attention,
             use_ssm=c.selective_ssm, use_memory=c.contrastive_memory,
             use_integration=c.integration_layer, return_attention=c.return_attention,
+            error_gradient=c.error_gradient,
         )

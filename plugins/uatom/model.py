@@ -82,6 +82,7 @@ class UAToMHead(SequenceModel):
         use_memory: bool = True,
         use_integration: bool = True,
         return_attention: bool = False,
+        error_gradient: bool = True,
     ) -> None:
         super().__init__(io)
         k = len(io.domain.partner_types)
@@ -91,6 +92,7 @@ class UAToMHead(SequenceModel):
         self.use_error, self.use_attention, self.use_ssm = use_error, use_attention, use_ssm
         self.use_memory, self.use_integration = use_memory, use_integration
         self.return_attention = return_attention
+        self.error_gradient = error_gradient
         self.proj = nn.Linear(d_z + io.d_act, d)
         self.x_proj = nn.Linear(d, 4 * d)  # [W_D x + d, B x, K, V] in one matrix product
         self.A_log = nn.Parameter(torch.log(torch.linspace(0.05, 2.0, d)))
@@ -181,6 +183,8 @@ class UAToMHead(SequenceModel):
         pred_prev = F.pad(action, (0, 0, 1, 0))[:, :-1]
         evidence = error_evidence(self.io, prev)
         e = self.io.action_error(pred_prev, prev) * evidence
+        if not self.error_gradient:
+            e = e.detach()
         prototypes = self.prototypes.clone()
         sim = self._similarity(b, prototypes)
         extra: dict[str, Tensor] = {}
