@@ -1033,12 +1033,10 @@ def bench_diagnose(
     baseline = {r["variant"] for r in result["variants"] if r["family"] == "matrix"}
     _print_figures([r for r in result["reliability"] if r["variant"] in baseline], format,
                    "reliability of s_t against the switch label (validation steps)")
-    profile: dict[str, dict[str, Any]] = {}
-    for row in result["profile"]:
-        if row["variant"] in baseline:
-            profile.setdefault(row["variant"], {"variant": row["variant"]})[
-                f"{row['lag']:+d}"] = row["mean_s"]
-    _print_figures(list(profile.values()), format, "mean s_t at t_s + lag (validation)")
+    profile = [{"variant": r["variant"], "series": r["series"], "far": r["far"],
+                **{f"{lag:+d}": r[lag] for lag in range(*diagnose.LAGS)}}
+               for r in result["profile"] if r["variant"] in baseline]
+    _print_figures(profile, format, "mean at t_s + lag, and far from any change (validation)")
 
 
 def main() -> None:

@@ -15,7 +15,9 @@ fitted through the runner's own path (the same datasets and checkpoints as
   where it lands among the scores, hard detection / late / missed at +-k and false alarms
   per episode there, the threshold-free area (core/detection.py operating_curve), the
   reliability of s_t against the switch label (raw, and with the odds divided by the
-  switch weight the head was trained with), and the mean s_t around t_s.
+  switch weight the head was trained with), and the mean of s_t and of every per-step
+  internal the model reports (UA-ToM's prediction error e_t, Delta_t, ...) around t_s,
+  beside its mean far from any change.
 """
 
 from __future__ import annotations
@@ -150,17 +152,19 @@ def validation_report(detector: Any, data: Any, tolerance: int, switch_width: in
     live = scores[:, start:]
     labels = switch_labels(data.change_times, data.horizon, switch_width)[:, start:]
     curve = operating_curve(scores, data.switch_times, changes, tolerance, detector.warmup)
-    taus = np.arange(*LAGS)
-    profile = []
-    for tau in taus:
-        at = [s[ts + tau] for s, ts in zip(scores, data.switch_times, strict=True)
-              if 0 <= ts + tau < data.horizon]
-        profile.append(float(np.mean(at)))
-    far = np.ones_like(scores, dtype=bool)
+    far = np.ones_like(scores, dtype=bool)  # steps away from every change
     for i, ch in enumerate(changes):
         for c in ch:
             far[i, max(c - 10, 0):c + 30] = False
     far[:, :start] = False
+    series = {"switch_prob": scores}
+    if hasattr(detector, "forward_episodes"):  # = streaming (tests); per-step internals
+        out = detector.forward_episodes(data.obs, data.previous_actions(), data.types)
+        series.update({k: v.numpy() for k, v in out.internals.items()
+                       if tuple(v.shape) == scores.shape})
+    profile = {name: {**lag_means(values, data.switch_times), "far": float(values[far].mean())
+                      if far.any() else None}
+               for name, values in series.items()}
     report = {
         "threshold": threshold,
         "threshold_quantile": float((live < threshold).mean()),
@@ -173,14 +177,24 @@ def validation_report(detector: Any, data: Any, tolerance: int, switch_width: in
         "detect_at_budget": float(curve.best_detection(BUDGET)),
         "ece": calibration_error(live.ravel(), labels.ravel()),
         "mean_s_switch": float(live[labels > 0].mean()) if labels.any() else None,
-        "mean_s_far": float(scores[far].mean()) if far.any() else None,
-        "profile": dict(zip(taus.tolist(), profile, strict=True)),
+        "mean_s_far": profile["switch_prob"]["far"],
+        "profile": profile,
         "reliability": reliability(live.ravel(), labels.ravel()),
     }
     if pos_weight:
         fixed = unweighted(live.ravel(), pos_weight)
         report["ece_unweighted"] = calibration_error(fixed, labels.ravel())
     return report
+
+
+def lag_means(values: np.ndarray, switch_times: np.ndarray) -> dict[int, float]:
+    """Mean over episodes of a per-step series at t_s + lag, for lags in LAGS."""
+    out = {}
+    for tau in range(*LAGS):
+        at = [v[ts + tau] for v, ts in zip(values, switch_times, strict=True)
+              if 0 <= ts + tau < values.shape[1]]
+        out[tau] = float(np.mean(at)) if at else None
+    return out
 
 
 def curve_rows(label: str, history: dict[str, Any]) -> list[dict[str, Any]]:
@@ -210,7 +224,7 @@ def diagnose(
     """Fit every variant (cached like the runner's fits, learning curves recorded) and report
     it on the matrix domain's training and validation episodes of `seed`. Returns tables:
     `variants` (one row each), `curves` (variant x epoch x term), `reliability` and
-    `profile` (mean s_t at each lag from t_s)."""
+    `profile` (per series: its mean at each lag from t_s, and far from any change)."""
     import torch
 
     from regime.core import runner
@@ -251,8 +265,8 @@ def diagnose(
             out["curves"] += curve_rows(variant.label, history)
             out["reliability"] += [{"variant": variant.label, **r}
                                    for r in report["reliability"]]
-            out["profile"] += [{"variant": variant.label, "lag": lag, "mean_s": s}
-                               for lag, s in report["profile"].items()]
+            out["profile"] += [{"variant": variant.label, "series": name, **means}
+                               for name, means in report["profile"].items()]
             progress(f"{variant.label}: area {row['area']:.3f}, detected "
                      f"{100 * row['detected']:.1f}% at ±{tolerance}, {row['seconds']} s")
     finally:

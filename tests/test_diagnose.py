@@ -28,7 +28,7 @@ detectors:
   - name: oracle
 """
 PATHWAYS = ["prediction_error", "causal_attention", "selective_ssm", "contrastive_memory",
-            "integration_layer"]
+            "integration_layer", "error_gradient"]
 
 
 @pytest.fixture(scope="module")
@@ -69,7 +69,12 @@ def test_variants_curves_and_calibration_on_validation_only(matrix, tmp_path, mo
                if r["term"] != "proto")
     assert len([r for r in out["reliability"] if r["variant"] == "gru"]) == 10
     assert sum(r["steps"] for r in out["reliability"] if r["variant"] == "gru") == 4 * 59
-    assert {r["lag"] for r in out["profile"]} == set(range(-5, 16))
+    profile = {(r["variant"], r["series"]): r for r in out["profile"]}
+    assert {s for v, s in profile if v == "gru"} == {"switch_prob"}
+    assert {"switch_prob", "pred_error", "delta", "gate"} <= {s for v, s in profile
+                                                            if v == "ua-tom"}
+    assert set(profile[("ua-tom", "pred_error")]) == {"variant", "series", "far",
+                                                     *map(str, range(-5, 16))}
     made = [p.name for p in (cache_dir() / "datasets").iterdir()]
     assert any("-val-" in n for n in made)
     assert not any("-test-" in n or "-open-" in n for n in made)
