@@ -40,7 +40,7 @@ from regime.core.episode import truth_at
 from regime.core.fitting import FitContext
 from regime.core.interfaces import Detector, DetectorOutput, DomainInfo, EpisodeContext, Truth
 from regime.core.registry import Registry
-from regime.core.training import encode_backbone, visible_types
+from regime.core.training import visible_types
 
 PROBES = ("shapes", "causality", "label-access", "stream-vs-full", "determinism", "save-load")
 STATES = ("untrained", "fitted")
@@ -318,11 +318,8 @@ def _verdict(probe: str, dev: Deviation, note: str = "") -> ProbeResult:
 
 def _model_inputs(det: Any, episodes: Sequence[Episode]) -> tuple[Any, Any, Any]:
     """z, encoded a^c_{t-1} and true types of whole episodes, as a learned model reads them."""
-    obs = np.stack([e.obs for e in episodes])
-    first = np.zeros(obs.shape[:2], dtype=bool)
-    first[:, 0] = True
-    z = encode_backbone(det.backbone.module(), obs)
-    prev = det.model.io.encode_prev(np.stack([e.prev for e in episodes]), first)
+    z, prev = det.encode_episodes(np.stack([e.obs for e in episodes]),
+                                  np.stack([e.prev for e in episodes]))
     return z, prev, torch.from_numpy(np.stack([e.types for e in episodes]).astype(np.int64))
 
 

@@ -74,6 +74,16 @@ def encode_backbone(module: nn.Module, obs: np.ndarray, chunk: int = 4096) -> Te
     return z.reshape(*obs.shape[:-1], -1).clone()
 
 
+def model_inputs(
+    backbone: nn.Module, io: DomainIO, obs: np.ndarray, prev: np.ndarray
+) -> tuple[Tensor, Tensor]:
+    """Whole episodes (N, H, ...) from t = 0 as a model reads them: backbone features and
+    a^c_{t-1} encoded by `io` (`prev[:, 0]` is unused: no partner action yet)."""
+    first = np.zeros(obs.shape[:2], dtype=bool)
+    first[:, 0] = True
+    return encode_backbone(backbone, obs), io.encode_prev(prev, first)
+
+
 def sequence_data(
     data: EpisodeSet, backbone: nn.Module, io: DomainIO, switch_width: int,
     label: Literal["changes", "scored"] = "changes", truth_delay: int | None = 0,
@@ -82,11 +92,10 @@ def sequence_data(
     (e.g. Overcooked's divergence and its switch) or only after the scored one; the context
     a privileged model reads is what its Truth would carry (`truth_delay`)."""
     changes = data.change_times if label == "changes" else data.switch_times
-    first = np.zeros(data.types.shape, dtype=bool)
-    first[:, 0] = True
+    z, prev = model_inputs(backbone, io, data.obs, data.previous_actions())
     return SequenceData(
-        z=encode_backbone(backbone, data.obs),
-        prev=io.encode_prev(data.previous_actions(), first),
+        z=z,
+        prev=prev,
         actions=torch.from_numpy(data.actions),
         types=torch.from_numpy(data.types),
         switch=torch.from_numpy(switch_labels(changes, data.horizon, switch_width)),

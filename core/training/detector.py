@@ -7,12 +7,16 @@ domain on d_z backbone features; `self.T` is the window). Inherited: `fit` (back
 fitting, checkpoint cache, the training loop), `init_untrained(fit)` (seeded weights, no
 training: latency benchmarks), `reset`/`step` (stream or window mode), `forward_episodes`
 (a batched full forward equal to streaming: fast validation scoring), `save`/`load` and
-`parameter_count`.
+`parameter_count`. A detector that post-processes its head overrides `step` and composes
+`encode_step` and `head_step` (`encode_episodes` for whole episodes, `in_domain` for the
+training domain's inputs after a cross-domain fit).
 """
 
 from __future__ import annotations
 
 from collections import deque
+from collections.abc import Iterator
+from contextlib import contextmanager
 from pathlib import Path
 from typing import Any, ClassVar, Literal
 
@@ -34,7 +38,7 @@ from regime.core.interfaces import (
 from regime.core.matrix import content_hash
 from regime.core.seeding import derive_seed
 from regime.core.training.checkpoints import data_key, load_state, prepare_backbone, save_state
-from regime.core.training.data import encode_backbone, sequence_data, visible_types
+from regime.core.training.data import model_inputs, sequence_data, visible_types
 from regime.core.training.loop import train_model
 from regime.core.training.model import HeadOutput, SequenceModel, fresh_parts
 from regime.core.versions import TRAINING_VERSION  # part of every checkpoint key
@@ -202,6 +206,24 @@ class LearnedDetector(Detector):
     def parameter_count(self) -> int:
         return 0 if self.model is None else self.model.parameter_count()
 
+    def encode_episodes(self, obs: np.ndarray, prev: np.ndarray) -> tuple[Tensor, Tensor]:
+        """Whole episodes (N, H, ...) from t = 0 as the model reads them, through the active
+        domain's backbone: z (N, H, d_z) and the encoded a^c_{t-1} (`prev[:, 0]` is unused:
+        no partner action yet). `encode_step` encodes one step the same way."""
+        assert self.model is not None
+        return model_inputs(self.backbone_module, self.model.io, obs, prev)
+
+    @contextmanager
+    def in_domain(self, domain: DomainInfo) -> Iterator[None]:
+        """`domain`'s backbone and per-domain parts inside the block (e.g. statistics fitted
+        on the training domain after `fit`, in a cross-domain cell); the episode's after."""
+        previous = self.active
+        self._use(domain)
+        try:
+            yield
+        finally:
+            self._use(previous)
+
     def forward_episodes(
         self, obs: np.ndarray, prev: np.ndarray, types: np.ndarray | None = None
     ) -> HeadOutput:
@@ -210,11 +232,8 @@ class LearnedDetector(Detector):
         validation set in one batch. `types` (per-step labels) become a privileged model's
         context as Truth would carry it; other models never see them."""
         assert self.model is not None
-        first = np.zeros(obs.shape[:2], dtype=bool)
-        first[:, 0] = True
         with torch.inference_mode():
-            z = encode_backbone(self.backbone_module, obs)
-            p = self.model.io.encode_prev(prev, first)
+            z, p = self.encode_episodes(obs, prev)
             if not self.model.privileged:
                 return self.model(z, p)
             if types is None:
@@ -230,43 +249,49 @@ class LearnedDetector(Detector):
         self.state = self.model.init_state()
         self.buffer: deque[tuple[Tensor, Tensor, Tensor | None]] = deque(maxlen=self.T)
 
-    def _prev(self, partner_action: np.ndarray | int | None) -> Tensor:
+    def encode_step(
+        self, obs: np.ndarray, partner_action: np.ndarray | int | None
+    ) -> tuple[Tensor, Tensor]:
+        """One step's model inputs, encoded as `encode_episodes` encodes a whole episode:
+        z_t (1, d_z) and a^c_{t-1} as (1, A+1) float or (1,) long (None: no action yet)."""
         io = self.model.io
-        if io.discrete:
-            value = io.domain.action_dim if partner_action is None else int(partner_action)
-            return torch.tensor([value])
-        vec = torch.zeros(1, io.domain.action_dim + 1)
+        first = np.array([partner_action is None])
         if partner_action is None:
-            vec[0, -1] = 1.0
+            prev = np.zeros((1,) if io.discrete else (1, io.domain.action_dim), np.float32)
         else:
-            vec[0, :-1] = torch.as_tensor(np.asarray(partner_action, dtype=np.float32))
-        return vec
+            prev = np.asarray(partner_action, dtype=np.int64 if io.discrete else np.float32)[None]
+        with torch.inference_mode():
+            z = self.backbone_module(torch.from_numpy(np.asarray(obs, dtype=np.float32))[None])
+            return z, io.encode_prev(prev, first)
+
+    def head_step(self, z: Tensor, prev: Tensor, context_t: Tensor | None = None) -> HeadOutput:
+        """The head's (1, ...) output at this step, advancing the episode's state: `model.step`
+        in stream mode, the full forward over the last T steps in window mode. Detectors that
+        post-process the head (BOCPD) call it from their own `step`."""
+        model = self.model
+        with torch.inference_mode():
+            if self.config.mode == "stream":
+                out, self.state = model.step(self.state, z, prev, context_t)
+                return out
+            self.buffer.append((z, prev, context_t))
+            zs = torch.cat([b[0] for b in self.buffer])[None]
+            ps = torch.cat([b[1] for b in self.buffer])[None]
+            if context_t is None:
+                return _last(model(zs, ps))
+            return _last(model(zs, ps, context=torch.cat([b[2] for b in self.buffer])[None]))
 
     def step(
         self, obs: np.ndarray, partner_action: np.ndarray | int | None, truth: Truth | None = None
     ) -> DetectorOutput:
-        model = self.model
         context_t = None
-        if model.privileged:
+        if self.model.privileged:
             if truth is None:
                 raise RuntimeError(f"{self.name} is privileged: it needs the runner's Truth")
             context_t = torch.tensor([self.active.type_index(truth.partner_type)])
-        with torch.inference_mode():
-            z = self.backbone_module(torch.from_numpy(np.asarray(obs, dtype=np.float32))[None])
-            prev = self._prev(partner_action)
-            if self.config.mode == "window":
-                self.buffer.append((z, prev, context_t))
-                zs = torch.cat([b[0] for b in self.buffer])[None]
-                ps = torch.cat([b[1] for b in self.buffer])[None]
-                if context_t is None:
-                    full = model(zs, ps)
-                else:
-                    full = model(zs, ps, context=torch.cat([b[2] for b in self.buffer])[None])
-                out = _last(full)
-            else:
-                out, self.state = model.step(self.state, z, prev, context_t)
+        z, prev = self.encode_step(obs, partner_action)
+        out = self.head_step(z, prev, context_t)
         self.t += 1
-        return to_output(out, model.io.discrete)
+        return to_output(out, self.model.io.discrete)
 
 
 def _last(out: HeadOutput) -> HeadOutput:

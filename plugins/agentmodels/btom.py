@@ -33,7 +33,6 @@ from regime import (
     Splits,
     Truth,
     derive_seed,
-    encode_backbone,
 )
 from regime.plugins.agentmodels.filtering import ExactFilter, TypeParticleFilter, transition_matrix
 from regime.plugins.agentmodels.nets import BToMModels
@@ -93,22 +92,15 @@ class BToM(LearnedDetector):
 
     def fit(self, data: Splits, fit: FitContext) -> None:
         super().fit(data, fit)
-        io = self.model.io
         if fit.train_domain.action_kind == "continuous":
-            io.active = self.train_domain.name
-            try:
+            with self.in_domain(self.train_domain):
                 self._fit_scale(data)
-            finally:
-                io.active = self.domain.name
 
     @torch.inference_mode()
     def _fit_scale(self, data: Splits) -> None:
         """Per-type, per-dimension residual scale (the Gaussian's MLE) on training steps."""
         model = self.model
-        first = np.zeros(data.train.types.shape, dtype=bool)
-        first[:, 0] = True
-        z = encode_backbone(self.backbone.module(), data.train.obs)
-        prev = model.io.encode_prev(data.train.previous_actions(), first)
+        z, prev = self.encode_episodes(data.train.obs, data.train.previous_actions())
         per_type = model.per_type(z, prev)  # (N, H, K, A)
         types = torch.from_numpy(data.train.types)
         actions = torch.from_numpy(data.train.actions)
@@ -163,9 +155,8 @@ class BToM(LearnedDetector):
         model = self.model
         self.change = 0.0
         loglik = np.zeros(model.n_types)
+        z, prev = self.encode_step(obs, partner_action)
         with torch.inference_mode():
-            z = self.backbone_module(torch.from_numpy(np.asarray(obs, dtype=np.float32))[None])
-            prev = self._prev(partner_action)
             if self.config.mode == "window":  # the filter re-run over the last T steps
                 self.buffer.append((z, prev, partner_action))
                 steps = list(self.buffer)
@@ -204,11 +195,8 @@ class BToM(LearnedDetector):
         each episode's log-likelihoods (seeded as `reset` seeds it; `seeds` default 0).
         type_logits = log p(theta_t | ...), switch_logits = logit(s_t). Types are never read."""
         model = self.model
-        first = np.zeros(obs.shape[:2], dtype=bool)
-        first[:, 0] = True
         with torch.inference_mode():
-            z = encode_backbone(self.backbone_module, obs)
-            per_type = model.per_type(z, model.io.encode_prev(prev, first))  # (N, H, K, A)
+            per_type = model.per_type(*self.encode_episodes(obs, prev))  # (N, H, K, A)
             actions = torch.from_numpy(prev[:, 1:])
             loglik = model.loglik(per_type[:, :-1], actions, self.config.temperature).double()
         n, horizon = obs.shape[:2]

@@ -31,7 +31,6 @@ from regime import (
     SequenceModel,
     Splits,
     Truth,
-    encode_backbone,
 )
 from regime.plugins.bocpd.nets import GRUPredictor
 from regime.plugins.bocpd.recursion import NormalGamma, RunLengthPosterior
@@ -74,14 +73,6 @@ class BOCPD(LearnedDetector):
         return GRUPredictor(io, d_z, c.hidden, c.layers)
 
     # -- errors
-    def _encode(
-        self, obs: np.ndarray, prev: np.ndarray, backbone: torch.nn.Module | None = None
-    ) -> tuple[Tensor, Tensor]:
-        first = np.zeros(obs.shape[:2], dtype=bool)
-        first[:, 0] = True
-        z = encode_backbone(backbone or self.backbone_module, obs)
-        return z, self.model.io.encode_prev(prev, first)
-
     def _raw_errors(self, action: Tensor, prev: Tensor) -> np.ndarray:
         """f(e_t) for t >= 1 from a full forward: (N, H - 1)."""
         return self._transform(self.model.io.action_error(action[:, :-1], prev[:, 1:]).double())
@@ -97,15 +88,9 @@ class BOCPD(LearnedDetector):
         """Train the GRU, then standardise its errors on the (training-domain) validation set;
         a cross-domain cell keeps these statistics."""
         super().fit(data, fit)
-        io = self.model.io
-        io.active = self.train_domain.name
-        try:
-            with torch.inference_mode():
-                z, prev = self._encode(data.val.obs, data.val.previous_actions(),
-                                       self.backbone.module())
-                raw = self._raw_errors(self.model(z, prev).action, prev)
-        finally:
-            io.active = self.domain.name
+        with self.in_domain(self.train_domain), torch.inference_mode():
+            z, prev = self.encode_episodes(data.val.obs, data.val.previous_actions())
+            raw = self._raw_errors(self.model(z, prev).action, prev)
         self.model.error_mean.fill_(float(raw.mean()))
         self.model.error_std.fill_(max(float(raw.std()), 1e-6))
 
@@ -122,29 +107,20 @@ class BOCPD(LearnedDetector):
     def step(
         self, obs: np.ndarray, partner_action: np.ndarray | int | None, truth: Truth | None = None
     ) -> DetectorOutput:
-        model = self.model
+        z, prev = self.encode_step(obs, partner_action)
         internals: dict = {}
         s = 0.0
-        with torch.inference_mode():
-            z = self.backbone_module(torch.from_numpy(np.asarray(obs, dtype=np.float32))[None])
-            prev = self._prev(partner_action)
-            if partner_action is not None and self.last_action is not None:
-                e = model.io.action_error(self.last_action, prev).double()
-                x = float(self._standardise(self._transform(e))[0])
-                self.runs.update(x)
-                s = self.runs.short_run_mass(self.config.short_run)
-                internals = {"error": float(e[0]), "x": x, "map_run": self.runs.map_run()}
-            if self.config.mode == "window":  # the GRU re-run over the last T steps
-                self.buffer.append((z, prev))
-                full = model(torch.cat([b[0] for b in self.buffer])[None],
-                             torch.cat([b[1] for b in self.buffer])[None])
-                out = HeadOutput(full.action[:, -1], full.type_logits[:, -1],
-                                 full.switch_logits[:, -1], full.embedding[:, -1])
-            else:
-                out, self.state = model.step(self.state, z, prev)
-            self.last_action = out.action
+        if partner_action is not None and self.last_action is not None:
+            with torch.inference_mode():
+                e = self.model.io.action_error(self.last_action, prev).double()
+            x = float(self._standardise(self._transform(e))[0])
+            self.runs.update(x)
+            s = self.runs.short_run_mass(self.config.short_run)
+            internals = {"error": float(e[0]), "x": x, "map_run": self.runs.map_run()}
+        out = self.head_step(z, prev)  # the GRU's step, or its re-run over the last T steps
+        self.last_action = out.action
         self.t += 1
-        discrete = model.io.discrete
+        discrete = self.model.io.discrete
         return DetectorOutput(
             switch_prob=s,
             type_probs=out.type_logits[0].softmax(-1).numpy(),
@@ -159,7 +135,7 @@ class BOCPD(LearnedDetector):
         """The GRU over whole episodes, then the recursion over each episode's errors;
         switch_logits = logit(s_t), so streaming equals this through the sigmoid."""
         with torch.inference_mode():
-            z, p = self._encode(obs, prev)
+            z, p = self.encode_episodes(obs, prev)
             out = self.model(z, p)
         x = self._standardise(self._raw_errors(out.action, p))
         s = np.zeros(obs.shape[:2])
