@@ -223,10 +223,29 @@ def test_overcooked_floor_and_cv_per_layout_and_variant(registry):
     assert rows["ua-tom"]["cramped v1 floor"] == pytest.approx(62.5 - 12.5)
     assert rows["ua-tom"]["cramped v1 CV"] == pytest.approx(12.5 / 62.5)
     assert rows["oracle"]["cramped v2 CV"] == 0.0
+    assert "maniskill single-switch floor" in table.column_names()  # every cell in scope
     cooking = build(registry, "cooking", db)
     assert cooking.rows[0]["Soups before"].mean == 1.0
+    # cooking: the conditions that report soups; no domain is chosen by name
+    assert {r["Domain"] for r in cooking.rows} == {"cramped v1", "cramped v2"}
     # with two domain labels, per-method tables carry a Domain column
     assert build(registry, "perseed", db).columns[0].name == "Domain"
+
+
+@pytest.mark.parametrize("domain", ["overcooked", "cramped"])
+def test_overcooked_table_selects_a_domain_by_param(registry, domain):
+    """The `domain` param (plugin name or label) keeps that domain's variants only, with the
+    same figures as without it; an unknown one is an empty result, not an empty table."""
+    db = make_store(extra_domain=True).db
+    everything = build(registry, "overcooked", db, tolerance=3)
+    table = build(registry, "overcooked", db, tolerance=3, domain=domain)
+    assert [c for c in table.column_names() if c != "Method"] == [
+        "cramped v1 floor", "cramped v1 CV", "cramped v2 floor", "cramped v2 CV"]
+    full = rows_by(everything)
+    for method, row in rows_by(table).items():
+        np.testing.assert_equal(row, {k: full[method][k] for k in row})  # NaN CVs equal
+    with pytest.raises(T.EmptyResult, match="'nowhere'"):
+        build(registry, "overcooked", db, domain="nowhere")
 
 
 @pytest.mark.parametrize("name", ["perseed", "benefit", "full", "adaptation", "separability",

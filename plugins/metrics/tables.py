@@ -266,22 +266,26 @@ def adaptation(db: sqlite_utils.Database, tolerance: int = 3, ci: bool = False,
 # ----------------------------------------------------------------------------- overcooked
 
 
-def _overcooked_conditions(db, matrix, superseded) -> dict[str, list[Cell]]:
-    cells = [c for c in q.load_cells(db, matrix, superseded) if c.domain == "overcooked"]
-    if not cells:
-        raise EmptyResult("no Overcooked episodes stored")
-
-    def layout_variant(c: Cell) -> str:
+def _variants(cells: list[Cell]) -> dict[str, list[Cell]]:
+    """Cells by condition x protocol (e.g. each Overcooked layout under v1 and v2)."""
+    def variant(c: Cell) -> str:
         return c.condition if c.condition.endswith(c.protocol) else f"{c.condition} {c.protocol}"
 
-    return q.group(cells, layout_variant)
+    return q.group(cells, variant)
 
 
 def overcooked(db: sqlite_utils.Database, tolerance: int = 3, ci: bool = False,
-               matrix: str | None = None,
-               superseded: bool = False) -> Table:
-    """Detection floor (mu - sigma, %) and CV across seeds per layout x protocol variant."""
-    conditions = _overcooked_conditions(db, matrix, superseded)
+               matrix: str | None = None, superseded: bool = False,
+               domain: str | None = None) -> Table:
+    """Detection floor (mu - sigma, %) and CV across seeds per condition x protocol variant
+    (the paper's: Overcooked layouts x v1/v2), of every cell in scope or, with `domain` (a
+    domain plugin name or label; a matrix's `tables:` entry can give it), of that domain's."""
+    cells = q.load_cells(db, matrix, superseded)
+    if domain is not None:
+        cells = [c for c in cells if domain in (c.domain, c.domain_label)]
+        if not cells:
+            raise EmptyResult(f"overcooked: no episodes of domain {domain!r} in scope")
+    conditions = _variants(cells)
     methods: dict[str, dict[str, list[Cell]]] = {}
     for condition, cells in conditions.items():
         for method, mcells in q.ordered_methods(cells).items():
@@ -305,7 +309,7 @@ def overcooked(db: sqlite_utils.Database, tolerance: int = 3, ci: bool = False,
         cols += [Column(f"{condition} floor", header=f"{condition} Fl.", digits=0),
                  Column(f"{condition} CV", header=f"{condition} CV", digits=3)]
     return Table(
-        title=f"Detection reliability across Overcooked layouts and variants (±{tolerance})",
+        title=f"Detection reliability across conditions and variants (±{tolerance})",
         columns=cols,
         rows=rows,
         label="tab:overcooked",
@@ -317,8 +321,12 @@ def overcooked(db: sqlite_utils.Database, tolerance: int = 3, ci: bool = False,
 def cooking(db: sqlite_utils.Database, tolerance: int = 3, ci: bool = False,
             matrix: str | None = None,
             superseded: bool = False) -> Table:
-    """Overcooked: detection and soups delivered before / after the change per condition."""
-    conditions = _overcooked_conditions(db, matrix, superseded)
+    """Detection and soups delivered before / after the change per condition x protocol, of
+    the cells whose domain reports soups (Overcooked's)."""
+    cells = q.load_cells(db, matrix, superseded)
+    conditions = {k: v for k, v in _variants(cells).items() if q.has_metric(v, "soups_before")}
+    if not conditions:
+        raise EmptyResult("no soups stored (a domain that reports a soups signal)")
 
     def row(_method, cells):
         return {
@@ -333,7 +341,7 @@ def cooking(db: sqlite_utils.Database, tolerance: int = 3, ci: bool = False,
             Column("Det%", digits=1, align="c"), Column("Soups before", digits=2, align="c"),
             Column("Soups after", digits=2, align="c"), Column("Reward", digits=1, align="c")]
     return Table(
-        title=f"Overcooked: detection (±{tolerance}) and soups delivered around the change",
+        title=f"Detection (±{tolerance}) and soups delivered around the change",
         columns=cols,
         rows=rows,
         rules=rules,
