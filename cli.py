@@ -154,22 +154,6 @@ def run(
         raise typer.Exit(1)
 
 
-def _parse_params(items: list[str] | None) -> dict[str, Any]:
-    """KEY=VALUE options (values read as YAML scalars: 3, true, "Full UA-ToM")."""
-    import yaml
-
-    params = {}
-    for item in items or []:
-        key, sep, value = item.partition("=")
-        if not sep or not key:
-            fail(f"--param {item!r}: expected KEY=VALUE")
-        try:
-            params[key] = yaml.safe_load(value)
-        except yaml.YAMLError:
-            params[key] = value
-    return params
-
-
 def _builder_options(builder: Any, what: str, superseded: bool,
                      params: dict[str, Any]) -> dict[str, Any]:
     """Keyword arguments for a table or figure builder; an option it does not take is a
@@ -260,7 +244,7 @@ def table(
     By default a table shows the cells of every matrix's current definition (what its
     latest run expanded); --matrix shows one matrix's."""
     _print_table(db, table, tolerance, ci, "latex" if latex else format.value, matrix,
-                 all_cells, _parse_params(param))
+                 all_cells, _params(param))
 
 
 @app.command()
@@ -283,7 +267,7 @@ def plot(
         builder = _registry().get("plot", name)
     except PluginError as exc:
         fail(f"plot: {exc}")
-    options = _builder_options(builder, f"figure {name!r}", all_cells, _parse_params(param))
+    options = _builder_options(builder, f"figure {name!r}", all_cells, _params(param))
     try:
         store = Store.open(db, create=False)
         out_dir.mkdir(parents=True, exist_ok=True)
@@ -565,12 +549,12 @@ def plugins(
         raise typer.Exit(1)
 
 
-def _params(pairs: list[str], option: str) -> dict[str, Any]:
-    """k=v pairs, each value read as YAML (2, 0.5, true, [1, 2], text)."""
+def _params(pairs: list[str] | None, option: str = "--param") -> dict[str, Any]:
+    """k=v pairs, each value read as YAML (2, 0.5, true, [1, 2], "Full UA-ToM", text)."""
     import yaml
 
     params: dict[str, Any] = {}
-    for pair in pairs:
+    for pair in pairs or []:
         key, sep, value = pair.partition("=")
         if not sep or not key:
             fail(f"{option}: expected KEY=VALUE; got {pair!r}")
@@ -579,6 +563,25 @@ def _params(pairs: list[str], option: str) -> dict[str, Any]:
         except yaml.YAMLError:
             params[key] = value
     return params
+
+
+def _detector_class(registry: Any, name: str, params: dict[str, Any], what: str) -> Any:
+    """A registered detector whose Config accepts `params`; else one line per problem, exit 2."""
+    from pydantic import ValidationError
+
+    from regime.core.matrix import format_loc
+    from regime.core.registry import PluginError
+
+    try:
+        cls = registry.get("detector", name)
+    except PluginError as exc:
+        fail(f"{what}: {exc}")
+    try:
+        cls.Config.model_validate(params)
+    except ValidationError as exc:
+        fail([f"--param {format_loc(e['loc'])}: {e['msg']}; got {e.get('input')!r}"
+              + (f" ({name})" if what != "audit" else "") for e in exc.errors()])
+    return cls
 
 
 @app.command()
@@ -596,23 +599,12 @@ def audit(
     episodes; exit 1 on any violation."""
     import tempfile
 
-    from pydantic import ValidationError
-
     from regime.core import conformance
-    from regime.core.matrix import format_loc
     from regime.core.registry import PluginError
 
     registry = _registry()
-    params = _params(param or [], "--param")
-    try:
-        cls = registry.get("detector", detector)
-    except PluginError as exc:
-        fail(f"audit: {exc}")
-    try:
-        cls.Config.model_validate(params)
-    except ValidationError as exc:
-        fail([f"--param {format_loc(e['loc'])}: {e['msg']}; got {e.get('input')!r}"
-              for e in exc.errors()])
+    params = _params(param)
+    cls = _detector_class(registry, detector, params, "audit")
     infos = {}
     for name in domain or list(conformance.SYNTHETIC):
         if name in conformance.SYNTHETIC:
@@ -737,6 +729,9 @@ def bench_adaptation(
 @bench_app.command("latency")
 def bench_latency(
     detectors: Annotated[list[str] | None, typer.Option("--detector", help="Repeatable.")] = None,
+    param: Annotated[list[str] | None, typer.Option(
+        "--param", help="An option KEY=VALUE of every --detector (repeatable; VALUE is read as "
+        "YAML); mode=stream|window times that mode only.")] = None,
     domain: Annotated[str, typer.Option(help="Domain whose shapes to use.")] = "maniskill",
     steps: Annotated[int, typer.Option(min=10)] = 500,
     format: Annotated[str, typer.Option("--format")] = "rich",
@@ -744,22 +739,32 @@ def bench_latency(
 ) -> None:
     """Per-step latency (mean, P99) at batch 1 for each detector: the inference table."""
     from regime.core import bench
+    from regime.core.registry import PluginError
     from regime.core.store import Store, StoreError
 
     registry = _registry()
+    params = _params(param)
+    if params and not detectors:
+        fail("--param: name the detectors it applies to with --detector")
     names = detectors or sorted(registry.names("detector"))
+    for name in names:
+        _detector_class(registry, name, params, "--detector")
+    try:
+        info = bench.resolve_info(registry, domain)
+    except PluginError as exc:
+        fail(f"--domain: {exc}")
     try:
         store = Store.open(db) if db is not None else None  # a bad db fails before the bench
     except StoreError as exc:
         fail(str(exc))
-    rows = bench.latency(registry, names, domain, steps)
+    rows = bench.latency(registry, names, info, steps, params=params)
     if store is not None:
         try:
             _store_latency(store, rows, None)
         except StoreError as exc:
             fail(str(exc))
     _print_figures(rows, format, f"bench latency ({domain} shapes, batch 1, one thread)",
-                   ["detector", "mode", "params", "mean_ms", "p99_ms", "budget_pct",
+                   ["detector", "mode", "options", "params", "mean_ms", "p99_ms", "budget_pct",
                     "window_speedup", "error"])
 
 

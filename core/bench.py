@@ -112,11 +112,18 @@ def latency(
     warmup: int = 50,
     modes: tuple[str, ...] = ("stream", "window"),
     reference: bool = True,
+    params: dict[str, Any] | None = None,
 ) -> list[dict[str, Any]]:
     """Mean and P99 per-step latency at batch 1, one thread, for each detector; learned
-    detectors in each of `modes` (window: the paper's re-run over the last T = 50 steps).
-    With `reference`, a last row times a same-size throwaway eager model (machine load)."""
+    detectors in each of `modes` (window: the paper's re-run over the last T = 50 steps),
+    or in `params["mode"]` only. `params` are options of every detector, recorded with each
+    row as `options` (the inference table labels such rows apart from the defaults). With
+    `reference`, a last row times a same-size throwaway eager model (machine load)."""
     info = resolve_info(registry, domain_info)
+    options = dict(params or {})
+    if "mode" in options:
+        modes = (options.pop("mode"),)
+    labelled = {"options": options} if options else {}
     threads = torch.get_num_threads()
     torch.set_num_threads(1)
     rows: list[dict[str, Any]] = []
@@ -126,17 +133,19 @@ def latency(
                 cls = registry.get("detector", name)
                 has_mode = "mode" in cls.Config.model_fields
                 for mode in modes if has_mode else ("stream",):
-                    params = {"mode": mode} if has_mode else {}
+                    given = {**options, "mode": mode} if has_mode else options
                     try:
-                        det = build_untrained(registry, name, info, params, Path(tmp))
+                        det = build_untrained(registry, name, info, given, Path(tmp))
                         ms = time_steps(det, info, steps, warmup)
                     except Exception as exc:  # one broken detector must not hide the rest
-                        rows.append({"detector": name, "mode": mode, "error": repr(exc)})
+                        rows.append({"detector": name, "mode": mode, **labelled,
+                                     "error": repr(exc)})
                         continue
                     mean = float(ms.mean())
                     rows.append({
                         "detector": name,
                         "mode": mode,
+                        **labelled,
                         "params": int(det.parameter_count()),
                         "mean_ms": round(mean, 4),
                         "p99_ms": round(float(np.percentile(ms, 99)), 4),

@@ -527,6 +527,14 @@ def _loop(cells: list[Cell]) -> str:
 # ----------------------------------------------------------------------------- inference
 
 
+def _latency_label(row: dict[str, Any]) -> str:
+    """The detector's name, with the options it was timed with unless they were its defaults
+    (`regime bench latency --param`), so such a row never stands for the default."""
+    options = q.loads(row.get("figures"), {}).get("options") or {}
+    given = ", ".join(f"{k}={v}" for k, v in sorted(options.items()))
+    return f"{row['name']} ({given})" if given else row["name"]
+
+
 def inference(db: sqlite_utils.Database, tolerance: int = 3, ci: bool = False,
               matrix: str | None = None,
               superseded: bool = False) -> Table:
@@ -537,7 +545,7 @@ def inference(db: sqlite_utils.Database, tolerance: int = 3, ci: bool = False,
     latest: dict[tuple[str, str], dict[str, Any]] = {}
     for row in db.query("select * from benchmarks where kind = 'latency' order by id"):
         if matrix is None or row.get("matrix") in (None, "", matrix):
-            latest[(row["name"], row["mode"] or "")] = row
+            latest[(_latency_label(row), row["mode"] or "")] = row
     if not latest:
         raise EmptyResult("no latency benchmark stored (run `regime bench latency`)")
     dirty = sorted({r["git_commit"][:7] for r in latest.values()
