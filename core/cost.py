@@ -2,10 +2,12 @@
 
 An estimate, not a measurement: each (domain, detector) pair is priced per control step
 from its stored test episodes (`wall_s / horizon`), each fit per training episode and epoch
-from its stored `fit_s` (fits under a second are checkpoint-cache hits and are skipped),
-calibration as streaming the validation episodes at the test-episode rate, and open-loop
-dataset episodes at No-Detect's rate. Wall time on N machines is the ideal packing of that
-work onto every core, but never less than the longest single fit (one task, one core).
+from its stored `fit_s` (fits that loaded a cached checkpoint, `fit_info.cached`, are skipped;
+in rows stored before that flag, fits under a second), calibration as streaming the
+validation episodes at the test-episode rate, and open-loop dataset episodes at the rate of
+the detector whose role is "no-detection" (No-Detect). Wall time on N machines is the ideal
+packing of that work onto every core, but never less than the longest single fit (one task,
+one core).
 """
 
 from __future__ import annotations
@@ -19,9 +21,7 @@ from typing import Any
 import sqlite_utils
 
 from regime.core.matrix import Matrix, content_hash, expand
-from regime.core.registry import Registry
-
-BASELINE = "no-detect"  # open-loop episodes cost what an episode without a detector costs
+from regime.core.registry import PluginError, Registry
 
 
 @dataclass
@@ -50,10 +50,12 @@ def measured_prices(db: sqlite_utils.Database) -> Prices:
         steps[(row["domain"], row["detector"])].append(row["wall_s"] / row["horizon"])
     fits: dict[str, list[float]] = defaultdict(list)
     for row in db.query("select detector, spec, fit_info from cells where fit_info is not null"):
-        fit_s = json.loads(row["fit_info"]).get("fit_s") or 0.0
+        info = json.loads(row["fit_info"])
+        fit_s = info.get("fit_s") or 0.0
+        cached = info["cached"] if "cached" in info else fit_s < 1.0  # before the flag
         training = json.loads(row["spec"]).get("training") or {}
         units = training.get("train_episodes", 0) * training.get("epochs", 0)
-        if fit_s >= 1.0 and units:
+        if not cached and units:
             fits[row["detector"]].append(fit_s / units)
     return Prices({k: mean(v) for k, v in steps.items()}, {k: mean(v) for k, v in fits.items()})
 
@@ -86,10 +88,22 @@ def estimate(matrix: Matrix, registry: Registry, prices: Prices) -> dict[str, An
         for split, n in (("train", training["train_episodes"]), ("val", training["val_episodes"])):
             datasets[content_hash([source, cell.seed, split, n])] = (source["name"],
                                                                      n * source["horizon"])
+    baseline = _no_detection(registry)  # open-loop episodes: the cost without a detector
     for domain, steps in datasets.values():
-        data_s += steps * prices.step(domain, BASELINE)[0]
+        data_s += steps * prices.step(domain, baseline)[0]
     return {"test_s": test_s, "data_s": data_s, "fit_s": fit_s, "longest_fit_s": longest,
             "guessed": sorted(guessed)}
+
+
+def _no_detection(registry: Registry) -> str:
+    """The registered detector whose role is "no-detection" ("" if none: the domain's mean)."""
+    for name in registry.names("detector"):
+        try:
+            if registry.get("detector", name).role == "no-detection":
+                return name
+        except PluginError:  # a broken plugin cannot be the baseline
+            continue
+    return ""
 
 
 def wall_hours(cost: dict[str, Any], machines: int, cores: int) -> float:

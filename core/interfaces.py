@@ -277,6 +277,9 @@ class Detector(ABC):
     role: ClassVar[Literal["method", "oracle", "no-detection"]] = "method"
     # steps after reset before an alarm counts (a detector needs some history)
     warmup: int = 0
+    # True when the last `fit` loaded a stored result (a checkpoint) instead of fitting:
+    # stored with the cell (fit_info.cached) so cost estimates price real fits only
+    fit_cached: bool = False
 
     def __init__(self, config: PluginConfig | None, domain: DomainInfo) -> None:
         self.config = config or self.Config()

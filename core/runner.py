@@ -30,6 +30,7 @@ from typing import Any
 
 from regime.core.calibration import calibrate
 from regime.core.dataset import Splits, cache_dir, episode_schedule, generate
+from regime.core.detection import effective_warmup
 from regime.core.episode import EpisodeTrace, StepError, run_episode
 from regime.core.factory import make_adapter, make_environment, make_plugin
 from regime.core.fitting import FitContext
@@ -147,6 +148,7 @@ def _fitted_detector(
         started = time.perf_counter()
         detector.fit(splits, context)
         info["fit_s"] = round(time.perf_counter() - started, 3)
+        info["cached"] = bool(detector.fit_cached)
         info["train_key"], info["val_key"] = splits.train.key, splits.val.key
     return detector, info, splits
 
@@ -213,7 +215,7 @@ def prepare_task(cell: Cell) -> dict[str, Any]:
         info["calibration"] = result
     return {
         "threshold": threshold,
-        "warmup": int(detector.warmup),
+        "warmup": effective_warmup(detector.warmup),  # as every episode stores it
         "params": int(detector.parameter_count()),
         "privileged": int(type(detector).privileged),
         "fit_info": to_json(info),

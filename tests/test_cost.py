@@ -27,8 +27,12 @@ detectors:
 def test_prices_come_from_stored_episodes_and_fits_skipping_cache_hits():
     store = Store.memory()
     spec = {"training": {"train_episodes": 10, "epochs": 2}}
-    cells = [("a", "gru", {"fit_s": 40.0}), ("b", "gru", {"fit_s": 0.02}),  # a cache hit
-             ("c", "no-detect", {})]
+    cells = [("a", "gru", {"fit_s": 40.0, "cached": False}),
+             ("b", "gru", {"fit_s": 3.0, "cached": True}),  # a slow checkpoint load
+             ("c", "no-detect", {}),
+             ("d", "btom", {"fit_s": 0.5, "cached": False}),  # a fast real fit
+             ("e", "btom", {"fit_s": 0.02}),  # stored before the flag: a cache hit
+             ("f", "btom", {"fit_s": 1.5})]  # stored before the flag: a fit
     for cell, detector, fit in cells:
         store.upsert_cell({"hash": cell, "domain": "overcooked", "detector": detector,
                            "spec": json.dumps(spec), "fit_info": json.dumps(fit)})
@@ -37,7 +41,8 @@ def test_prices_come_from_stored_episodes_and_fits_skipping_cache_hits():
     prices = measured_prices(store.db)
     assert prices.step_s == {("overcooked", "gru"): pytest.approx(0.03),
                              ("overcooked", "no-detect"): pytest.approx(0.01)}
-    assert prices.fit_unit_s == {"gru": pytest.approx(2.0)}  # 40 s / (10 episodes x 2 epochs)
+    assert prices.fit_unit_s == {"gru": pytest.approx(2.0),  # 40 s / (10 episodes x 2 epochs)
+                                 "btom": pytest.approx((0.5 + 1.5) / 2 / 20)}
 
 
 def test_estimate_adds_up_test_data_fit_and_calibration(tmp_path):

@@ -267,3 +267,23 @@ def test_roles_and_open_loop_are_declared_and_stored_with_cells(tmp_path, fake_d
     table = ablation(db, reference="oracle")
     assert table.title.startswith("Ablation of oracle: open-loop switch F1")
     assert [r["Configuration"] for r in table.rows] == ["oracle", "late"]
+
+
+def test_cells_record_cache_hits_and_the_warmup_their_episodes_use(tmp_path, monkeypatch):
+    """fit_info.cached tells a fit from a checkpoint load (cost estimates price fits only);
+    a cell stores the effective warm-up, as each of its episodes does."""
+    path = tmp_path / "learned.yaml"
+    path.write_text(LEARNED)
+    monkeypatch.setenv("REGIME_CACHE", str(tmp_path / "cache"))
+    cached = {}
+    for attempt in ("a", "b"):  # b: a fresh db, the same checkpoint cache
+        run_matrix(path, tmp_path / f"{attempt}.db")
+        db = sqlite_utils.Database(tmp_path / f"{attempt}.db")
+        for cell in db["cells"].rows:
+            warmups = {e["warmup"] for e in db["episodes"].rows_where("cell_hash = ?",
+                                                                     [cell["hash"]])}
+            assert warmups == {cell["warmup"]} and cell["warmup"] >= 1, cell["detector"]
+            info = json.loads(cell["fit_info"])
+            if cell["detector"] == "gru":  # the one learned detector: others fit nothing
+                cached[(attempt, cell["seed"])] = info["cached"]
+    assert cached == {("a", 0): False, ("a", 1): False, ("b", 0): True, ("b", 1): True}

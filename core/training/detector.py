@@ -18,7 +18,7 @@ from collections import deque
 from collections.abc import Iterator
 from contextlib import contextmanager
 from pathlib import Path
-from typing import Any, ClassVar, Literal
+from typing import Any, Literal
 
 import numpy as np
 import torch
@@ -67,7 +67,6 @@ class LearnedDetector(Detector):
     """A SequenceModel on a frozen backbone, trained by `train_model`, run step by step."""
 
     learned = True
-    code_version: ClassVar[int] = 1
     Config = LearnedConfig
 
     def __init__(self, config: PluginConfig | None, domain: DomainInfo) -> None:
@@ -164,7 +163,8 @@ class LearnedDetector(Detector):
         assert self.model is not None
         module = prepare_backbone(self.backbone, data.train, fit)
         path = Path(fit.cache_dir) / f"{self.name}-{self.checkpoint_key(data, fit)}.pt"
-        if not load_state(self.model, path):
+        self.fit_cached = load_state(self.model, path)
+        if not self.fit_cached:
             cfg = self.config
             window = self.T if cfg.train_on == "windows" else None
             train = sequence_data(data.train, module, self.model.io, cfg.switch_width,
