@@ -184,8 +184,3 @@ def switch_f1(
         "fp": float(total.fp),
         "fn": float(total.fn),
     }
-
-
-def hard_detection_rate(detections: Sequence[Detection]) -> float:
-    """Fraction of episodes hard-detected (NaN for none)."""
-    return float(np.mean([d.detected for d in detections])) if detections else float("nan")

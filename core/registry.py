@@ -214,9 +214,6 @@ class Registry:
             out.append(n)
         return out
 
-    def of_kind(self, kind: str) -> list[Component]:
-        return [c for c in self.components if c.kind == kind]
-
     def problems(self) -> list[str]:
         """One line per broken plugin, broken component or duplicate name (a component
         waiting for an extra that is not installed is not a problem)."""

@@ -341,12 +341,6 @@ def cell_listing(db: sqlite_utils.Database) -> list[dict[str, Any]]:
     return out
 
 
-def superseded_cells(db: sqlite_utils.Database) -> set[str]:
-    """Stored cells that no matrix's latest run expanded."""
-    current = {m.cell_hash for m in memberships(db)}
-    return {r[0] for r in db.execute("select hash from cells")} - current
-
-
 def db_timeout() -> float:
     """Seconds a writer waits for the file's lock: $REGIME_DB_TIMEOUT, else 30."""
     value = os.environ.get("REGIME_DB_TIMEOUT", "")

@@ -198,7 +198,7 @@ def test_name_mismatch_is_an_error_at_registration(fake_dist):
 
 def test_class_without_a_name_is_an_error(fake_dist):
     registry = toy_registry(fake_dist, "    register(Nameless)\n    register('n', Nameless)\n")
-    statuses = sorted(c.status for c in registry.of_kind("detector"))
+    statuses = sorted(c.status for c in registry.components if c.kind == "detector")
     assert statuses == ["error: register(toy_mod:Nameless) without a name: the class has no "
                         "`name`", "error: registered as 'n' but toy_mod:Nameless has no name"]
 

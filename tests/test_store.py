@@ -14,9 +14,9 @@ from regime.core.store import (
     MIGRATIONS,
     Store,
     StoreError,
+    cell_listing,
     memberships,
     read_traces,
-    superseded_cells,
     trace_row,
 )
 
@@ -206,6 +206,10 @@ def test_a_corrupt_old_db_is_one_clear_error(tmp_path):
     assert MIGRATIONS.pending(sqlite_utils.Database(path))  # rolled back, nothing half-done
 
 
+def superseded(db) -> set[str]:
+    return {c["hash"] for c in cell_listing(db) if c["superseded"]}
+
+
 def test_superseded_cells_and_transactional_deletion(tmp_path):
     store = Store.open(tmp_path / "r.db")
     runs = [store.start_run(matrix=m) for m in ("a", "a", "b")]
@@ -220,7 +224,7 @@ def test_superseded_cells_and_transactional_deletion(tmp_path):
     for cell in ("old", "kept", "new", "other"):
         store.write_episode({**episode_row(), "cell_hash": cell}, {"m": 1.0},
                             [trace_row(cell, 0, steps())])
-    assert superseded_cells(store.db) == {"old"}
+    assert superseded(store.db) == {"old"}
     current = {(m.matrix, m.cell_hash): m.episodes for m in memberships(store.db)}
     assert current == {("a", "kept"): 8, ("a", "new"): 8, ("b", "other"): 2}
     every = {(m.matrix, m.cell_hash): m.current for m in memberships(store.db, superseded=True)}
@@ -229,7 +233,7 @@ def test_superseded_cells_and_transactional_deletion(tmp_path):
     counts = store.delete_cells(["old"])
     assert counts == {"traces": 1, "episode_metrics": 1, "episodes": 1, "run_cells": 1,
                       "failures": 0, "cells": 1}
-    assert superseded_cells(store.db) == set()
+    assert superseded(store.db) == set()
     assert store.db["episodes"].count == 3
 
 

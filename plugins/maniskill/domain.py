@@ -164,7 +164,6 @@ class SharedWorkspace(Environment):
         self._partner_home = np.array([0.0, c.home_y, c.home_z])
         self._obs = self._read()
         self.ego = EgoController(c.ego, goals, np.array([0.0, -c.home_y, c.home_z]))
-        self._partner_holding = False
         return self._record(None)
 
     def _segment_at(self, t: int) -> int:
