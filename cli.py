@@ -701,7 +701,8 @@ def bench_adaptation(
     seed: Annotated[int, typer.Option(help="Cell seed of the episodes (a matrix seed).")] = 0,
     protocol: Annotated[str | None, typer.Option(help="Default: the domain's first.")] = None,
     detectors: Annotated[list[str] | None, typer.Option(
-        "--detector", help="Repeatable; detectors that need no fitting.")] = None,
+        "--detector", help="Repeatable; detectors that need no fitting. Default: the controls "
+        "(the no-detection and oracle roles).")] = None,
     by_transition: Annotated[bool, typer.Option(help="Also one row per transition.")] = False,
     format: Annotated[str, typer.Option("--format")] = "rich",
 ) -> None:
@@ -710,9 +711,10 @@ def bench_adaptation(
     from regime.core.matrix import MatrixError
     from regime.core.registry import PluginError
 
-    names = detectors or ["no-detect", "oracle"]
+    registry = _registry()
+    names = detectors or registry.with_role("no-detection") + registry.with_role("oracle")
     try:
-        rows = bench.adaptation(_registry(), domain, names, episodes, seed, protocol)
+        rows = bench.adaptation(registry, domain, names, episodes, seed, protocol)
     except (PluginError, MatrixError, ValueError) as exc:
         fail(f"bench adaptation: {exc}")
     if format == "json":

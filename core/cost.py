@@ -21,7 +21,7 @@ from typing import Any
 import sqlite_utils
 
 from regime.core.matrix import Matrix, content_hash, expand
-from regime.core.registry import PluginError, Registry
+from regime.core.registry import Registry
 
 
 @dataclass
@@ -88,22 +88,12 @@ def estimate(matrix: Matrix, registry: Registry, prices: Prices) -> dict[str, An
         for split, n in (("train", training["train_episodes"]), ("val", training["val_episodes"])):
             datasets[content_hash([source, cell.seed, split, n])] = (source["name"],
                                                                      n * source["horizon"])
-    baseline = _no_detection(registry)  # open-loop episodes: the cost without a detector
+    # open-loop episodes cost what one without a detector costs (none registered: the mean)
+    baseline = next(iter(registry.with_role("no-detection")), "")
     for domain, steps in datasets.values():
         data_s += steps * prices.step(domain, baseline)[0]
     return {"test_s": test_s, "data_s": data_s, "fit_s": fit_s, "longest_fit_s": longest,
             "guessed": sorted(guessed)}
-
-
-def _no_detection(registry: Registry) -> str:
-    """The registered detector whose role is "no-detection" ("" if none: the domain's mean)."""
-    for name in registry.names("detector"):
-        try:
-            if registry.get("detector", name).role == "no-detection":
-                return name
-        except PluginError:  # a broken plugin cannot be the baseline
-            continue
-    return ""
 
 
 def wall_hours(cost: dict[str, Any], machines: int, cores: int) -> float:

@@ -214,6 +214,19 @@ class Registry:
             out.append(n)
         return out
 
+    def with_role(self, role: str) -> list[str]:
+        """Detectors whose class declares `role` ("oracle", "no-detection"): the controls,
+        chosen by what they declare, never by name (loads each detector; broken ones are
+        skipped, `problems` reports them)."""
+        out = []
+        for name in self.names("detector"):
+            try:
+                if self.get("detector", name).role == role:
+                    out.append(name)
+            except PluginError:
+                continue
+        return out
+
     def problems(self) -> list[str]:
         """One line per broken plugin, broken component or duplicate name (a component
         waiting for an extra that is not installed is not a problem)."""

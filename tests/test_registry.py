@@ -121,6 +121,33 @@ def test_lazy_target_failure_is_reported_at_use(fake_dist):
         registry.get("detector", "ghost")
 
 
+def test_controls_are_found_by_role_and_broken_detectors_skipped(fake_dist):
+    eps = fake_dist(
+        "role-plugin",
+        {
+            "role_plugin_mod": """
+            from regime import Detector, hookimpl
+
+            class Silent(Detector):
+                name = "silent"
+                role = "no-detection"
+
+            @hookimpl
+            def regime_register_detectors(register):
+                register(Silent)
+                register("ghost", "role_plugin_missing_module:Ghost")
+            """
+        },
+        {"roles": "role_plugin_mod"},
+    )
+    registry = load_registry(entry_points=eps)  # the ghost fails to import: skipped
+    assert registry.with_role("no-detection") == ["silent"]
+    assert registry.with_role("oracle") == []
+    builtin = load_registry()
+    assert (builtin.with_role("no-detection"), builtin.with_role("oracle")) == (
+        ["no-detect"], ["oracle"])
+
+
 def test_each_call_builds_a_fresh_manager():
     assert get_plugin_manager() is not get_plugin_manager()
 
