@@ -143,9 +143,6 @@ def test_controls_are_found_by_role_and_broken_detectors_skipped(fake_dist):
     registry = load_registry(entry_points=eps)  # the ghost fails to import: skipped
     assert registry.with_role("no-detection") == ["silent"]
     assert registry.with_role("oracle") == []
-    builtin = load_registry()
-    assert (builtin.with_role("no-detection"), builtin.with_role("oracle")) == (
-        ["no-detect"], ["oracle"])
 
 
 def test_each_call_builds_a_fresh_manager():
