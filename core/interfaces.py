@@ -233,7 +233,8 @@ class Environment(ABC):
 class Backbone(ABC):
     """A frozen feature extractor o_t -> z_t that learned detectors sit on (the paper's VLA).
 
-    `fit` trains it once (e.g. behaviour cloning of the ego) and it stays frozen after.
+    `fit` trains it once without type or switch labels (state-mlp: to predict the partner's
+    next action through a linear probe it then discards), and it stays frozen after.
     """
 
     name: ClassVar[str]
@@ -347,11 +348,10 @@ class Adapter(ABC):
 
 
 class Metric(ABC):
-    """A measured quantity: per-episode values at run time, per-cell aggregates at query time.
+    """A measured quantity: per-episode values at run time, aggregated by the tables.
 
     `episode` reads one finished episode (its StepRecords, alarms and schedule) and returns
-    named floats that the store keeps; `aggregate` is optional for metrics whose cell value
-    is not the mean of the per-episode value.
+    named floats that the store keeps.
     """
 
     name: ClassVar[str]
