@@ -16,6 +16,11 @@ from regime.core.registry import load_registry
 
 REGISTRY = load_registry()
 TRAINING = {"window": 50}  # the paper's T, as the latency benchmark builds
+# the built-in domains' shapes (obs, actions, partner types), for parameter counts and streaming
+MANISKILL = DomainInfo("maniskill-shape", 48, "continuous", 4,
+                       ("helper", "competitor", "blocker", "passive"), ("s",), {}, 0.05)
+OVERCOOKED = DomainInfo("overcooked-shape", 192, "discrete", 6,
+                        ("cooperative", "erratic", "lazy", "reliable", "saboteur"), ("s",), {}, 0.2)
 synthetic_splits = conformance.synthetic_splits
 
 

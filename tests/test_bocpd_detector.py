@@ -5,16 +5,19 @@ from __future__ import annotations
 import numpy as np
 import pytest
 import torch
-from kit import REGISTRY, build_untrained, random_episode, stream, synthetic_splits
+from kit import (
+    MANISKILL,
+    OVERCOOKED,
+    REGISTRY,
+    build_untrained,
+    random_episode,
+    stream,
+    synthetic_splits,
+)
 
-from regime import DomainInfo
 from regime.core.fitting import FitContext
 from regime.plugins.bocpd.recursion import NormalGamma, RunLengthPosterior
 
-MANISKILL = DomainInfo("maniskill-shape", 48, "continuous", 4,
-                       ("helper", "competitor", "blocker", "passive"), ("s",), {}, 0.05)
-OVERCOOKED = DomainInfo("overcooked-shape", 192, "discrete", 6,
-                        ("reliable", "lazy", "saboteur", "erratic"), ("s",), {}, 0.2)
 TARGET = 226_000  # paper Table "Inference": BOCPD 226K
 
 

@@ -5,14 +5,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 import torch
-from kit import build_untrained, fit_twice, random_episode, stream
+from kit import MANISKILL, OVERCOOKED, build_untrained, fit_twice, random_episode, stream
 
-from regime import DomainInfo
-
-MANISKILL = DomainInfo("maniskill-shape", 48, "continuous", 4,
-                       ("helper", "competitor", "blocker", "passive"), ("s",), {}, 0.05)
-OVERCOOKED = DomainInfo("overcooked-shape", 192, "discrete", 6,
-                        ("cooperative", "erratic", "lazy", "reliable", "saboteur"), ("s",), {}, 0.2)
 TARGET = 215_000  # paper Table "Inference": LIAM 215K
 
 

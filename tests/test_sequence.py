@@ -8,17 +8,14 @@ from dataclasses import fields
 import numpy as np
 import pytest
 import torch
+from kit import MANISKILL, OVERCOOKED
 from kit import build_untrained as build
 
-from regime import DomainInfo, Schedule
+from regime import Schedule
 from regime.core.episode import truth_at
 from regime.core.interfaces import EpisodeContext, Truth
 from regime.core.training import encode_backbone, visible_types
 
-MANISKILL = DomainInfo("maniskill-shape", 48, "continuous", 4,
-                       ("helper", "competitor", "blocker", "passive"), ("s",), {}, 0.05)
-OVERCOOKED = DomainInfo("overcooked-shape", 192, "discrete", 6,
-                        ("cooperative", "erratic", "lazy", "reliable", "saboteur"), ("s",), {}, 0.2)
 # paper Table "Inference" parameter counts
 TARGETS = {"gru": 119_000, "transformer": 496_000, "mamba": 261_000,
            "context-conditioned": 259_000, "ua-tom": 992_000}

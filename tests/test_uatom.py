@@ -6,8 +6,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 import torch
+from kit import MANISKILL, OVERCOOKED
 
-from regime import DomainInfo
 from regime.core.fitting import FitContext
 from regime.core.interfaces import EpisodeContext
 from regime.core.registry import load_registry
@@ -20,10 +20,7 @@ from regime.plugins.uatom.model import (
 )
 
 REGISTRY = load_registry()
-INFO = DomainInfo("maniskill-shape", 48, "continuous", 4,
-                  ("helper", "competitor", "blocker", "passive"), ("s",), {}, 0.05)
-DISCRETE = DomainInfo("overcooked-shape", 192, "discrete", 6,
-                      ("cooperative", "erratic", "lazy", "reliable", "saboteur"), ("s",), {}, 0.2)
+INFO, DISCRETE = MANISKILL, OVERCOOKED
 SMALL = {"d_model": 32, "heads": 4, "attn_window": 6}
 ABLATIONS = ["prediction_error", "causal_attention", "selective_ssm", "contrastive_memory",
              "integration_layer"]
