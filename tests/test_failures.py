@@ -4,6 +4,7 @@ to the same rows as without them, with one worker or two; a rerun retries the fa
 
 import pytest
 import sqlite_utils
+from runs import stored_rows
 from typer.testing import CliRunner
 
 from regime.cli import app
@@ -135,7 +136,6 @@ EXPECTED = {
     "fit-fails": ("fit", None, None, "ValueError: cannot fit on 2 episodes"),
     "calibration-nan": ("calibration", 0, 7, "step 7: switch_prob is nan"),
 }
-VOLATILE = {"run_id", "wall_s"}
 
 
 @pytest.fixture
@@ -148,14 +148,7 @@ def rows(db_path, detectors):
     db = sqlite_utils.Database(db_path)
     hashes = [r["hash"] for r in db["cells"].rows_where("detector in ({})".format(
         ",".join("?" * len(detectors))), list(detectors), order_by="hash")]
-    marks = ",".join("?" * len(hashes))
-    episodes = [{k: v for k, v in r.items() if k not in VOLATILE} for r in db.query(
-        f"select * from episodes where cell_hash in ({marks}) order by cell_hash, idx", hashes)]
-    metrics = list(db.query(f"select * from episode_metrics where cell_hash in ({marks}) "
-                            "order by cell_hash, idx, name", hashes))
-    traces = list(db.query(f"select * from traces where cell_hash in ({marks}) "
-                           "order by cell_hash, idx", hashes))
-    return episodes, metrics, traces
+    return stored_rows(db_path, hashes)
 
 
 @pytest.fixture(scope="module")

@@ -3,25 +3,12 @@
 import textwrap
 
 import pytest
+from runs import SMALL_MATRIX
 
 from regime.core.matrix import MatrixError, expand, load_matrix
 from regime.core.registry import load_registry
 
-GOOD = """\
-name: unit
-seeds: [0, 1]
-episodes_per_seed: 3
-horizon: 60
-switch_window: [20, 40]
-domains:
-  - name: overcooked
-    protocol: v1
-    options: {layout: cramped_room}
-detectors:
-  - name: no-detect
-  - name: oracle
-    params: {delay: 1}
-"""
+GOOD = SMALL_MATRIX  # valid: each case edits its text
 
 
 @pytest.fixture(scope="module")

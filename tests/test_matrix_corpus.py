@@ -7,27 +7,14 @@ import sys
 import time
 
 import pytest
+from runs import SMALL_MATRIX
 from typer.testing import CliRunner
 
 from regime.cli import app
 from regime.core.matrix import MatrixError, load_matrix
 from regime.core.registry import load_registry
 
-GOOD = """\
-name: corpus
-seeds: [0, 1]
-episodes_per_seed: 3
-horizon: 60
-switch_window: [20, 40]
-domains:
-  - name: overcooked
-    protocol: v1
-    options: {layout: cramped_room}
-detectors:
-  - name: no-detect
-  - name: oracle
-    params: {delay: 1}
-"""
+GOOD = SMALL_MATRIX  # valid: each case edits its text
 
 
 def swap(old, new):
@@ -71,8 +58,8 @@ CORPUS = [
     ("tab-indent", swap("    protocol: v1", "\tprotocol: v1"), "not valid YAML"),
     ("unhashable-key", "? [a, b]\n: 1\n", "not valid YAML"),
     ("python-tag", "name: !!python/object/apply:os.system [touch pwned]\n", "unsupported YAML"),
-    ("binary-value", swap("name: corpus", "name: !!binary aGVsbG8="), "!!binary"),
-    ("timestamp", swap("name: corpus", "name: 2024-01-01"), "!!timestamp"),
+    ("binary-value", swap("name: small", "name: !!binary aGVsbG8="), "!!binary"),
+    ("timestamp", swap("name: small", "name: 2024-01-01"), "!!timestamp"),
     ("duplicate-key", swap("horizon: 60", "horizon: 60\nhorizon: 80"), "horizon: duplicate key"),
     ("duplicate-nested-key", swap("{layout: cramped_room}", "{layout: cramped_room, layout: x}"),
      "layout: duplicate key"),
@@ -89,7 +76,7 @@ CORPUS = [
     ("bool-param", swap("delay: 1", "delay: true"), "FIELD detectors[1].params.delay"),
     ("bool-tolerance", GOOD + "tolerances: [on]\n", "FIELD tolerances[0]"),
     ("string-horizon", swap("horizon: 60", "horizon: sixty"), "FIELD horizon"),
-    ("int-name", swap("name: corpus", "name: 3"), "FIELD name"),
+    ("int-name", swap("name: small", "name: 3"), "FIELD name"),
     ("list-db", GOOD + "db: [a, b]\n", "FIELD db"),
     ("description-number", GOOD + "description: 5\n", "FIELD description"),
     ("detectors-mapping", swap("detectors:\n  - name: no-detect\n  - name: oracle\n"
@@ -129,7 +116,7 @@ CORPUS = [
      "FIELD calibration.tolerance"),
     ("negative-traces", GOOD + "traces: {episodes: -1}\n", "FIELD traces.episodes"),
     ("unknown-field", GOOD + "horizn: 3\n", "FIELD horizn: unknown field"),
-    ("missing-name", swap("name: corpus\n", ""), "FIELD name: required field is missing"),
+    ("missing-name", swap("name: small\n", ""), "FIELD name: required field is missing"),
     ("no-domains", swap("domains:\n  - name: overcooked\n    protocol: v1\n"
                         "    options: {layout: cramped_room}\n", "domains: []\n"),
      "FIELD domains"),

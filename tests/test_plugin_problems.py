@@ -20,9 +20,6 @@ from regime import Adapter, hookimpl
 class Keep(Adapter):
     name = "keep"
 
-    def reset(self, initial_type):
-        return {}
-
     def step(self, belief, alarm):
         return {}
 

@@ -15,6 +15,7 @@ from pathlib import Path
 
 import pytest
 import sqlite_utils
+from runs import stored_rows
 
 from regime.core.runner import run_matrix
 
@@ -34,19 +35,11 @@ detectors:
   - name: gru
     params: {hidden: 16}
 """
-VOLATILE = {"run_id", "wall_s"}
 
 
 def rows(db: Path):
-    db = sqlite_utils.Database(db)
-    return (
-        [{k: v for k, v in r.items() if k not in VOLATILE}
-         for r in db["episodes"].rows_where(order_by="cell_hash, idx")],
-        list(db["episode_metrics"].rows_where(order_by="cell_hash, idx, name")),
-        list(db["traces"].rows_where(order_by="cell_hash, idx")),
-        [(r["hash"], r["threshold"], r["status"]) for r in db["cells"].rows_where(
-            order_by="hash")],
-    )
+    cells = sqlite_utils.Database(db)["cells"].rows_where(order_by="hash")
+    return (*stored_rows(db), [(r["hash"], r["threshold"], r["status"]) for r in cells])
 
 
 def isolated() -> list[str]:

@@ -182,9 +182,6 @@ class Helper(PartnerPolicy):
 class Keep(Adapter):
     name = "keep"
 
-    def reset(self, initial_type):
-        return {}
-
     def step(self, belief, alarm):
         return {}
 """

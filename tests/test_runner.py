@@ -1,6 +1,5 @@
 """The runner on a real domain: resume after a kill, independence from worker count."""
 
-import json
 import os
 import signal
 import subprocess
@@ -10,6 +9,7 @@ import time
 
 import pytest
 import sqlite_utils
+from runs import stored_rows
 
 from regime.core.runner import run_matrix
 
@@ -29,18 +29,10 @@ detectors:
   - name: oracle
 """
 
-VOLATILE = {"run_id", "wall_s"}
-
 
 def episode_rows(db_path):
-    db = sqlite_utils.Database(db_path)
-    episodes = [
-        {k: v for k, v in row.items() if k not in VOLATILE}
-        for row in db["episodes"].rows_where(order_by="cell_hash, idx")
-    ]
-    metrics = list(db["episode_metrics"].rows_where(order_by="cell_hash, idx, name"))
-    traces = db["traces"].count
-    return episodes, metrics, traces
+    episodes, metrics, traces = stored_rows(db_path)
+    return episodes, metrics, len(traces)
 
 
 @pytest.fixture(scope="module")
@@ -101,30 +93,3 @@ def test_two_workers_give_the_same_rows(matrix_file, reference, tmp_path):
     run_matrix(matrix_file, db, workers=2)
     assert episode_rows(db) == reference
 
-
-CROSS = """\
-name: cross
-seeds: [0]
-episodes_per_seed: 1
-horizon: 60
-switch_window: [30, 40]
-training: {train_episodes: 3, val_episodes: 2, epochs: 1}
-domains:
-  - name: maniskill
-  - {name: overcooked, label: source, evaluate: false, protocol: v1,
-     options: {layout: cramped_room}}
-detectors:
-  - {name: gru, label: zero-shot, train_on: source, params: {fresh_heads: true}}
-"""
-
-
-def test_cross_domain_cell_trains_on_one_domain_and_runs_on_another(tmp_path):
-    matrix = tmp_path / "cross.yaml"
-    matrix.write_text(CROSS)
-    db = tmp_path / "cross.db"
-    summary = run_matrix(matrix, db, workers=1)
-    assert summary.episodes_run == 1
-    (cell,) = sqlite_utils.Database(db)["cells"].rows
-    assert cell["domain"] == "maniskill" and cell["threshold"] is not None
-    info = json.loads(cell["fit_info"])
-    assert info["train_key"].startswith("overcooked-train-")

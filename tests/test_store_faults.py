@@ -15,6 +15,7 @@ import time
 import numpy as np
 import pytest
 import sqlite_utils
+from runs import stored_rows
 from typer.testing import CliRunner
 
 from regime.cli import app
@@ -186,17 +187,6 @@ detectors:
   - name: no-detect
   - name: oracle
 """
-VOLATILE = {"run_id", "wall_s"}
-
-
-def all_rows(db):
-    db = sqlite_utils.Database(db)
-    return (
-        [{k: v for k, v in r.items() if k not in VOLATILE}
-         for r in db["episodes"].rows_where(order_by="cell_hash, idx")],
-        list(db["episode_metrics"].rows_where(order_by="cell_hash, idx, name")),
-        list(db["traces"].rows_where(order_by="cell_hash, idx")),
-    )
 
 
 def test_two_writers_on_one_db_both_finish_with_every_row_once(tmp_path):
@@ -216,7 +206,7 @@ def test_two_writers_on_one_db_both_finish_with_every_row_once(tmp_path):
         assert "locked" not in stderr and "Traceback" not in stderr
     reference = tmp_path / "reference.db"
     run_matrix(large, reference, workers=1)
-    assert all_rows(db) == all_rows(reference)
+    assert stored_rows(db) == stored_rows(reference)
     runs = list(sqlite_utils.Database(db)["runs"].rows)
     assert sorted(r["status"] for r in runs) == ["done", "done"]
     assert len({r["pid"] for r in runs}) == 2
