@@ -167,8 +167,8 @@ class Soups(_Configured):
 def partner_types_of(episode: Any) -> tuple[str, ...] | None:
     """The order of DetectorOutput.type_probs: the domain's partner types, if the trace says."""
     domain = getattr(episode, "domain", None)
-    types = getattr(domain, "partner_types", None) or getattr(episode, "partner_types", None)
-    return tuple(types) if types else None
+    types = tuple(domain.partner_types) if domain is not None else ()
+    return types or None
 
 
 class TypeAccuracy(_Configured):
