@@ -108,13 +108,7 @@ def _steps(trace: codec.Trace) -> list[dict[str, Any]]:
     out = []
     for t in range(trace.steps):
         step: dict[str, Any] = {"partner_type": trace.partner_type[t]}
-        for name, values in trace.arrays.items():
-            group, _, key = name.partition("/")
-            if key:
-                step.setdefault(group, {})[key] = values[t]
-            else:
-                step[name] = values[t]
-        for name, values in trace.extra.items():
+        for name, values in (*trace.arrays.items(), *trace.extra.items()):
             group, _, key = name.partition("/")
             if key:
                 step.setdefault(group, {})[key] = values[t]
