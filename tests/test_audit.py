@@ -4,6 +4,7 @@ passes a sound detector."""
 import json
 
 import pytest
+from oneline import one_line_error
 from typer.testing import CliRunner
 
 from regime.cli import app
@@ -229,7 +230,5 @@ def test_user_errors_are_one_line_exit_2(bad_plugins):
         (["sound", "--param", "color=red"], "--param color: Extra inputs are not permitted"),
         (["sound", "--domain", "mars"], "--domain: unknown domain 'mars'"),
     ]:
-        result = runner.invoke(app, ["audit", *args])
-        assert result.exit_code == 2, (args, result.output)
-        (line,) = result.stderr.strip().splitlines()
-        assert line.startswith(expected), line
+        line = one_line_error(runner.invoke(app, ["audit", *args]))
+        assert line.startswith(expected), (args, line)

@@ -7,6 +7,7 @@ import json
 
 import numpy as np
 import pytest
+from oneline import one_line_error
 from typer.testing import CliRunner
 
 from regime.cli import app
@@ -75,6 +76,4 @@ def test_cli_json_on_overcooked_and_one_line_errors():
     for args, message in ((["--detector", "nope"], "unknown detector"),
                           (["--detector", "gru"], "need fitting or calibration"),
                           (["--domain", "nowhere"], "nowhere")):
-        result = runner.invoke(app, ["bench", "adaptation", *args])
-        assert result.exit_code == 2
-        assert message in result.stderr and len(result.stderr.strip().splitlines()) == 1
+        assert message in one_line_error(runner.invoke(app, ["bench", "adaptation", *args]))

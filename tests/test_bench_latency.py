@@ -3,6 +3,7 @@ under, and one-line errors for bad input."""
 
 import json
 
+from oneline import one_line_error
 from typer.testing import CliRunner
 
 from regime.cli import app
@@ -47,8 +48,7 @@ def test_user_errors_are_one_line_exit_2(tmp_path):
         (["--param", "hidden=8"], "--param: name the detectors it applies to with --detector"),
         (["--detector", "gru", "--domain", "mars"], "--domain: unknown domain 'mars'"),
     ]:
-        result = runner.invoke(app, ["bench", "latency", "--steps", "10", "--db", db, *args])
-        assert result.exit_code == 2, (args, result.output)
-        (line,) = result.stderr.strip().splitlines()
-        assert line.startswith(expected), line
+        line = one_line_error(runner.invoke(app, ["bench", "latency", "--steps", "10", "--db",
+                                                  db, *args]))
+        assert line.startswith(expected), (args, line)
         assert not db.exists()  # nothing written

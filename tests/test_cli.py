@@ -3,6 +3,7 @@
 import json
 
 import sqlite_utils
+from oneline import one_line_error
 from typer.testing import CliRunner
 
 from regime.cli import app
@@ -48,9 +49,7 @@ def test_missing_matrix_file_is_one_line(tmp_path):
 
 
 def test_table_errors_are_one_line(tmp_path):
-    result = invoke("table", "--db", str(tmp_path / "none.db"))
-    assert result.exit_code == 2
-    assert "no such database" in result.stderr and len(result.stderr.strip().splitlines()) == 1
+    assert "no such database" in one_line_error(invoke("table", "--db", str(tmp_path / "none.db")))
     assert not (tmp_path / "none.db").exists()
     Store.open(tmp_path / "empty.db")
     result = invoke("table", "--db", str(tmp_path / "empty.db"), "--table", "nosuch")

@@ -9,6 +9,7 @@ import sys
 from pathlib import Path
 
 import pytest
+from oneline import one_line_error
 from typer.testing import CliRunner
 
 from regime.cli import app
@@ -173,10 +174,7 @@ def validate_line(tmp_path, params: str = "{hidden: 16}") -> str:
         "domains:\n  - {name: overcooked, protocol: v1}\n"
         f"detectors:\n  - {{name: lstm, params: {params}}}\n"
     )
-    result = runner.invoke(app, ["validate", str(matrix)])
-    assert result.exit_code == 2, result.output
-    (line,) = result.stderr.strip().splitlines()
-    return line
+    return one_line_error(runner.invoke(app, ["validate", str(matrix)]))
 
 
 def quoted(text: str) -> bool:

@@ -5,6 +5,7 @@ import json
 import subprocess
 import sys
 
+from oneline import one_line_error
 from typer.testing import CliRunner
 
 from regime.cli import app
@@ -76,13 +77,10 @@ def test_validate_and_run_name_the_failed_plugin_behind_an_unknown_name(fake_dis
     path = matrix(tmp_path, "foo")
     db = tmp_path / "out.db"
     for args in (["validate", str(path)], ["run", str(path), "--db", str(db)]):
-        result = runner.invoke(app, args)
-        assert result.exit_code == 2, result.output
-        (line,) = result.stderr.strip().splitlines()
+        line = one_line_error(runner.invoke(app, args))
         assert line.startswith(
             f"{path}:10: detectors[0].name: unknown detector 'foo': plugin 'foo' (regime-foo 1.0) "
             "failed to import: ImportError: needs libfoo")
-        assert "Traceback" not in result.output
     assert not db.exists()
 
 

@@ -15,6 +15,7 @@ import time
 import numpy as np
 import pytest
 import sqlite_utils
+from oneline import one_line_error
 from runs import stored_rows
 from typer.testing import CliRunner
 
@@ -55,13 +56,10 @@ def copy_db(stored, tmp_path, name="r.db"):
 
 
 def one_line_exit_2(result, *fragments):
-    assert result.exit_code == 2, result.output
-    assert "Traceback" not in result.output
-    lines = result.stderr.strip().splitlines()
-    assert len(lines) == 1, lines
+    line = one_line_error(result)
     for fragment in fragments:
-        assert fragment in lines[0], lines[0]
-    return lines[0]
+        assert fragment in line, line
+    return line
 
 
 def test_corrupted_db_is_refused_untouched(stored, tmp_path):

@@ -6,6 +6,7 @@ from __future__ import annotations
 import json
 
 import pytest
+from oneline import one_line_error
 from typer.testing import CliRunner
 
 from regime.cli import app
@@ -59,6 +60,4 @@ def test_sweep_selects_on_validation_and_never_makes_test_episodes(matrix, tmp_p
     (["--grid", "short_run=2", "--domain", "nope"], "--domain: expected one of ['kitchen']"),
 ])
 def test_sweep_input_errors_are_one_line(matrix, args, message):
-    result = invoke(matrix, "--detector", "bocpd", *args)
-    assert result.exit_code == 2
-    assert result.stderr.strip().startswith(message) and "Traceback" not in result.output
+    assert one_line_error(invoke(matrix, "--detector", "bocpd", *args)).startswith(message)
