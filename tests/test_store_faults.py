@@ -15,6 +15,8 @@ import time
 import numpy as np
 import pytest
 import sqlite_utils
+from oneline import one_line_error
+from runs import stored_rows
 from typer.testing import CliRunner
 
 from regime.cli import app
@@ -54,13 +56,10 @@ def copy_db(stored, tmp_path, name="r.db"):
 
 
 def one_line_exit_2(result, *fragments):
-    assert result.exit_code == 2, result.output
-    assert "Traceback" not in result.output
-    lines = result.stderr.strip().splitlines()
-    assert len(lines) == 1, lines
+    line = one_line_error(result)
     for fragment in fragments:
-        assert fragment in lines[0], lines[0]
-    return lines[0]
+        assert fragment in line, line
+    return line
 
 
 def test_corrupted_db_is_refused_untouched(stored, tmp_path):
@@ -186,17 +185,6 @@ detectors:
   - name: no-detect
   - name: oracle
 """
-VOLATILE = {"run_id", "wall_s"}
-
-
-def all_rows(db):
-    db = sqlite_utils.Database(db)
-    return (
-        [{k: v for k, v in r.items() if k not in VOLATILE}
-         for r in db["episodes"].rows_where(order_by="cell_hash, idx")],
-        list(db["episode_metrics"].rows_where(order_by="cell_hash, idx, name")),
-        list(db["traces"].rows_where(order_by="cell_hash, idx")),
-    )
 
 
 def test_two_writers_on_one_db_both_finish_with_every_row_once(tmp_path):
@@ -216,7 +204,7 @@ def test_two_writers_on_one_db_both_finish_with_every_row_once(tmp_path):
         assert "locked" not in stderr and "Traceback" not in stderr
     reference = tmp_path / "reference.db"
     run_matrix(large, reference, workers=1)
-    assert all_rows(db) == all_rows(reference)
+    assert stored_rows(db) == stored_rows(reference)
     runs = list(sqlite_utils.Database(db)["runs"].rows)
     assert sorted(r["status"] for r in runs) == ["done", "done"]
     assert len({r["pid"] for r in runs}) == 2
