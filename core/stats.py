@@ -107,6 +107,11 @@ def detection_floor(rates: Sequence[float]) -> float:
 
 SEPARABILITY_DIM = 8  # every method's embeddings are projected to this many PCA components
 MIN_POINTS_PER_TYPE = 50  # a type with fewer embedded steps is left out (and named)
+# Directions whose singular value is below this share of the largest are dropped: stored
+# embeddings are float16 deviations (2^-11 ~ 5e-4 relative rounding, core/traces.py), so a
+# direction that small is rounding noise (e.g. a type posterior's sum-to-one constraint), and
+# sphering would blow it up to unit variance.
+RANK_TOLERANCE = 2e-3
 
 
 def gaussian_fit(x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -138,12 +143,12 @@ def project(x: np.ndarray, labels: np.ndarray, dim: int = SEPARABILITY_DIM) -> n
     within-type covariance: every method is compared in the same number of dimensions, and
     the Ledoit-Wolf target (a multiple of the identity) is then the types' common shape, so
     shrinkage biases no method's distances by its embedding's scale. Directions without
-    variance (e.g. a type posterior's sum-to-one constraint) are dropped first, so an
-    embedding of lower rank keeps its rank."""
+    variance at the stored precision (`RANK_TOLERANCE`; e.g. a type posterior's sum-to-one
+    constraint) are dropped first, so an embedding of lower rank keeps its rank."""
     x = np.asarray(x, dtype=float)
     centred = x - x.mean(axis=0)
     _, sv, vt = np.linalg.svd(centred, full_matrices=False)
-    k = min(dim, int(np.sum(sv > sv[0] * 1e-6))) if sv.size and sv[0] > 0 else 0
+    k = min(dim, int(np.sum(sv > sv[0] * RANK_TOLERANCE))) if sv.size and sv[0] > 0 else 0
     if k == 0:
         raise ValueError("separability needs embeddings that vary")
     pcs = centred @ vt[:k].T

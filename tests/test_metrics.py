@@ -215,6 +215,23 @@ def test_separability_does_not_depend_on_the_embedding_width():
     assert stats.bhattacharyya(*fits[0], *fits[1]) > 10 * wide.min_distance
 
 
+def test_separability_keeps_a_posteriors_rank_through_float16_storage():
+    """A 4-type posterior has rank 3 (it sums to one); stored as float16 deviations (the trace
+    codec) its fourth direction is rounding noise, which must be dropped, not sphered."""
+    from regime.core import traces
+
+    gen = np.random.default_rng(3)
+    types = [str(t) for t in range(4)]
+    labels = np.repeat(types, 150)
+    posterior = gen.dirichlet(np.ones(4), size=len(labels)) * 0.3
+    posterior[np.arange(len(labels)), labels.astype(int)] += 0.7
+    steps = [{"partner_type": t, "switch_prob": 0.0, "alarm": 0, "embedding": e}
+             for t, e in zip(labels, posterior, strict=True)]
+    stored = traces.decode("c", 0, *traces.encode(steps)).arrays["embedding"]
+    assert np.abs(stored - posterior).max() > 0  # the codec did round
+    assert stats.separability(stored.astype(float), list(labels)).dim == 3
+
+
 def test_separability_leaves_out_types_with_too_few_points():
     x, y = embedded(16, 3.0, n=200)
     rare = np.random.default_rng(5).normal(size=(stats.MIN_POINTS_PER_TYPE - 1, 16))
