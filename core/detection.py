@@ -51,6 +51,17 @@ def onset_mask(switch_probs: np.ndarray, threshold: float, warmup: int) -> np.nd
     return above & (t >= start) & ((t == start) | ~before)
 
 
+def is_onset(t: int, score: float, previous: float | None, threshold: float,
+             warmup: int) -> bool:
+    """`onset_mask` at step t from s_t and s_{t-1} alone (None at t = 0): the same rule in
+    O(1) per step, for the episode loop, which would otherwise rescan every past score at
+    every step (tests check it against `onset_mask`)."""
+    start = effective_warmup(warmup)
+    if t < start or not float(score) >= threshold:
+        return False
+    return t == start or previous is None or not float(previous) >= threshold
+
+
 def alarm_onsets(switch_probs: np.ndarray, threshold: float, warmup: int) -> list[int]:
     """The steps `onset_mask` marks, for one episode's s_0..s_{H-1}."""
     return [int(t) for t in np.flatnonzero(onset_mask(switch_probs, threshold, warmup))]

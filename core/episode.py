@@ -1,8 +1,9 @@
 """The one episode loop every domain, detector and adapter runs through.
 
 Per step t: the detector sees o_t and a^c_{t-1} (and Truth only if privileged, from
-`truth_at`), the one alarm rule (core/detection.py `onset_mask`) turns s_t into onsets, the
-adapter turns belief and alarm into the ego's strategy, and the environment advances. The
+`truth_at`), the one alarm rule (core/detection.py `onset_mask`, applied step by step by
+`is_onset`) turns s_t into onsets, the adapter turns belief and alarm into the ego's
+strategy, and the environment advances. The
 environment is stepped `horizon` times, so records hold t = 0..horizon (the last one only
 reveals a^c_{horizon-1} for training targets); detectors, adapters and metrics see
 t = 0..horizon-1.
@@ -17,7 +18,7 @@ from typing import Any
 
 import numpy as np
 
-from regime.core.detection import effective_warmup, onset_mask
+from regime.core.detection import effective_warmup, is_onset
 from regime.core.interfaces import (
     Adapter,
     Detector,
@@ -167,13 +168,15 @@ def run_episode(
         trace.warmup = effective_warmup(detector.warmup)
     else:
         strategy = dict(fixed_strategy or env.info.initial_weights())
+    previous = None  # s_{t-1}
     for t in range(horizon):
         if detector is not None:
             truth = truth_at(detector, schedule.type_at, t)
             output = detector_step(detector, env.info, record.obs, record.partner_action,
                                    truth, t, index)
             trace.outputs.append(output)
-            alarm = bool(onset_mask(trace.switch_probs(), threshold, trace.warmup)[t])
+            alarm = is_onset(t, output.switch_prob, previous, threshold, trace.warmup)
+            previous = output.switch_prob
             if alarm:
                 trace.alarms.append(t)
             strategy = adapter.step(output, alarm)

@@ -14,6 +14,7 @@ from regime.core.detection import (
     alarm_onsets,
     counted_alarms,
     effective_warmup,
+    is_onset,
     onset_mask,
     score_episode,
 )
@@ -114,3 +115,17 @@ def test_oracle_alarms_delay_steps_after_each_change(env, delay):
     lazy = env.info.type_index("lazy")
     assert [int(np.argmax(o.type_probs)) == lazy for o in trace.outputs] == [
         t >= 12 + delay for t in range(30)]
+
+
+def test_stepwise_onset_equals_the_mask_rule():
+    """The episode loop's O(1) `is_onset` marks exactly the steps `onset_mask` marks, at every
+    warm-up, with scores on the threshold itself and float32 scores."""
+    rng = np.random.default_rng(1)
+    for trial in range(200):
+        horizon = int(rng.integers(1, 30))
+        scores = rng.choice([0.2, 0.5, 0.8], size=horizon).astype(
+            np.float32 if trial % 2 else float)
+        warmup = int(rng.integers(0, 6))
+        stepwise = [t for t in range(horizon)
+                    if is_onset(t, scores[t], scores[t - 1] if t else None, 0.5, warmup)]
+        assert stepwise == alarm_onsets(scores, 0.5, warmup)
