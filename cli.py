@@ -7,8 +7,11 @@ problem on stderr and exit with code 2; they never show a traceback.
 from __future__ import annotations
 
 import json
+import os
 import sqlite3
 import sys
+import threading
+import time
 from collections.abc import Iterable
 from enum import StrEnum
 from pathlib import Path
@@ -59,7 +62,18 @@ def _registry():
     return load_registry()
 
 
-def _progress() -> Progress:
+PROGRESS_EVERY_S = 30.0  # plain progress lines off a terminal ($REGIME_PROGRESS_EVERY)
+
+
+def _progress() -> Any:
+    """Progress bars on a terminal; elsewhere (logs, nohup, CI) periodic plain lines."""
+    if not err.is_terminal:
+        every = os.environ.get("REGIME_PROGRESS_EVERY", "")
+        try:
+            seconds = float(every) if every else PROGRESS_EVERY_S
+        except ValueError:
+            fail(f"REGIME_PROGRESS_EVERY: expected seconds between progress lines; got {every!r}")
+        return PlainProgress(seconds if seconds > 0 else PROGRESS_EVERY_S)
     return Progress(
         TextColumn("[bold]{task.description}"),
         BarColumn(),
@@ -70,6 +84,82 @@ def _progress() -> Progress:
         console=err,
         transient=False,
     )
+
+
+def _clock(seconds: float) -> str:
+    seconds = int(seconds)
+    return f"{seconds // 3600}:{seconds // 60 % 60:02d}:{seconds % 60:02d}"
+
+
+class PlainProgress:
+    """The runner's progress as one plain line on stderr every `every` seconds, and a last one
+    when the run ends: each stage's done / total, the episode rate and the episodes' ETA at
+    that rate, and the fits in progress with their epochs. Same interface as rich's
+    Progress (add_task, update, advance)."""
+
+    def __init__(self, every: float) -> None:
+        self.every = every
+        self.tasks: list[dict[str, Any]] = []
+        self.lock = threading.Lock()
+        self.stop = threading.Event()
+        self.started = time.monotonic()
+        self.thread = threading.Thread(target=self._loop, daemon=True)
+
+    def __enter__(self) -> PlainProgress:
+        self.thread.start()
+        return self
+
+    def __exit__(self, *exc: Any) -> None:
+        self.stop.set()
+        self.thread.join()
+        if self.tasks:
+            self._line()
+
+    def add_task(self, description: str, total: int | None = None) -> int:
+        with self.lock:
+            self.tasks.append({"name": description.strip(), "done": 0, "total": total,
+                               "sub": description.startswith(" ")})
+            return len(self.tasks) - 1
+
+    def update(self, task_id: int, completed: int | None = None, total: int | None = None
+               ) -> None:
+        with self.lock:
+            if completed is not None:
+                self.tasks[task_id]["done"] = completed
+            if total is not None:
+                self.tasks[task_id]["total"] = total
+
+    def advance(self, task_id: int, n: int = 1) -> None:
+        with self.lock:
+            task = self.tasks[task_id]
+            task.setdefault("since", time.monotonic())  # the rate counts from the first one
+            task["done"] += n
+
+    def _loop(self) -> None:
+        while not self.stop.wait(self.every):
+            if self.tasks:
+                self._line()
+
+    def _line(self) -> None:
+        elapsed = time.monotonic() - self.started
+        parts, fits = [], []
+        with self.lock:
+            for task in self.tasks:
+                done, total = task["done"], task["total"]
+                if task["sub"]:  # one fit's epochs: shown while it runs
+                    if total and done < total:
+                        fits.append(f"{task['name']} {done}/{total}")
+                    continue
+                text = f"{task['name']} {done}/{total}"
+                span = time.monotonic() - task.get("since", time.monotonic())
+                if task["name"] == "episodes" and done > 1 and span > 0:
+                    rate = (done - 1) / span
+                    text += f" ({rate:.2f}/s, eta {_clock(max(total - done, 0) / rate)})"
+                parts.append(text)
+        line = f"[{_clock(elapsed)}] " + " | ".join(parts)
+        if fits:
+            line += " | fitting: " + ", ".join(fits)
+        print(line, file=sys.stderr, flush=True)
 
 
 def _budget(yes: bool, max_episodes: int) -> int | None:
@@ -138,20 +228,50 @@ def run(
     max_episodes: BudgetOption = EPISODE_BUDGET,
     executor: ExecutorOption = ExecutorName.local,
     address: AddressOption = None,
+    profile: Annotated[bool, typer.Option(
+        "--profile", help="Then print where the time went, per stage and detector.")] = False,
 ) -> None:
     """Run every cell of MATRIX (skipping stored work) and store the results. Exit code 1
     when some cells failed (the others are stored)."""
-    summary = _run_one(matrix, db, workers, _registry(), _budget(yes, max_episodes),
+    registry = _registry()
+    summary = _run_one(matrix, db, workers, registry, _budget(yes, max_episodes),
                        executor.value, address)
     out.print(
         f"run {summary.run_id}: {summary.cells} cells, {summary.episodes_run} episodes run, "
         f"{summary.episodes_skipped} already stored -> {summary.db}"
     )
+    if profile:
+        from regime.core.bench import domain_floors
+
+        _print_profile(summary.timings, workers, domain_floors(registry, summary.matrix),
+                       f"profile of run {summary.run_id}")
     if table:
         _print_table(summary.db, table, summary.matrix.tolerances[0], False, "rich",
                      summary.matrix.name)
     if _report_failures(summary):
         raise typer.Exit(1)
+
+
+PROFILE_COLUMNS = ["stage", "domain", "detector", "tasks", "cached", "cpu_s", "wall_s",
+                   "steps", "steps_per_s", "floor_pct", "epochs"]
+
+
+def _print_profile(timings: list[Any], workers: int, floors: dict[str, float],
+                   title: str) -> None:
+    """Per stage, domain and detector: tasks, CPU seconds, steps/s and the share of the raw
+    simulator floor; then the run's wall time, worker utilisation and cost over its floors."""
+    from regime.core import profile
+
+    _print_figures(profile.stage_rows(timings, floors), "rich",
+                   f"{title} (floor_pct: share of the raw simulator's time)", PROFILE_COLUMNS)
+    use = profile.utilisation(timings, workers)
+    ratio = profile.floor_ratio(timings, workers, floors)
+    line = (f"wall {use['wall_s']:.1f} s on {workers} worker(s), {use['task_wall_s']:.1f} s in "
+            f"tasks, workers busy {use['busy_pct']}%")
+    if ratio["ratio"] is not None:
+        line += (f"; floors: raw simulator {ratio['sim_floor_s']:.1f} s + training loops "
+                 f"{ratio['train_floor_s']:.1f} s; cost / floors = {ratio['ratio']:.2f}")
+    out.print(line, markup=False, highlight=False)
 
 
 def _parse_params(items: list[str] | None) -> dict[str, Any]:
@@ -830,6 +950,32 @@ def _projection_note(projection: dict[str, Any]) -> str:
     return "; ".join(notes)
 
 
+def _cost_row(name: str, cost: dict[str, Any]) -> dict[str, Any]:
+    row = {"matrices": name, "test_cpu_h": cost["test_s"] / 3600,
+           "data_cpu_h": cost["data_s"] / 3600, "fit_cpu_h": cost["fit_s"] / 3600,
+           "longest_fit_h": cost["longest_fit_s"] / 3600}
+    for workers, seconds in cost["wall_s"].items():
+        row[f"wall_h_{workers}w"] = seconds / 3600
+    if cost.get("sim_floor_s") is not None:
+        floor = cost["sim_floor_s"] + cost["train_floor_s"]
+        row["floor_h"] = floor / 3600
+        for workers, seconds in cost["wall_s"].items():
+            row[f"cost_per_floor_{workers}w"] = seconds * workers / floor if floor else None
+    row["shared_fits"] = cost["shared_fits"]
+    row["unmeasured"] = ", ".join(cost["guessed"])
+    return row
+
+
+def _load_matrices(paths: list[Path] | None, registry: Any) -> list[tuple[Path, Any]]:
+    from regime.core.matrix import MatrixError, load_matrix
+
+    try:
+        return [(p, load_matrix(p, registry, None))
+                for p in paths or [_experiments() / name for name in PAPER_MATRICES]]
+    except MatrixError as exc:
+        fail(exc.problems)
+
+
 @bench_app.command("cost")
 def bench_cost(
     matrices: Annotated[list[Path] | None, typer.Argument(help="Default: experiments/paper-*.")]
@@ -842,39 +988,78 @@ def bench_cost(
     format: Annotated[str, typer.Option("--format")] = "rich",
 ) -> None:
     """Estimate what running MATRICES costs on N machines, from the per-step and per-fit
-    times stored in DB (an estimate: see regime.core.cost)."""
-    from regime.core.cost import estimate, measured_prices, wall_hours
-    from regime.core.matrix import MatrixError, load_matrix
+    times stored in DB (an estimate: see regime.core.cost). Each matrix alone, then all of
+    them run one after another, sharing what the caches share."""
+    from regime.core.cost import estimate, measured_prices
     from regime.core.store import Store, StoreError
 
     registry = _registry()
-    root = Path(__file__).resolve().parent / "experiments"
     try:
         prices = measured_prices(Store.open(db, create=False).db)
-        specs = [(p, load_matrix(p, registry, None))
-                 for p in matrices or [root / name for name in PAPER_MATRICES]]
     except StoreError as exc:
         fail(str(exc))
-    except MatrixError as exc:
-        fail(exc.problems)
-    rows, total = [], {"test_s": 0.0, "data_s": 0.0, "fit_s": 0.0, "longest_fit_s": 0.0}
+    specs = _load_matrices(matrices, registry)
+    workers = [n * cores for n in machines or [1, 4, 16]]
+    rows = [_cost_row(p.name, estimate(m, registry, prices, workers)) for p, m in specs]
+    rows.append(_cost_row("all", estimate([m for _, m in specs], registry, prices, workers)))
+    _print_figures(rows, format, f"estimated cost (priced from {db}; wall_h_Nw: the runner's "
+                   f"schedule on N workers, {cores} per machine; an estimate)")
+
+
+@bench_app.command("matrix")
+def bench_matrix(
+    matrices: Annotated[list[Path] | None, typer.Argument(help="Default: experiments/paper-*.")]
+    = None,
+    episodes: Annotated[int, typer.Option(min=1, help="Sample: test episodes per cell.")] = 4,
+    train: Annotated[int, typer.Option(min=1, help="Sample: training episodes.")] = 16,
+    val: Annotated[int, typer.Option(min=1, help="Sample: validation episodes.")] = 8,
+    epochs: Annotated[int, typer.Option(min=2, help="Sample: epochs per fit.")] = 2,
+    workers: Annotated[int, typer.Option(min=1, help="Sample: worker processes.")] = 1,
+    project: Annotated[list[int] | None, typer.Option(
+        "--project", min=1, help="Project onto this many workers (repeatable).")] = None,
+    format: Annotated[str, typer.Option("--format")] = "rich",
+) -> None:
+    """Profile each MATRIX on a short sample (its first seed, a few test episodes per cell,
+    short fits, in a throwaway db and cache: every stage of the real runner) and project the
+    full matrix's cost from it: per stage and detector, CPU hours, wall hours on the
+    runner's schedule, and the cost over the floors (raw simulator + training loops)."""
+    from regime.core import bench
+    from regime.core.cost import Shared, estimate, sampled_prices
+    from regime.core.matrix import expand
+
+    registry = _registry()
+    specs = _load_matrices(matrices, registry)
+    targets = project or [2]
+    rows, detector_rows, all_prices, all_floors = [], [], [], {}
     for path, matrix in specs:
-        cost = estimate(matrix, registry, prices)
-        for key in total:
-            total[key] = max(total[key], cost[key]) if key == "longest_fit_s" else \
-                total[key] + cost[key]
-        rows.append((path.name, cost))
-    rows.append(("all", {**total, "guessed": sorted({g for _, c in rows for g in c["guessed"]})}))
-    out_rows = []
-    for name, cost in rows:
-        row = {"matrices": name, "test_cpu_h": cost["test_s"] / 3600,
-               "data_cpu_h": cost["data_s"] / 3600, "fit_cpu_h": cost["fit_s"] / 3600,
-               "longest_fit_h": cost["longest_fit_s"] / 3600}
-        for n in machines or [1, 4, 16]:
-            row[f"wall_h_{n}x{cores}"] = wall_hours(cost, n, cores)
-        row["unmeasured"] = ", ".join(cost["guessed"])
-        out_rows.append(row)
-    _print_figures(out_rows, format, f"estimated cost (priced from {db}; an estimate)")
+        sample = bench.sample_matrix(matrix, episodes, train, val, epochs)
+        with _progress() as progress:
+            summary = bench.run_sample(registry, sample, workers, progress)
+        _report_failures(summary)
+        floors = bench.domain_floors(registry, matrix)
+        all_floors.update(floors)
+        if format != "json":
+            _print_profile(summary.timings, workers, floors,
+                           f"{path.name}: sample (seed {sample.seeds[0]}, {episodes} episodes "
+                           f"per cell, fits on {train} / {val} episodes x {epochs} epochs)")
+        prices = sampled_prices(summary.timings, expand(sample, registry))
+        all_prices.append(prices)
+        cost = estimate(matrix, registry, prices, targets, floors=floors)
+        rows.append(_cost_row(path.name, cost))
+        for label, parts in cost["by_detector"].items():
+            detector_rows.append({"matrix": path.name, "detector": label,
+                                  "test_cpu_h": parts.get("test_s", 0.0) / 3600,
+                                  "fit_cpu_h": parts.get("fit_s", 0.0) / 3600})
+    if len(specs) > 1:
+        cost = estimate([m for _, m in specs], registry, all_prices, targets, Shared(),
+                        floors=all_floors)
+        rows.append(_cost_row("all, in order (shared work once)", cost))
+    if format == "json":
+        print(json.dumps({"projection": rows, "by_detector": detector_rows}, indent=2))
+        return
+    _print_figures(detector_rows, format, "projected CPU hours per detector (full size)")
+    _print_figures(rows, format, "projected cost of each matrix at full size (wall_h_Nw: the "
+                   "runner's schedule on N workers; floor_h: raw simulator + training loops)")
 
 
 @bench_app.command("train")

@@ -417,3 +417,52 @@ def adaptation(
                 row[name] = round(float(finite.mean()), 4) if len(finite) else None
             rows.append(row)
     return rows
+
+
+def sample_matrix(matrix: Any, episodes: int, train: int, val: int, epochs: int) -> Any:
+    """A matrix at sample scale, to price its work: its first seed, `episodes` test episodes
+    per cell, training on `train` / `val` episodes for `epochs` epochs (a detector's own
+    `epochs` option stays); every domain, detector and stage as in the matrix."""
+    training = matrix.training.model_copy(
+        update={"train_episodes": train, "val_episodes": val, "epochs": epochs})
+    return matrix.model_copy(update={"name": f"{matrix.name}-sample", "seeds": matrix.seeds[:1],
+                                     "episodes_per_seed": episodes, "training": training})
+
+
+def run_sample(registry: Registry, sample: Any, workers: int = 1, progress: Any = None) -> Any:
+    """Run a sample matrix through the runner into a throwaway db and a fresh cache (so no
+    fit is a checkpoint-cache hit); returns its RunSummary, whose timings price the work."""
+    import os
+
+    import yaml
+
+    from regime.core.runner import run_matrix
+
+    with tempfile.TemporaryDirectory() as tmp:
+        path = Path(tmp) / f"{sample.name}.yaml"
+        path.write_text(yaml.safe_dump(sample.model_dump(mode="json"), sort_keys=False))
+        previous = os.environ.get("REGIME_CACHE")
+        os.environ["REGIME_CACHE"] = str(Path(tmp) / "cache")  # workers inherit it
+        try:
+            return run_matrix(path, Path(tmp) / "sample.db", workers, registry, progress,
+                              command="regime bench matrix (sample)", max_episodes=None)
+        finally:
+            if previous is None:
+                os.environ.pop("REGIME_CACHE", None)
+            else:
+                os.environ["REGIME_CACHE"] = previous
+
+
+def domain_floors(registry: Registry, matrix: Any) -> dict[str, float]:
+    """Raw simulator steps/s of each domain entry that has a floor (by domain label)."""
+    floors: dict[str, float] = {}
+    measured: dict[str, float | None] = {}
+    for entry in matrix.domains:
+        cls = registry.get("domain", entry.name)
+        config = cls.Config.model_validate(entry.options)
+        key = f"{entry.name}:{config.model_dump_json()}"
+        if key not in measured:
+            measured[key] = cls.raw_steps_per_s(config)
+        if measured[key]:
+            floors[entry.key] = float(measured[key])
+    return floors

@@ -145,6 +145,14 @@ def episode_schedule(env: Environment, domain: dict[str, Any], key: str, index: 
     )
 
 
+def dataset_path(domain: dict[str, Any], seed: int, split: str, n: int,
+                 code: dict[str, Any] | None = None) -> Path:
+    """Where `generate` caches this episode set (its name is a hash of what produced it)."""
+    key = content_hash({"domain": domain, "seed": seed, "split": split, "n": n,
+                        "version": [DATASET_VERSION, EPISODE_VERSION], "code": code})
+    return cache_dir() / "datasets" / f"{domain['name']}-{split}-{key}.npz"
+
+
 def generate(
     env: Environment,
     domain: dict[str, Any],
@@ -160,9 +168,7 @@ def generate(
     core/matrix.py): with the pipeline versions it is part of the cache key, so a new
     environment or partner version regenerates the set. The episodes' seeds derive from the
     domain spec alone."""
-    key = content_hash({"domain": domain, "seed": seed, "split": split, "n": n,
-                        "version": [DATASET_VERSION, EPISODE_VERSION], "code": code})
-    path = cache_dir() / "datasets" / f"{domain['name']}-{split}-{key}.npz"
+    path = dataset_path(domain, seed, split, n, code)
     path.parent.mkdir(parents=True, exist_ok=True)
     cached = EpisodeSet.load(path, env.info)
     if cached is not None:

@@ -226,6 +226,13 @@ class Environment(ABC):
         t_s = int(rng.integers(switch_window[0], switch_window[1] + 1))
         return Schedule(segments=((before, 0), (after, t_s)), scored=1)
 
+    @classmethod
+    def raw_steps_per_s(cls, config: PluginConfig, steps: int = 200) -> float | None:
+        """Steps/s of the bare simulator on one core, without agents, detectors or observation
+        assembly: the floor `regime bench matrix` and `regime run --profile` compare stages
+        with. None: the domain does not say."""
+        return None
+
     def close(self) -> None:
         """Release simulator resources."""
 

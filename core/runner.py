@@ -11,6 +11,7 @@ from __future__ import annotations
 import contextlib
 import hashlib
 import importlib.metadata as md
+import json
 import logging
 import os
 import platform
@@ -29,11 +30,12 @@ from pathlib import Path
 from typing import Any
 
 from regime.core.calibration import calibrate
-from regime.core.dataset import Splits, cache_dir, episode_schedule, generate
+from regime.core.dataset import Splits, cache_dir, dataset_path, episode_schedule, generate
 from regime.core.episode import EpisodeTrace, StepError, run_episode
 from regime.core.factory import make_adapter, make_environment, make_plugin
 from regime.core.fitting import FitContext
 from regime.core.matrix import EPISODE_BUDGET, Cell, Matrix, content_hash, expand, load_matrix
+from regime.core.profile import TaskTiming, fit_stages
 from regime.core.registry import Registry, load_registry
 from regime.core.seeding import derive_seed
 from regime.core.store import Store, StoreError, to_json, trace_row
@@ -93,19 +95,30 @@ def _splits(spec: dict[str, Any], seed: int) -> Splits:
 
 
 def dataset_task(domain: dict[str, Any], seed: int, split: str, n: int,
-                 code: dict[str, Any]) -> str:
-    """Generate (or find cached) one open-loop episode set; returns its cache key."""
-    return generate(_env(domain), domain, seed, split, n, code=code).key
+                 code: dict[str, Any]) -> dict[str, Any]:
+    """Generate (or find cached) one open-loop episode set; returns its cache key and the
+    simulator steps played (0 when it was cached)."""
+    started = time.process_time()
+    env = _env(domain)  # built once per worker and domain: its setup is timed apart
+    setup = time.process_time() - started
+    cached = dataset_path(domain, seed, split, n, code).exists()
+    data = generate(env, domain, seed, split, n, code=code)
+    return {"key": data.key, "cached": cached, "steps": 0 if cached else n * domain["horizon"],
+            "setup_s": round(setup, 4)}
 
 
 def _cross_domain(spec: dict[str, Any]) -> bool:
     return spec["training"]["domain"]["label"] != spec["domain"]["label"]
 
 
-def _fit_progress(cell: Cell) -> Callable[[str, int, int], None]:
+def _fit_progress(cell: Cell, marks: list[tuple[str, int, float]]) -> Callable[[str, int, int],
+                                                                               None]:
+    """Forwards a fit's progress to the parent and keeps when each report came (the
+    profile's fit stages)."""
     label = f"{cell.detector_label} s{cell.seed}"
 
     def progress(stage: str, done: int, total: int) -> None:
+        marks.append((stage, done, time.process_time()))
         if _report is not None:
             _report((label, stage, done, total))
 
@@ -136,17 +149,20 @@ def _fitted_detector(
             train_domain=splits.train.domain,
             code={k: spec["code"].get(k) for k in ("pipeline", "detector", "backbone")},
         )
+        marks: list[tuple[str, int, float]] = []
         if report:
-            context.progress = _fit_progress(cell)
+            context.progress = _fit_progress(cell, marks)
         if backbone is not None and _cross_domain(spec):
             eval_data = generate(env, spec["domain"], cell.seed, "train",
                                  spec["training"]["train_episodes"], code=spec["code"]["domain"])
             context.eval_backbone = make_plugin("backbone", spec["backbone"], reg, env.info)
             context.eval_backbone.fit(eval_data, context)
         context.cache_dir.mkdir(parents=True, exist_ok=True)
-        started = time.perf_counter()
+        started, cpu = time.perf_counter(), time.process_time()
         detector.fit(splits, context)
         info["fit_s"] = round(time.perf_counter() - started, 3)
+        if report:
+            info["stages"] = fit_stages(marks, cpu)  # empty: every part came from cache
         info["train_key"], info["val_key"] = splits.train.key, splits.val.key
     return detector, info, splits
 
@@ -161,6 +177,18 @@ class TaskFailure:
     step: int | None
     cause: str
     traceback: str
+
+
+@dataclass
+class Done:
+    """What a task returned, when (wall clock) and in which worker it ran, and the CPU
+    seconds it took there (unlike wall time, not inflated by other processes' load)."""
+
+    value: Any
+    started: float
+    ended: float
+    worker: str
+    cpu_s: float
 
 
 class _InStage(Exception):
@@ -184,10 +212,14 @@ def _one_line(text: str, limit: int = 300) -> str:
     return line if len(line) <= limit else line[: limit - 3] + "..."
 
 
-def run_task(fn: Callable, stage: str, *args: Any) -> Any:
-    """fn(*args) in a worker, or a TaskFailure: one failing cell never stops a worker."""
+def run_task(fn: Callable, stage: str, *args: Any) -> Done | TaskFailure:
+    """fn(*args) in a worker, timed, or a TaskFailure: one failing cell never stops a
+    worker."""
+    started, cpu = time.time(), time.process_time()
     try:
-        return fn(*args)
+        value = fn(*args)
+        return Done(value, started, time.time(), f"{socket.gethostname()}:{os.getpid()}",
+                    time.process_time() - cpu)
     except Exception as exc:
         if isinstance(exc, _InStage) and exc.__cause__ is not None:
             stage, exc = exc.stage, exc.__cause__
@@ -207,10 +239,12 @@ def prepare_task(cell: Cell) -> dict[str, Any]:
         detector, info, splits = _fitted_detector(cell, report=True)
     threshold = DEFAULT_THRESHOLD
     if type(detector).calibrated and splits is not None:
+        cpu = time.process_time()
         with _stage("calibration"):
             result = calibrate(detector, splits.val, cell.spec["calibration"]["tolerance"])
         threshold = result["threshold"]
         info["calibration"] = result
+        info["calibration_s"] = round(time.process_time() - cpu, 3)  # CPU seconds
     return {
         "threshold": threshold,
         "warmup": int(detector.warmup),
@@ -341,6 +375,7 @@ class RunSummary:
     episodes_skipped: int
     matrix: Matrix
     failed: list[CellFailure] = field(default_factory=list)
+    timings: list[TaskTiming] = field(default_factory=list)  # every finished task (profile)
 
 
 def _git(root: Path, *args: str) -> bytes | None:
@@ -655,6 +690,7 @@ def run_matrix(
     status = "failed"
     ran = skipped = 0
     failures: dict[str, list[TaskFailure]] = {}
+    timings: list[TaskTiming] = []
     try:
         rows = []
         for cell in cells:
@@ -749,6 +785,9 @@ def run_matrix(
         while pending:
             for handle, result in pool.wait():
                 kind, job = pending.pop(handle)
+                if isinstance(result, Done):
+                    timings.append(_timing(kind, job, result, datasets))
+                    result = result.value
                 if kind == "dataset":
                     advance(t_data)
                     for cell_hash, keys in list(needs.items()):
@@ -798,7 +837,25 @@ def run_matrix(
         store.close()
     summary = [_summarise(by_hash[h], found) for h, found in failures.items()]
     summary.sort(key=lambda f: cells.index(f.cell))
-    return RunSummary(run_id, db_path, len(cells), ran, skipped, matrix, summary)
+    return RunSummary(run_id, db_path, len(cells), ran, skipped, matrix, summary, timings)
+
+
+def _timing(kind: str, job: Any, done: Done, datasets: dict[str, tuple]) -> TaskTiming:
+    """A finished task's profile entry (core/profile.py)."""
+    timing = TaskTiming(kind, "", None, done.started, done.ended, done.worker, done.cpu_s)
+    if kind == "dataset":
+        timing.domain = datasets[job][0]["label"]
+        timing.steps, timing.cached = done.value["steps"], done.value["cached"]
+        timing.setup_s = done.value["setup_s"]
+        return timing
+    cell = job if kind == "prepare" else job[0]
+    timing.domain, timing.detector = cell.domain_label, cell.detector_label
+    if kind == "prepare":
+        timing.fit = json.loads(done.value["fit_info"])
+        timing.cached = "stages" in timing.fit and not timing.fit["stages"]  # from checkpoints
+    else:
+        timing.steps = done.value["episode"]["horizon"]
+    return timing
 
 
 def _summarise(cell: Cell, found: list[TaskFailure]) -> CellFailure:

@@ -4,7 +4,7 @@ import json
 
 import pytest
 
-from regime.core.cost import Prices, estimate, measured_prices, wall_hours
+from regime.core.cost import Prices, estimate, measured_prices
 from regime.core.matrix import load_matrix
 from regime.core.registry import load_registry
 from regime.core.store import Store
@@ -46,7 +46,7 @@ def test_estimate_adds_up_test_data_fit_and_calibration(tmp_path):
     registry = load_registry()
     prices = Prices({("overcooked", "gru"): 0.03, ("overcooked", "no-detect"): 0.01},
                     {"gru": 2.0})
-    cost = estimate(load_matrix(path, registry), registry, prices)
+    cost = estimate(load_matrix(path, registry), registry, prices, workers=[1, 2, 1000])
     seeds, episodes, horizon = 2, 3, 100
     assert cost["test_s"] == pytest.approx(seeds * episodes * horizon * (0.03 + 0.01))
     # one train (4) and one validation (2) set per seed, played without a detector
@@ -56,8 +56,25 @@ def test_estimate_adds_up_test_data_fit_and_calibration(tmp_path):
     assert cost["longest_fit_s"] == pytest.approx(one_fit)
     assert cost["guessed"] == []
     total = cost["test_s"] + cost["data_s"] + cost["fit_s"]
-    assert wall_hours(cost, 1, 2) == pytest.approx(total / 2 / 3600)
-    assert wall_hours(cost, 1000, 2) == pytest.approx(one_fit / 3600)  # one fit is one task
+    # one worker runs everything in turn; two never take longer than the work and never
+    # less than half of it; unlimited workers take the longest chain: the training set
+    # (4 s), the fit and calibration, then one episode
+    assert cost["wall_s"][1] == pytest.approx(total)
+    assert total / 2 <= cost["wall_s"][2] < total
+    assert cost["wall_s"][1000] == pytest.approx(4 * horizon * 0.01 + one_fit + horizon * 0.03)
     unmeasured = estimate(load_matrix(path, registry), registry, Prices(
         {("overcooked", "no-detect"): 0.01}, {}))
     assert unmeasured["guessed"] == ["gru fit", "gru on overcooked"]
+
+
+def test_the_schedule_keeps_both_workers_busy_beside_a_slow_fit(tmp_path):
+    """The runner starts a cell's episodes as soon as it is fitted: while one slow fit
+    runs, the other worker plays the episodes of cells that are ready, so two workers
+    take about half the time of one (here: the slow fit is shorter than half the work)."""
+    path = tmp_path / "cost.yaml"
+    path.write_text(MATRIX.replace("episodes_per_seed: 3", "episodes_per_seed: 40"))
+    registry = load_registry()
+    prices = Prices({("overcooked", "gru"): 0.03, ("overcooked", "no-detect"): 0.01},
+                    {"gru": 2.0})
+    cost = estimate(load_matrix(path, registry), registry, prices, workers=[1, 2])
+    assert cost["wall_s"][2] == pytest.approx(cost["wall_s"][1] / 2, rel=0.05)

@@ -84,14 +84,31 @@ class _Raw:
         ).unwrapped
         self.seconds(WARMUP, seed=0)
 
-    def seconds(self, steps: int, seed: int) -> float:
+    def seconds(self, steps: int, seed: int, clock: Any = time.perf_counter) -> float:
         self.env.reset(seed=seed)
         self.env.action_space.seed(seed)
         actions = [self.env.action_space.sample() for _ in range(steps)]
-        start = time.perf_counter()
+        start = clock()
         for action in actions:
             self.env.step(action)
-        return time.perf_counter() - start
+        return clock() - start
+
+
+def raw_steps_per_s(steps: int = 200, rounds: int = ROUNDS) -> float:
+    """Median steps per CPU second of the raw simulator alone (the floor of a ManiSkill
+    stage; CPU time, so that other processes' load does not move it)."""
+    import torch
+
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)
+    try:
+        raw = _Raw()
+        seconds = [raw.seconds(steps, seed=r + 1, clock=time.process_time)
+                   for r in range(rounds)]
+        raw.env.close()
+    finally:
+        torch.set_num_threads(threads)
+    return steps / statistics.median(seconds)
 
 
 def side_by_side(steps: int = 400, rounds: int = ROUNDS) -> dict[str, float]:

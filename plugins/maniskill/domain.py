@@ -250,6 +250,13 @@ class SharedWorkspace(Environment):
             self._sim = None
 
     @classmethod
+    def raw_steps_per_s(cls, config: PluginConfig, steps: int = 200) -> float:
+        """Raw TwoRobotPickCube-v1 stepping in the same control mode (bench.py)."""
+        from .bench import raw_steps_per_s
+
+        return raw_steps_per_s(steps)
+
+    @classmethod
     def bench(cls, steps: int = 400) -> dict[str, float]:
         """Steps/s of the full episode loop vs raw TwoRobotPickCube-v1 (see bench.py)."""
         from .bench import run

@@ -96,6 +96,26 @@ class Overcooked(Environment):
             initial_strategy=INITIAL_STRATEGY,
         )
 
+    @classmethod
+    def raw_steps_per_s(cls, config: PluginConfig, steps: int = 200) -> float:
+        """The bare game producing its observation: `OvercookedEnv.step` with seeded random
+        joint actions and overcooked-ai's own state features (`featurize_state`, the
+        observation every step records), without the scripted cooks."""
+        import time
+
+        kitchen = compat.load_layout(config.layout)
+        game = compat.make_env(kitchen, horizon=10**9)
+        rng = np.random.default_rng(0)
+        actions = Action.ALL_ACTIONS
+        joint = [(actions[int(a)], actions[int(b)]) for a, b in rng.integers(len(actions),
+                                                                              size=(steps, 2))]
+        game.reset(regen_mdp=False)
+        start = time.process_time()  # CPU time: other processes' load does not move it
+        for pair in joint:
+            game.step(pair)
+            kitchen.mdp.featurize_state(game.state, kitchen.mlam)
+        return steps / (time.process_time() - start)
+
     # ------------------------------------------------------------------ schedules
 
     @classmethod
