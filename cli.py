@@ -1064,13 +1064,35 @@ def bench_matrix(
 
 @bench_app.command("train")
 def bench_train(
+    detectors: Annotated[list[str] | None, typer.Option(
+        "--detector", help="Learned detector (repeatable; default ua-tom).")] = None,
+    param: Annotated[list[str] | None, typer.Option(
+        "--param", help="KEY=VALUE detector option (repeatable).")] = None,
+    iters: Annotated[int, typer.Option(min=1, help="Timed steps per shape.")] = 3,
     format: Annotated[str, typer.Option("--format")] = "rich",
 ) -> None:
-    """Training throughput (windows/s): chunked scan against a naive per-step loop."""
-    from regime.core import bench
+    """Training throughput (windows per CPU second, one thread): the model's own scan
+    against a naive per-step loop, for 64 x 50-step windows and 16 whole 200-step episodes."""
+    from pydantic import ValidationError
 
-    rows = bench.train_throughput(_registry())
-    _print_figures(rows if isinstance(rows, list) else [rows], format, "bench train")
+    from regime.core import bench
+    from regime.core.registry import PluginError
+
+    registry = _registry()
+    params = _params(param or [], "--param")
+    rows = []
+    for name in detectors or ["ua-tom"]:
+        try:
+            cls = registry.get("detector", name)
+            cls.Config.model_validate(params)
+        except PluginError as exc:
+            fail(f"--detector: {exc}")
+        except ValidationError as exc:
+            fail(f"--param: {exc.errors()[0]['msg']} ({name})")
+        if not getattr(cls, "learned", False):
+            fail(f"--detector: {name} is not a learned detector")
+        rows += bench.train_throughput(registry, name, iters=iters, params=params)
+    _print_figures(rows, format, "bench train (windows per CPU second)")
 
 
 @bench_app.command("sweep")

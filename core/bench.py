@@ -169,15 +169,19 @@ def train_throughput(
     shapes: tuple[tuple[int, int], ...] = ((64, 50), (16, 200)),
     iters: int = 3,
     seed: int = 0,
+    params: dict[str, Any] | None = None,
 ) -> list[dict[str, Any]]:
-    """Training windows/s (forward + backward + Adam step) with the chunked scan and with the
-    naive per-step loop (`linear_scan_loop`), in the same run, for each (batch, window):
-    T = 50 windows (window mode) and whole 200-step episodes (stream mode)."""
-    return [_throughput(registry, detector, domain, b, w, iters, seed) for b, w in shapes]
+    """Training windows per CPU second (forward + backward + Adam step, one thread) with the
+    model's scan and with the naive per-step loop (`linear_scan_loop`), in the same run, for
+    each (batch, window): T = 50 windows (window mode) and whole 200-step episodes (stream
+    mode). `params`: the detector's options."""
+    return [_throughput(registry, detector, domain, b, w, iters, seed, params or {})
+            for b, w in shapes]
 
 
 def _throughput(registry: Registry, detector: str, domain: str | DomainInfo | None,
-                batch: int, window: int, iters: int, seed: int) -> dict[str, Any]:
+                batch: int, window: int, iters: int, seed: int,
+                params: dict[str, Any]) -> dict[str, Any]:
     from regime.core.training import linear_scan, linear_scan_loop, objective
 
     info = DomainInfo(
@@ -187,7 +191,7 @@ def _throughput(registry: Registry, detector: str, domain: str | DomainInfo | No
     torch.set_num_threads(1)
     try:
         with tempfile.TemporaryDirectory() as tmp:
-            det = build_untrained(registry, detector, info, {}, Path(tmp), seed)
+            det = build_untrained(registry, detector, info, params, Path(tmp), seed)
         model = det.model
         gen = torch.Generator().manual_seed(seed)
         z = torch.randn(batch, window, det.backbone.out_dim, generator=gen)
@@ -199,7 +203,7 @@ def _throughput(registry: Registry, detector: str, domain: str | DomainInfo | No
                               torch.zeros(batch, window, 1)], -1)
             actions = torch.randn(batch, window, info.action_dim, generator=gen)
         types = torch.randint(0, len(info.partner_types), (batch, window), generator=gen)
-        data = {"z": z, "prev": prev, "actions": actions, "types": types,
+        data = {"z": z, "prev": prev, "actions": actions, "types": types, "context": types,
                 "switch": (torch.rand(batch, window, generator=gen) < 0.05).float()}
         opt = torch.optim.Adam(model.parameters(), lr=1e-3)
         model.train()
@@ -209,12 +213,13 @@ def _throughput(registry: Registry, detector: str, domain: str | DomainInfo | No
             model.scan = scan
             for i in range(iters + 1):
                 if i == 1:
-                    start = time.perf_counter()
+                    start = time.process_time()  # CPU time: others' load does not move it
                 loss = objective(model, data, {}, 10.0)[0]
                 opt.zero_grad()
                 loss.backward()
                 opt.step()
-            out[f"{label}_windows_per_s"] = round(batch * iters / (time.perf_counter() - start), 1)
+            out[f"{label}_windows_per_s"] = round(batch * iters / (time.process_time() - start),
+                                                  1)
         model.scan = linear_scan
         model.eval()
         out["speedup"] = round(out["scan_windows_per_s"] / out["loop_windows_per_s"], 2)

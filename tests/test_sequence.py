@@ -171,3 +171,36 @@ def test_context_conditioned_in_the_episode_loop_cannot_see_the_new_type_early(t
                                                                           b[: T_S + 1],
                                                                           strict=True))
     assert not all(np.array_equal(x.type_probs, y.type_probs) for x, y in zip(a, b, strict=True))
+
+
+def test_mamba_stepwise_scan_is_mambapys_selective_scan():
+    """The CPU scan Mamba trains with (plugins/sequence/scan.py) gives mambapy's parallel
+    scan's outputs and gradients (to float32 rounding), and its hand-written backward passes
+    a float64 gradient check."""
+    from mambapy.mamba import Mamba, MambaConfig
+
+    from regime.plugins.sequence.scan import _Scan, selective_scan
+
+    gen = torch.Generator().manual_seed(0)
+    b, steps, inner, state = 2, 6, 3, 4
+    args = (torch.randn(b, steps, inner, generator=gen),
+            torch.rand(b, steps, inner, generator=gen) + 0.1,
+            -torch.rand(inner, state, generator=gen) - 0.1,
+            torch.randn(b, steps, state, generator=gen),
+            torch.randn(b, steps, state, generator=gen))
+    assert torch.autograd.gradcheck(_Scan.apply, [a.double().requires_grad_() for a in args])
+    outputs, grads = [], []
+    for ours in (False, True):
+        torch.manual_seed(0)
+        mamba = Mamba(MambaConfig(d_model=16, n_layers=2, d_state=8, pscan=True))
+        if ours:
+            for layer in mamba.layers:
+                layer.mixer.selective_scan = selective_scan
+        x = torch.randn(3, 21, 16, generator=torch.Generator().manual_seed(1))
+        y = mamba(x)
+        y.square().mean().backward()
+        outputs.append(y.detach())
+        grads.append({k: p.grad for k, p in mamba.named_parameters()})
+    assert (outputs[0] - outputs[1]).abs().max() < 1e-5
+    for name, grad in grads[0].items():
+        assert torch.allclose(grad, grads[1][name], rtol=1e-4, atol=1e-6), name

@@ -57,16 +57,20 @@ class MambaDetectorConfig(LearnedConfig):
     expand: int = Field(default=2, ge=1)
     d_conv: int = Field(default=4, ge=1)
     d_act: int = Field(default=16, ge=1)
+    # training's selective scan: stepwise (plugins/sequence/scan.py) or mambapy's parallel
+    # scan (the same maths, other float rounding, 4x slower on CPU; docs/fidelity.md)
+    scan: Literal["stepwise", "parallel"] = "stepwise"
 
 
 class MambaDetector(LearnedDetector):
     name = "mamba"
     Config = MambaDetectorConfig
+    code_version = 2  # 1 trained with mambapy's parallel scan (the same maths, other rounding)
 
     def build_model(self, domain: DomainInfo, d_z: int) -> SequenceModel:
         c = self.config
         io = DomainIO(domain, c.d_act, c.d_model, c.d_model)
-        return MambaHead(io, d_z, c.d_model, c.layers, c.d_state, c.expand, c.d_conv)
+        return MambaHead(io, d_z, c.d_model, c.layers, c.d_state, c.expand, c.d_conv, c.scan)
 
 
 class ContextConfig(LearnedConfig):

@@ -13,6 +13,7 @@ from mambapy.mamba import Mamba, MambaConfig
 from torch import Tensor, nn
 
 from regime import DomainIO, HeadOutput, SequenceModel, linear_scan_loop
+from regime.plugins.sequence.scan import selective_scan
 
 
 class _Heads(SequenceModel):
@@ -170,15 +171,20 @@ class TransformerHead(_Heads):
 
 
 class MambaHead(_Heads):
-    """A mambapy selective-SSM stack (parallel scan in training, its step API streaming)."""
+    """A mambapy selective-SSM stack, streamed with its step API; trained with the stepwise
+    CPU selective scan of scan.py (`parallel`: mambapy's own parallel scan, the same maths
+    with other rounding and 4x slower on CPU; the only one until Mamba's code_version 2)."""
 
     def __init__(self, io: DomainIO, d_z: int, d: int, layers: int, d_state: int,
-                 expand: int, d_conv: int) -> None:
+                 expand: int, d_conv: int, scan: str = "stepwise") -> None:
         super().__init__(io, d_z, d_z + io.d_act, d)
         self.proj = nn.Linear(self.d_in, d)
         self.cfg = MambaConfig(d_model=d, n_layers=layers, d_state=d_state,
                                expand_factor=expand, d_conv=d_conv, pscan=True)
         self.mamba = Mamba(self.cfg)
+        if scan == "stepwise":
+            for layer in self.mamba.layers:
+                layer.mixer.selective_scan = selective_scan
 
     def forward(self, z: Tensor, prev: Tensor, types: Tensor | None = None) -> HeadOutput:
         self.cfg.pscan = self.scan is not linear_scan_loop  # the benchmark's naive baseline
