@@ -28,6 +28,7 @@ import sqlite_utils
 from regime.core.matrix import Cell, Matrix, content_hash, expand
 from regime.core.profile import TaskTiming
 from regime.core.registry import Registry
+from regime.core.runner import dataset_jobs, dataset_key, train_code
 
 BASELINE = "no-detect"  # open-loop episodes cost what an episode without a detector costs
 
@@ -151,31 +152,6 @@ def sampled_prices(timings: Iterable[TaskTiming], cells: list[Cell]) -> Prices:
 # ----------------------------------------------------------------------------- the plan
 
 
-def _train_code(spec: dict[str, Any]) -> dict[str, Any]:
-    return spec["code"].get("train_domain", spec["code"]["domain"])
-
-
-def dataset_jobs(cell: Cell) -> list[tuple[dict[str, Any], str, int, dict[str, Any]]]:
-    """The open-loop episode sets a cell's fit reads, as the runner asks for them: (domain,
-    split, episodes, code); a cross-domain learned cell also reads the evaluation domain's
-    training episodes (its backbone)."""
-    if "training" not in cell.spec:
-        return []
-    tr, code = cell.spec["training"], _train_code(cell.spec)
-    jobs = [(tr["domain"], "train", tr["train_episodes"], code),
-            (tr["domain"], "val", tr["val_episodes"], code)]
-    if "backbone" in cell.spec and tr["domain"]["label"] != cell.spec["domain"]["label"]:
-        jobs.append((cell.spec["domain"], "train", tr["train_episodes"],
-                     cell.spec["code"]["domain"]))
-    return jobs
-
-
-def dataset_key(cell: Cell, job: tuple) -> str:
-    """The runner's key of a dataset job (core/runner.py: run_matrix)."""
-    domain, split, n, code = job
-    return content_hash((domain, cell.seed, split, n, code))
-
-
 def fit_key(cell: Cell) -> str | None:
     """What a learned cell's checkpoint depends on (LearnedDetector.checkpoint_key): its
     detector and options, training settings and data, seed, backbone and code identities.
@@ -187,7 +163,7 @@ def fit_key(cell: Cell) -> str | None:
         "detector": spec["detector"]["name"], "params": spec["detector"]["params"],
         "training": spec["training"], "seed": cell.seed, "backbone": spec["backbone"],
         "code": [code.get("pipeline"), code.get("detector"), code.get("backbone"),
-                 _train_code(spec)],
+                 train_code(spec)],
     })
 
 

@@ -77,7 +77,7 @@ def _env(domain: dict[str, Any]):
     return _envs[key]
 
 
-def _train_code(spec: dict[str, Any]) -> dict[str, Any]:
+def train_code(spec: dict[str, Any]) -> dict[str, Any]:
     """The identity of the code that plays the training domain (core/matrix.py: expand)."""
     code = spec["code"]
     return code.get("train_domain", code["domain"])
@@ -87,7 +87,7 @@ def _splits(spec: dict[str, Any], seed: int) -> Splits:
     training = spec["training"]
     domain = training["domain"]
     env = _env(domain)
-    code = _train_code(spec)
+    code = train_code(spec)
     return Splits(
         generate(env, domain, seed, "train", training["train_episodes"], code=code),
         generate(env, domain, seed, "val", training["val_episodes"], code=code),
@@ -108,7 +108,31 @@ def dataset_task(domain: dict[str, Any], seed: int, split: str, n: int,
 
 
 def _cross_domain(spec: dict[str, Any]) -> bool:
-    return spec["training"]["domain"]["label"] != spec["domain"]["label"]
+    """Whether a learned cell is evaluated on another simulator than it trains on, and so
+    needs an evaluation backbone (LearnedDetector uses one exactly then). Another entry of
+    the same domain (e.g. a longer horizon) shares the training backbone's feature space."""
+    return spec["training"]["domain"]["name"] != spec["domain"]["name"]
+
+
+def dataset_jobs(cell: Cell) -> list[tuple[dict[str, Any], str, int, dict[str, Any]]]:
+    """The open-loop episode sets a cell's fit reads, as (domain, split, episodes, code):
+    its training domain's train and validation sets, and for a cross-domain learned cell the
+    evaluation domain's training episodes (its backbone)."""
+    if "training" not in cell.spec:
+        return []
+    tr, code = cell.spec["training"], train_code(cell.spec)
+    jobs = [(tr["domain"], "train", tr["train_episodes"], code),
+            (tr["domain"], "val", tr["val_episodes"], code)]
+    if "backbone" in cell.spec and _cross_domain(cell.spec):
+        jobs.append((cell.spec["domain"], "train", tr["train_episodes"],
+                     cell.spec["code"]["domain"]))
+    return jobs
+
+
+def dataset_key(cell: Cell, job: tuple) -> str:
+    """The key a dataset job runs under: one task per distinct set."""
+    domain, split, n, code = job
+    return content_hash((domain, cell.seed, split, n, code))
 
 
 def _fit_progress(cell: Cell, marks: list[tuple[str, int, float]]) -> Callable[[str, int, int],
@@ -721,20 +745,10 @@ def run_matrix(
         needs: dict[str, set[str]] = {}  # cell hash -> dataset keys it waits for
         for cell in to_prepare:
             needs[cell.hash] = set()
-            if "training" in cell.spec:
-                tr = cell.spec["training"]
-                code = _train_code(cell.spec)
-                wanted = [(tr["domain"], "train", tr["train_episodes"], code),
-                          (tr["domain"], "val", tr["val_episodes"], code)]
-                if "backbone" in cell.spec and _cross_domain(cell.spec):
-                    # the evaluation domain's backbone data
-                    wanted.append((cell.spec["domain"], "train", tr["train_episodes"],
-                                   cell.spec["code"]["domain"]))
-                for domain, split, n, domain_code in wanted:
-                    job = (domain, cell.seed, split, n, domain_code)
-                    key = content_hash(job)
-                    datasets[key] = job
-                    needs[cell.hash].add(key)
+            for domain, split, n, domain_code in dataset_jobs(cell):
+                key = dataset_key(cell, (domain, split, n, domain_code))
+                datasets[key] = (domain, cell.seed, split, n, domain_code)
+                needs[cell.hash].add(key)
         episodes_of: dict[str, list[tuple]] = {}
         for cell in cells:
             done = store.done_episodes(cell.hash)

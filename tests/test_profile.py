@@ -157,3 +157,35 @@ def test_progress_off_a_terminal_is_periodic_plain_lines(tmp_path):
                          env={**env, "REGIME_PROGRESS_EVERY": "soon"}, timeout=120)
     assert bad.returncode == 2 and bad.stderr.strip().count("\n") == 0
     assert "REGIME_PROGRESS_EVERY" in bad.stderr and not (tmp_path / "bad.db").exists()
+
+
+LONGER = """\
+name: longer-episodes
+seeds: [0]
+episodes_per_seed: 2
+horizon: 90
+switch_window: [40, 50]
+training: {train_episodes: 8, val_episodes: 4, epochs: 3}
+domains:
+  - {name: overcooked, label: kitchen, horizon: 60, evaluate: false, protocol: v1,
+     options: {layout: cramped_room}}
+  - {name: overcooked, label: kitchen-90, protocol: v1, options: {layout: cramped_room}}
+detectors:
+  - {name: gru, params: {hidden: 16, layers: 1}, train_on: kitchen}
+"""
+
+
+def test_longer_episodes_can_reuse_the_shorter_protocols_fit(run, tmp_path):
+    """A matrix evaluated on longer episodes of the same domain that trains on another
+    matrix's entry (paper-extended on paper-main's 200-step data) reads that matrix's
+    datasets and checkpoint: no dataset generated, no fit, no evaluation-domain backbone."""
+    path = tmp_path / "longer.yaml"
+    path.write_text(LONGER)
+    summary = run_matrix(path, tmp_path / "x.db", workers=1)
+    datasets = [t for t in summary.timings if t.stage == "dataset"]
+    assert len(datasets) == 2 and all(t.cached for t in datasets)  # train and val only
+    (gru,) = [t for t in summary.timings if t.stage == "prepare"]
+    assert gru.fit["stages"] == {}
+    assert {t.steps for t in summary.timings if t.stage == "episode"} == {90}
+    first = {fit_key(c) for c in expand(load_matrix(run[0], REGISTRY), REGISTRY)} - {None}
+    assert {fit_key(c) for c in expand(load_matrix(path, REGISTRY), REGISTRY)} == first
