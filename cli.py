@@ -420,10 +420,29 @@ def plot(
 
 PAPER_MATRICES = ["paper-main.yaml", "paper-extended.yaml", "paper-overcooked.yaml",
                   "paper-ablation.yaml"]
+REDUCED = "-r"  # experiments/reduced/paper-X-r.yaml: paper-X at reduced scale
+
+
+class Scale(StrEnum):
+    full = "full"
+    reduced = "reduced"
+
+
+ScaleOption = Annotated[Scale, typer.Option(
+    "--scale", help="full: experiments/paper-*.yaml, the paper's protocols; reduced: "
+    "experiments/reduced/paper-*-r.yaml, every method, seed and transition at a scale that "
+    "runs in about 2.5 h on 2 cores (docs/cost.md).")]
 
 
 def _experiments() -> Path:
     return Path(__file__).resolve().parent / "experiments"
+
+
+def _paper_matrices(scale: Scale) -> list[Path]:
+    if scale == Scale.reduced:
+        return [_experiments() / "reduced" / name.replace(".yaml", f"{REDUCED}.yaml")
+                for name in PAPER_MATRICES]
+    return [_experiments() / name for name in PAPER_MATRICES]
 
 
 @app.command()
@@ -440,6 +459,7 @@ def reproduce(
     max_episodes: BudgetOption = EPISODE_BUDGET,
     executor: ExecutorOption = ExecutorName.local,
     address: AddressOption = None,
+    scale: ScaleOption = Scale.full,
 ) -> None:
     """Run the matrices, then build each table and figure a matrix lists (`tables:`,
     `figures:`) from that matrix's cells alone, into OUT/MATRIX/tables and OUT/MATRIX/figures.
@@ -450,7 +470,9 @@ def reproduce(
     from regime.core.matrix import MatrixError, load_matrix
     from regime.core.store import Store
 
-    paths = matrices or [_experiments() / name for name in PAPER_MATRICES]
+    if matrices and scale != Scale.full:
+        fail("--scale: chooses the paper matrices; expected no MATRICES with it")
+    paths = matrices or _paper_matrices(scale)
     registry = _registry()
     problems, specs = [], []
     for path in paths:  # validate every matrix before running any
@@ -631,6 +653,9 @@ def report(
     matrix: Annotated[list[str] | None, typer.Option(
         "--matrix", help="PAPER=STORED[:CONDITION]: read a paper matrix's tables from another "
         "stored matrix (and one of its conditions). Repeatable.")] = None,
+    scale: Annotated[Scale, typer.Option(
+        "--scale", help="reduced: read each paper matrix from its reduced copy "
+        "(paper-main from paper-main-r, ...), unless --matrix names another.")] = Scale.full,
 ) -> None:
     """Write the paper's tables beside ours, the scale run at and a verdict per claim."""
     from regime.core.store import Store, StoreError
@@ -641,7 +666,9 @@ def report(
     try:
         paper = load_paper()
         claims = load_claims()
-        sources = _sources(matrix or [], paper.protocols)
+        defaults = [f"{name}={name}{REDUCED}" for name in paper.protocols
+                    if scale == Scale.reduced]
+        sources = _sources(defaults + (matrix or []), paper.protocols)
         store = Store.open(db, create=False)
     except DataError as exc:
         fail(exc.problems)
@@ -966,12 +993,11 @@ def _cost_row(name: str, cost: dict[str, Any]) -> dict[str, Any]:
     return row
 
 
-def _load_matrices(paths: list[Path] | None, registry: Any) -> list[tuple[Path, Any]]:
+def _load_matrices(paths: list[Path], registry: Any) -> list[tuple[Path, Any]]:
     from regime.core.matrix import MatrixError, load_matrix
 
     try:
-        return [(p, load_matrix(p, registry, None))
-                for p in paths or [_experiments() / name for name in PAPER_MATRICES]]
+        return [(p, load_matrix(p, registry, None)) for p in paths]
     except MatrixError as exc:
         fail(exc.problems)
 
@@ -985,6 +1011,7 @@ def bench_cost(
     machines: Annotated[list[int] | None, typer.Option("--machines", min=1,
                                                        help="Repeatable.")] = None,
     cores: Annotated[int, typer.Option(min=1, help="Worker cores per machine.")] = 2,
+    scale: ScaleOption = Scale.full,
     format: Annotated[str, typer.Option("--format")] = "rich",
 ) -> None:
     """Estimate what running MATRICES costs on N machines, from the per-step and per-fit
@@ -998,7 +1025,7 @@ def bench_cost(
         prices = measured_prices(Store.open(db, create=False).db)
     except StoreError as exc:
         fail(str(exc))
-    specs = _load_matrices(matrices, registry)
+    specs = _load_matrices(matrices or _paper_matrices(scale), registry)
     workers = [n * cores for n in machines or [1, 4, 16]]
     rows = [_cost_row(p.name, estimate(m, registry, prices, workers)) for p, m in specs]
     rows.append(_cost_row("all", estimate([m for _, m in specs], registry, prices, workers)))
@@ -1017,6 +1044,7 @@ def bench_matrix(
     workers: Annotated[int, typer.Option(min=1, help="Sample: worker processes.")] = 1,
     project: Annotated[list[int] | None, typer.Option(
         "--project", min=1, help="Project onto this many workers (repeatable).")] = None,
+    scale: ScaleOption = Scale.full,
     format: Annotated[str, typer.Option("--format")] = "rich",
 ) -> None:
     """Profile each MATRIX on a short sample (its first seed, a few test episodes per cell,
@@ -1028,7 +1056,7 @@ def bench_matrix(
     from regime.core.matrix import expand
 
     registry = _registry()
-    specs = _load_matrices(matrices, registry)
+    specs = _load_matrices(matrices or _paper_matrices(scale), registry)
     targets = project or [2]
     rows, detector_rows, all_prices, all_floors = [], [], [], {}
     for path, matrix in specs:

@@ -188,3 +188,13 @@ def test_table_option_errors_are_one_line(tmp_path):
         "'reference'"
     result = invoke("table", "--db", str(db), "--table", "ablation", "--param", "reference=x")
     assert result.exit_code == 2 and "reference 'x' is not a configuration" in result.stderr
+
+
+def test_reproduce_scale_chooses_the_paper_matrices_only(tmp_path):
+    matrix = tmp_path / "m.yaml"
+    matrix.write_text("name: m\n")
+    result = invoke("reproduce", str(matrix), "--scale", "reduced", "--db",
+                    str(tmp_path / "r.db"))
+    assert result.exit_code == 2 and result.stderr.strip() == (
+        "--scale: chooses the paper matrices; expected no MATRICES with it")
+    assert not (tmp_path / "r.db").exists()

@@ -327,3 +327,18 @@ def test_dynamics_table_on_known_traces():
     assert low == pytest.approx(21.0) and high == pytest.approx(21.0)  # identical episodes
     assert np.isfinite([row[c].mean for c in row if c not in ("Domain", "Method",
                                                                "Episodes")]).all()
+
+
+def test_report_at_reduced_scale_reads_the_reduced_matrices(tmp_path):
+    """`--scale reduced` reads each paper matrix from its reduced copy (experiments/reduced);
+    an explicit --matrix still wins."""
+    Store.open(tmp_path / "empty.db")
+    out = tmp_path / "R.md"
+    result = invoke("report", "--db", tmp_path / "empty.db", "--out", out, "--html",
+                    tmp_path / "R.html", "--scale", "reduced",
+                    "--matrix", "paper-ablation=my-ablation")
+    assert result.exit_code == 0, result.output
+    text = out.read_text()
+    for name in ("paper-main", "paper-extended", "paper-overcooked"):
+        assert f"{name} (stored as {name}-r)" in text
+    assert "paper-ablation (stored as my-ablation)" in text
