@@ -198,3 +198,30 @@ def test_domain_info_follows_the_partners_given():
         SharedWorkspace(None, {"juggler": Passive()})
     with pytest.raises(ValidationError):
         SharedWorkspace.Config.model_validate({"horizon": 200})
+
+
+def test_the_quaternion_fast_path_changes_no_number(env):
+    """fastpath.py's product equals ManiSkill's bit for bit, on random quaternions and on a
+    whole episode (every record) played with and without it."""
+    from mani_skill.utils.geometry import rotation_conversions as rc
+
+    from regime.plugins.maniskill import fastpath
+
+    assert rc.quaternion_raw_multiply is fastpath._fast_raw_multiply  # installed by the scene
+    gen = torch.Generator().manual_seed(0)
+    for _ in range(2000):
+        a, b = torch.randn(1, 4, generator=gen), torch.randn(1, 4, generator=gen)
+        assert torch.equal(fastpath._fast_raw_multiply(a, b), fastpath._original(a, b))
+    batch = torch.randn(3, 4, generator=gen)
+    assert torch.equal(rc.quaternion_raw_multiply(batch, batch),
+                       fastpath._original(batch, batch))  # other shapes: ManiSkill's own
+    schedule = Schedule((("helper", 0), ("blocker", 25)))
+    strategy = env.info.initial_weights()
+    fast = play(env, schedule, 11, 60, strategy)
+    fastpath.uninstall()
+    try:
+        plain = play(env, schedule, 11, 60, strategy)
+    finally:
+        fastpath.install()
+    assert all(np.array_equal(x.obs, y.obs) and x.signals == y.signals
+               for x, y in zip(fast.records, plain.records, strict=True))

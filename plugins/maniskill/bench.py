@@ -8,7 +8,9 @@ actions in the same control mode (pd_ee_delta_pos) with its dense reward off (re
 "none"). Both step the unwrapped ManiSkill env, so wrappers cost neither side. Then 1 vs 2
 worker processes (spawn), each running whole episodes (reset included), timed from a shared
 barrier. The environment comes from the registry, like a matrix cell's (this module imports
-nothing of the domain's). What detection does in closed loop is `regime bench adaptation`;
+nothing of the domain's). Both sides use the domain's quaternion fast path (fastpath.py);
+`loop_without_fastpath_steps_per_s` is the loop on ManiSkill's own products, same run.
+What detection does in closed loop is `regime bench adaptation`;
 `python -m regime.plugins.maniskill.bench separability` says how far one frame tells the
 partner's type.
 """
@@ -67,12 +69,16 @@ class _Loop:
 
 
 class _Raw:
-    """TwoRobotPickCube-v1 with random actions, dense reward off."""
+    """TwoRobotPickCube-v1 with random actions, dense reward off, with the domain's
+    quaternion fast path (fastpath.py: the same numbers, faster)."""
 
     def __init__(self) -> None:
         import gymnasium as gym
         import mani_skill.envs  # noqa: F401  (registers ManiSkill's tasks)
 
+        from .fastpath import install
+
+        install()  # the floor steps ManiSkill as the domain does (bit-identical products)
         self.env = gym.make(
             "TwoRobotPickCube-v1",
             obs_mode="state",
@@ -114,13 +120,20 @@ def side_by_side(steps: int = 400, rounds: int = ROUNDS) -> dict[str, float]:
     """Median steps/s of the loop and the raw step over alternating rounds."""
     import torch
 
+    from . import fastpath
+
     torch.set_num_threads(1)
     loop, raw = _Loop(), _Raw()
-    loop_s, raw_s, reset_s = [], [], []
+    loop_s, raw_s, reset_s, plain_s = [], [], [], []
     for r in range(rounds):
         loop_s.append(loop.seconds(steps, seed=r + 1))
         reset_s.append(loop.reset_seconds(steps, seed=r + 1))
         raw_s.append(raw.seconds(steps, seed=r + 1))
+        fastpath.uninstall()  # the same loop on ManiSkill's own quaternion products
+        try:
+            plain_s.append(loop.seconds(steps, seed=r + 1))
+        finally:
+            fastpath.install()
     loop.env.close()
     raw.env.close()
     loop_sps = steps / statistics.median(loop_s)
@@ -132,6 +145,7 @@ def side_by_side(steps: int = 400, rounds: int = ROUNDS) -> dict[str, float]:
         "loop_cost_ratio": raw_sps / loop_sps,  # target <= 1.3
         "episode_reset_s": reset,  # the scene rebuild (Config.fresh_scene)
         "episode_200_steps_per_s": 200 / (200 / loop_sps + reset),  # incl. the reset
+        "loop_without_fastpath_steps_per_s": steps / statistics.median(plain_s),
     }
 
 

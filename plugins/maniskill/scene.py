@@ -21,6 +21,10 @@ from mani_skill.utils.scene_builder.table import TableSceneBuilder
 from mani_skill.utils.structs.pose import Pose
 from transforms3d.euler import euler2quat
 
+from . import fastpath
+
+fastpath.install()  # bit-identical, ~20% off a control step (fastpath.py)
+
 ENV_ID = "SharedWorkspace-v1"
 BASE_Y = 0.5
 # ego base at -y facing +y (yaw +pi/2); partner mirrored
