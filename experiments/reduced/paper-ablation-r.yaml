@@ -1,14 +1,14 @@
 # paper-ablation at reduced scale (experiments/paper-ablation.yaml is the full protocol): every
 # ablated pathway in both domains, the paper's single seed. Test episodes 240 -> 48, epochs
-# 50 -> 12; the ManiSkill entry is paper-main-r's training domain, so Full UA-ToM's ManiSkill
+# 50 -> 15; the ManiSkill entry is paper-main-r's training domain, so Full UA-ToM's ManiSkill
 # fit is paper-main-r's seed-0 checkpoint.
 name: paper-ablation-r
-description: UA-ToM ablations at reduced scale (48 test episodes, 12 epochs)
+description: UA-ToM ablations at reduced scale (48 test episodes, 15 epochs)
 seeds: [0]
 episodes_per_seed: 48
 horizon: 200
 switch_window: [30, 100]
-training: {train_episodes: 240, val_episodes: 48, epochs: 12}
+training: {train_episodes: 240, val_episodes: 48, epochs: 15}
 domains:
   - {name: maniskill, adapter: {name: fixed}}
   - {name: overcooked, label: Cramped, protocol: v1, options: {layout: cramped_room}}

@@ -2,10 +2,10 @@
 # seed and transition of the paper's main ManiSkill protocol, scaled so that the four reduced
 # matrices finish in about 2.5 hours on 2 CPU cores (`regime reproduce --scale reduced
 # --workers 2`). Cuts, in this order (docs/fidelity.md, "Reduced-scale reproduction"):
-# test episodes per seed 240 -> 48 (4 per ordered transition), epochs 50 -> 12; the training
+# test episodes per seed 240 -> 48 (4 per ordered transition), epochs 50 -> 15; the training
 # set keeps the paper's size (240 episodes, 48 validation). Projected cost: docs/cost.md.
 name: paper-main-r
-description: paper-main at reduced scale (48 test episodes per seed, 12 epochs)
+description: paper-main at reduced scale (48 test episodes per seed, 15 epochs)
 seeds: [0, 1, 2, 3, 4]
 episodes_per_seed: 48
 horizon: 200
@@ -14,7 +14,7 @@ traces: {episodes: 24}
 training:
   train_episodes: 240      # 20 per transition, disjoint seeds from validation and test
   val_episodes: 48
-  epochs: 12
+  epochs: 15
 calibration: {tolerance: 3}
 domains:
   - name: maniskill

@@ -1,13 +1,13 @@
 # paper-overcooked at reduced scale (experiments/paper-overcooked.yaml is the full protocol):
 # both layouts, both protocol variants, five seeds, every method. Test episodes per seed
-# 240 -> 48 (12 per type in v1, 4 per ordered transition in v2), epochs 50 -> 12; the training
+# 240 -> 48 (12 per type in v1, 4 per ordered transition in v2), epochs 50 -> 15; the training
 # set keeps the full matrix's size.
 name: paper-overcooked-r
-description: paper-overcooked at reduced scale (48 test episodes per seed, 12 epochs)
+description: paper-overcooked at reduced scale (48 test episodes per seed, 15 epochs)
 seeds: [0, 1, 2, 3, 4]
 episodes_per_seed: 48
 horizon: 200
-training: {train_episodes: 240, val_episodes: 48, epochs: 12}
+training: {train_episodes: 240, val_episodes: 48, epochs: 15}
 domains:
   - {name: overcooked, label: Cramped-1, protocol: v1, options: {layout: cramped_room}}
   - {name: overcooked, label: Asym.-1, protocol: v1, options: {layout: asymmetric_advantages}}
