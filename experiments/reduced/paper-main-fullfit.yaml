@@ -1,0 +1,20 @@
+# What the reduced scale's epoch cut costs (issue 13): seed 0 of paper-main-r, UA-ToM and two
+# other methods trained at the paper's size (240 training episodes, 50 epochs) instead of 15
+# epochs, on the very test episodes paper-main-r's seed 0 plays (a paired comparison:
+# `regime table --table perseed` shows both matrices' rows). About 10 minutes on 2 cores.
+name: paper-main-fullfit
+description: paper-main seed 0 at the paper's training size (50 epochs), beside paper-main-r
+seeds: [0]
+episodes_per_seed: 48
+horizon: 200
+switch_window: [30, 100]
+traces: {episodes: 0}
+training: {train_episodes: 240, val_episodes: 48, epochs: 50}
+calibration: {tolerance: 3}
+domains:
+  - name: maniskill
+detectors:
+  - name: ua-tom
+  - name: transformer
+  - name: gru
+tolerances: [3, 5]
