@@ -180,7 +180,8 @@ def stored_rows(db_path):
             row = {k: v for k, v in row.items() if k not in VOLATILE}
             if "fit_info" in row:
                 info = json.loads(row["fit_info"] or "{}")
-                info.pop("fit_s", None)
+                for timing in ("fit_s", "stages", "calibration_s"):  # how long, not what
+                    info.pop(timing, None)
                 row["fit_info"] = info
             rows.append(row)
         out[table] = rows
