@@ -178,15 +178,19 @@ def train_throughput(
     shapes: tuple[tuple[int, int], ...] = ((64, 50), (16, 200)),
     iters: int = 3,
     seed: int = 0,
+    params: dict[str, Any] | None = None,
 ) -> list[dict[str, Any]]:
-    """Training windows/s (forward + backward + Adam step) with the chunked scan and with the
-    naive per-step loop (`linear_scan_loop`), in the same run, for each (batch, window):
-    T = 50 windows (window mode) and whole 200-step episodes (stream mode)."""
-    return [_throughput(registry, detector, domain, b, w, iters, seed) for b, w in shapes]
+    """Training windows per CPU second (forward + backward + Adam step, one thread) with the
+    model's scan and with the naive per-step loop (`linear_scan_loop`), in the same run, for
+    each (batch, window): T = 50 windows (window mode) and whole 200-step episodes (stream
+    mode). `params`: the detector's options."""
+    return [_throughput(registry, detector, domain, b, w, iters, seed, params or {})
+            for b, w in shapes]
 
 
 def _throughput(registry: Registry, detector: str, domain: str | DomainInfo | None,
-                batch: int, window: int, iters: int, seed: int) -> dict[str, Any]:
+                batch: int, window: int, iters: int, seed: int,
+                params: dict[str, Any]) -> dict[str, Any]:
     from regime.core.training import linear_scan, linear_scan_loop, objective
 
     info = DomainInfo(
@@ -196,7 +200,7 @@ def _throughput(registry: Registry, detector: str, domain: str | DomainInfo | No
     torch.set_num_threads(1)
     try:
         with tempfile.TemporaryDirectory() as tmp:
-            det = build_untrained(registry, detector, info, {}, Path(tmp), seed)
+            det = build_untrained(registry, detector, info, params, Path(tmp), seed)
         model = det.model
         gen = torch.Generator().manual_seed(seed)
         z = torch.randn(batch, window, det.backbone.out_dim, generator=gen)
@@ -208,7 +212,7 @@ def _throughput(registry: Registry, detector: str, domain: str | DomainInfo | No
                               torch.zeros(batch, window, 1)], -1)
             actions = torch.randn(batch, window, info.action_dim, generator=gen)
         types = torch.randint(0, len(info.partner_types), (batch, window), generator=gen)
-        data = {"z": z, "prev": prev, "actions": actions, "types": types,
+        data = {"z": z, "prev": prev, "actions": actions, "types": types, "context": types,
                 "switch": (torch.rand(batch, window, generator=gen) < 0.05).float()}
         opt = torch.optim.Adam(model.parameters(), lr=1e-3)
         model.train()
@@ -218,12 +222,13 @@ def _throughput(registry: Registry, detector: str, domain: str | DomainInfo | No
             model.scan = scan
             for i in range(iters + 1):
                 if i == 1:
-                    start = time.perf_counter()
+                    start = time.process_time()  # CPU time: others' load does not move it
                 loss = objective(model, data, {}, 10.0)[0]
                 opt.zero_grad()
                 loss.backward()
                 opt.step()
-            out[f"{label}_windows_per_s"] = round(batch * iters / (time.perf_counter() - start), 1)
+            out[f"{label}_windows_per_s"] = round(batch * iters / (time.process_time() - start),
+                                                  1)
         model.scan = linear_scan
         model.eval()
         out["speedup"] = round(out["scan_windows_per_s"] / out["loop_windows_per_s"], 2)
@@ -426,3 +431,52 @@ def adaptation(
                 row[name] = round(float(finite.mean()), 4) if len(finite) else None
             rows.append(row)
     return rows
+
+
+def sample_matrix(matrix: Any, episodes: int, train: int, val: int, epochs: int) -> Any:
+    """A matrix at sample scale, to price its work: its first seed, `episodes` test episodes
+    per cell, training on `train` / `val` episodes for `epochs` epochs (a detector's own
+    `epochs` option stays); every domain, detector and stage as in the matrix."""
+    training = matrix.training.model_copy(
+        update={"train_episodes": train, "val_episodes": val, "epochs": epochs})
+    return matrix.model_copy(update={"name": f"{matrix.name}-sample", "seeds": matrix.seeds[:1],
+                                     "episodes_per_seed": episodes, "training": training})
+
+
+def run_sample(registry: Registry, sample: Any, workers: int = 1, progress: Any = None) -> Any:
+    """Run a sample matrix through the runner into a throwaway db and a fresh cache (so no
+    fit is a checkpoint-cache hit); returns its RunSummary, whose timings price the work."""
+    import os
+
+    import yaml
+
+    from regime.core.runner import run_matrix
+
+    with tempfile.TemporaryDirectory() as tmp:
+        path = Path(tmp) / f"{sample.name}.yaml"
+        path.write_text(yaml.safe_dump(sample.model_dump(mode="json"), sort_keys=False))
+        previous = os.environ.get("REGIME_CACHE")
+        os.environ["REGIME_CACHE"] = str(Path(tmp) / "cache")  # workers inherit it
+        try:
+            return run_matrix(path, Path(tmp) / "sample.db", workers, registry, progress,
+                              command="regime bench matrix (sample)", max_episodes=None)
+        finally:
+            if previous is None:
+                os.environ.pop("REGIME_CACHE", None)
+            else:
+                os.environ["REGIME_CACHE"] = previous
+
+
+def domain_floors(registry: Registry, matrix: Any) -> dict[str, float]:
+    """Raw simulator steps/s of each domain entry that has a floor (by domain label)."""
+    floors: dict[str, float] = {}
+    measured: dict[str, float | None] = {}
+    for entry in matrix.domains:
+        cls = registry.get("domain", entry.name)
+        config = cls.Config.model_validate(entry.options)
+        key = f"{entry.name}:{config.model_dump_json()}"
+        if key not in measured:
+            measured[key] = cls.raw_steps_per_s(config)
+        if measured[key]:
+            floors[entry.key] = float(measured[key])
+    return floors

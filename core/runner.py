@@ -11,6 +11,7 @@ from __future__ import annotations
 import contextlib
 import hashlib
 import importlib.metadata as md
+import json
 import logging
 import os
 import platform
@@ -29,12 +30,13 @@ from pathlib import Path
 from typing import Any
 
 from regime.core.calibration import calibrate
-from regime.core.dataset import Splits, cache_dir, episode_schedule, generate
+from regime.core.dataset import Splits, cache_dir, dataset_path, episode_schedule, generate
 from regime.core.detection import effective_warmup
 from regime.core.episode import EpisodeTrace, StepError, run_episode
 from regime.core.factory import make_adapter, make_environment, make_plugin
 from regime.core.fitting import FitContext
 from regime.core.matrix import EPISODE_BUDGET, Cell, Matrix, content_hash, expand, load_matrix
+from regime.core.profile import TaskTiming, fit_stages
 from regime.core.registry import Registry, load_registry
 from regime.core.seeding import derive_seed
 from regime.core.store import Store, StoreError, to_json, trace_row
@@ -76,7 +78,7 @@ def _env(domain: dict[str, Any]):
     return _envs[key]
 
 
-def _train_code(spec: dict[str, Any]) -> dict[str, Any]:
+def train_code(spec: dict[str, Any]) -> dict[str, Any]:
     """The identity of the code that plays the training domain (core/matrix.py: expand)."""
     code = spec["code"]
     return code.get("train_domain", code["domain"])
@@ -86,7 +88,7 @@ def _splits(spec: dict[str, Any], seed: int) -> Splits:
     training = spec["training"]
     domain = training["domain"]
     env = _env(domain)
-    code = _train_code(spec)
+    code = train_code(spec)
     return Splits(
         generate(env, domain, seed, "train", training["train_episodes"], code=code),
         generate(env, domain, seed, "val", training["val_episodes"], code=code),
@@ -94,19 +96,54 @@ def _splits(spec: dict[str, Any], seed: int) -> Splits:
 
 
 def dataset_task(domain: dict[str, Any], seed: int, split: str, n: int,
-                 code: dict[str, Any]) -> str:
-    """Generate (or find cached) one open-loop episode set; returns its cache key."""
-    return generate(_env(domain), domain, seed, split, n, code=code).key
+                 code: dict[str, Any]) -> dict[str, Any]:
+    """Generate (or find cached) one open-loop episode set; returns its cache key and the
+    simulator steps played (0 when it was cached)."""
+    started = time.process_time()
+    env = _env(domain)  # built once per worker and domain: its setup is timed apart
+    setup = time.process_time() - started
+    cached = dataset_path(domain, seed, split, n, code).exists()
+    data = generate(env, domain, seed, split, n, code=code)
+    return {"key": data.key, "cached": cached, "steps": 0 if cached else n * domain["horizon"],
+            "setup_s": round(setup, 4)}
 
 
 def _cross_domain(spec: dict[str, Any]) -> bool:
-    return spec["training"]["domain"]["label"] != spec["domain"]["label"]
+    """Whether a learned cell is evaluated on another simulator than it trains on, and so
+    needs an evaluation backbone (LearnedDetector uses one exactly then). Another entry of
+    the same domain (e.g. a longer horizon) shares the training backbone's feature space."""
+    return spec["training"]["domain"]["name"] != spec["domain"]["name"]
 
 
-def _fit_progress(cell: Cell) -> Callable[[str, int, int], None]:
+def dataset_jobs(cell: Cell) -> list[tuple[dict[str, Any], str, int, dict[str, Any]]]:
+    """The open-loop episode sets a cell's fit reads, as (domain, split, episodes, code):
+    its training domain's train and validation sets, and for a cross-domain learned cell the
+    evaluation domain's training episodes (its backbone)."""
+    if "training" not in cell.spec:
+        return []
+    tr, code = cell.spec["training"], train_code(cell.spec)
+    jobs = [(tr["domain"], "train", tr["train_episodes"], code),
+            (tr["domain"], "val", tr["val_episodes"], code)]
+    if "backbone" in cell.spec and _cross_domain(cell.spec):
+        jobs.append((cell.spec["domain"], "train", tr["train_episodes"],
+                     cell.spec["code"]["domain"]))
+    return jobs
+
+
+def dataset_key(cell: Cell, job: tuple) -> str:
+    """The key a dataset job runs under: one task per distinct set."""
+    domain, split, n, code = job
+    return content_hash((domain, cell.seed, split, n, code))
+
+
+def _fit_progress(cell: Cell, marks: list[tuple[str, int, float]]) -> Callable[[str, int, int],
+                                                                               None]:
+    """Forwards a fit's progress to the parent and keeps when each report came (the
+    profile's fit stages)."""
     label = f"{cell.detector_label} s{cell.seed}"
 
     def progress(stage: str, done: int, total: int) -> None:
+        marks.append((stage, done, time.process_time()))
         if _report is not None:
             _report((label, stage, done, total))
 
@@ -137,18 +174,21 @@ def _fitted_detector(
             train_domain=splits.train.domain,
             code={k: spec["code"].get(k) for k in ("pipeline", "detector", "backbone")},
         )
+        marks: list[tuple[str, int, float]] = []
         if report:
-            context.progress = _fit_progress(cell)
+            context.progress = _fit_progress(cell, marks)
         if backbone is not None and _cross_domain(spec):
             eval_data = generate(env, spec["domain"], cell.seed, "train",
                                  spec["training"]["train_episodes"], code=spec["code"]["domain"])
             context.eval_backbone = make_plugin("backbone", spec["backbone"], reg, env.info)
             context.eval_backbone.fit(eval_data, context)
         context.cache_dir.mkdir(parents=True, exist_ok=True)
-        started = time.perf_counter()
+        started, cpu = time.perf_counter(), time.process_time()
         detector.fit(splits, context)
         info["fit_s"] = round(time.perf_counter() - started, 3)
         info["cached"] = bool(detector.fit_cached)
+        if report:
+            info["stages"] = fit_stages(marks, cpu)  # empty: every part came from cache
         info["train_key"], info["val_key"] = splits.train.key, splits.val.key
     return detector, info, splits
 
@@ -163,6 +203,18 @@ class TaskFailure:
     step: int | None
     cause: str
     traceback: str
+
+
+@dataclass
+class Done:
+    """What a task returned, when (wall clock) and in which worker it ran, and the CPU
+    seconds it took there (unlike wall time, not inflated by other processes' load)."""
+
+    value: Any
+    started: float
+    ended: float
+    worker: str
+    cpu_s: float
 
 
 class _InStage(Exception):
@@ -186,10 +238,14 @@ def _one_line(text: str, limit: int = 300) -> str:
     return line if len(line) <= limit else line[: limit - 3] + "..."
 
 
-def run_task(fn: Callable, stage: str, *args: Any) -> Any:
-    """fn(*args) in a worker, or a TaskFailure: one failing cell never stops a worker."""
+def run_task(fn: Callable, stage: str, *args: Any) -> Done | TaskFailure:
+    """fn(*args) in a worker, timed, or a TaskFailure: one failing cell never stops a
+    worker."""
+    started, cpu = time.time(), time.process_time()
     try:
-        return fn(*args)
+        value = fn(*args)
+        return Done(value, started, time.time(), f"{socket.gethostname()}:{os.getpid()}",
+                    time.process_time() - cpu)
     except Exception as exc:
         if isinstance(exc, _InStage) and exc.__cause__ is not None:
             stage, exc = exc.stage, exc.__cause__
@@ -209,10 +265,12 @@ def prepare_task(cell: Cell) -> dict[str, Any]:
         detector, info, splits = _fitted_detector(cell, report=True)
     threshold = DEFAULT_THRESHOLD
     if type(detector).calibrated and splits is not None:
+        cpu = time.process_time()
         with _stage("calibration"):
             result = calibrate(detector, splits.val, cell.spec["calibration"]["tolerance"])
         threshold = result["threshold"]
         info["calibration"] = result
+        info["calibration_s"] = round(time.process_time() - cpu, 3)  # CPU seconds
     return {
         "threshold": threshold,
         "warmup": effective_warmup(detector.warmup),  # as every episode stores it
@@ -343,6 +401,7 @@ class RunSummary:
     episodes_skipped: int
     matrix: Matrix
     failed: list[CellFailure] = field(default_factory=list)
+    timings: list[TaskTiming] = field(default_factory=list)  # every finished task (profile)
 
 
 def _git(root: Path, *args: str) -> bytes | None:
@@ -657,6 +716,7 @@ def run_matrix(
     status = "failed"
     ran = skipped = 0
     failures: dict[str, list[TaskFailure]] = {}
+    timings: list[TaskTiming] = []
     try:
         rows = []
         for cell in cells:
@@ -687,20 +747,10 @@ def run_matrix(
         needs: dict[str, set[str]] = {}  # cell hash -> dataset keys it waits for
         for cell in to_prepare:
             needs[cell.hash] = set()
-            if "training" in cell.spec:
-                tr = cell.spec["training"]
-                code = _train_code(cell.spec)
-                wanted = [(tr["domain"], "train", tr["train_episodes"], code),
-                          (tr["domain"], "val", tr["val_episodes"], code)]
-                if "backbone" in cell.spec and _cross_domain(cell.spec):
-                    # the evaluation domain's backbone data
-                    wanted.append((cell.spec["domain"], "train", tr["train_episodes"],
-                                   cell.spec["code"]["domain"]))
-                for domain, split, n, domain_code in wanted:
-                    job = (domain, cell.seed, split, n, domain_code)
-                    key = content_hash(job)
-                    datasets[key] = job
-                    needs[cell.hash].add(key)
+            for domain, split, n, domain_code in dataset_jobs(cell):
+                key = dataset_key(cell, (domain, split, n, domain_code))
+                datasets[key] = (domain, cell.seed, split, n, domain_code)
+                needs[cell.hash].add(key)
         episodes_of: dict[str, list[tuple]] = {}
         for cell in cells:
             done = store.done_episodes(cell.hash)
@@ -751,6 +801,9 @@ def run_matrix(
         while pending:
             for handle, result in pool.wait():
                 kind, job = pending.pop(handle)
+                if isinstance(result, Done):
+                    timings.append(_timing(kind, job, result, datasets))
+                    result = result.value
                 if kind == "dataset":
                     advance(t_data)
                     for cell_hash, keys in list(needs.items()):
@@ -800,7 +853,25 @@ def run_matrix(
         store.close()
     summary = [_summarise(by_hash[h], found) for h, found in failures.items()]
     summary.sort(key=lambda f: cells.index(f.cell))
-    return RunSummary(run_id, db_path, len(cells), ran, skipped, matrix, summary)
+    return RunSummary(run_id, db_path, len(cells), ran, skipped, matrix, summary, timings)
+
+
+def _timing(kind: str, job: Any, done: Done, datasets: dict[str, tuple]) -> TaskTiming:
+    """A finished task's profile entry (core/profile.py)."""
+    timing = TaskTiming(kind, "", None, done.started, done.ended, done.worker, done.cpu_s)
+    if kind == "dataset":
+        timing.domain = datasets[job][0]["label"]
+        timing.steps, timing.cached = done.value["steps"], done.value["cached"]
+        timing.setup_s = done.value["setup_s"]
+        return timing
+    cell = job if kind == "prepare" else job[0]
+    timing.domain, timing.detector = cell.domain_label, cell.detector_label
+    if kind == "prepare":
+        timing.fit = json.loads(done.value["fit_info"])
+        timing.cached = "stages" in timing.fit and not timing.fit["stages"]  # from checkpoints
+    else:
+        timing.steps = done.value["episode"]["horizon"]
+    return timing
 
 
 def _summarise(cell: Cell, found: list[TaskFailure]) -> CellFailure:
