@@ -7,8 +7,11 @@ problem on stderr and exit with code 2; they never show a traceback.
 from __future__ import annotations
 
 import json
+import os
 import sqlite3
 import sys
+import threading
+import time
 from collections.abc import Iterable
 from enum import StrEnum
 from pathlib import Path
@@ -59,7 +62,18 @@ def _registry():
     return load_registry()
 
 
-def _progress() -> Progress:
+PROGRESS_EVERY_S = 30.0  # plain progress lines off a terminal ($REGIME_PROGRESS_EVERY)
+
+
+def _progress() -> Any:
+    """Progress bars on a terminal; elsewhere (logs, nohup, CI) periodic plain lines."""
+    if not err.is_terminal:
+        every = os.environ.get("REGIME_PROGRESS_EVERY", "")
+        try:
+            seconds = float(every) if every else PROGRESS_EVERY_S
+        except ValueError:
+            fail(f"REGIME_PROGRESS_EVERY: expected seconds between progress lines; got {every!r}")
+        return PlainProgress(seconds if seconds > 0 else PROGRESS_EVERY_S)
     return Progress(
         TextColumn("[bold]{task.description}"),
         BarColumn(),
@@ -70,6 +84,82 @@ def _progress() -> Progress:
         console=err,
         transient=False,
     )
+
+
+def _clock(seconds: float) -> str:
+    seconds = int(seconds)
+    return f"{seconds // 3600}:{seconds // 60 % 60:02d}:{seconds % 60:02d}"
+
+
+class PlainProgress:
+    """The runner's progress as one plain line on stderr every `every` seconds, and a last one
+    when the run ends: each stage's done / total, the episode rate and the episodes' ETA at
+    that rate, and the fits in progress with their epochs. Same interface as rich's
+    Progress (add_task, update, advance)."""
+
+    def __init__(self, every: float) -> None:
+        self.every = every
+        self.tasks: list[dict[str, Any]] = []
+        self.lock = threading.Lock()
+        self.stop = threading.Event()
+        self.started = time.monotonic()
+        self.thread = threading.Thread(target=self._loop, daemon=True)
+
+    def __enter__(self) -> PlainProgress:
+        self.thread.start()
+        return self
+
+    def __exit__(self, *exc: Any) -> None:
+        self.stop.set()
+        self.thread.join()
+        if self.tasks:
+            self._line()
+
+    def add_task(self, description: str, total: int | None = None) -> int:
+        with self.lock:
+            self.tasks.append({"name": description.strip(), "done": 0, "total": total,
+                               "sub": description.startswith(" ")})
+            return len(self.tasks) - 1
+
+    def update(self, task_id: int, completed: int | None = None, total: int | None = None
+               ) -> None:
+        with self.lock:
+            if completed is not None:
+                self.tasks[task_id]["done"] = completed
+            if total is not None:
+                self.tasks[task_id]["total"] = total
+
+    def advance(self, task_id: int, n: int = 1) -> None:
+        with self.lock:
+            task = self.tasks[task_id]
+            task.setdefault("since", time.monotonic())  # the rate counts from the first one
+            task["done"] += n
+
+    def _loop(self) -> None:
+        while not self.stop.wait(self.every):
+            if self.tasks:
+                self._line()
+
+    def _line(self) -> None:
+        elapsed = time.monotonic() - self.started
+        parts, fits = [], []
+        with self.lock:
+            for task in self.tasks:
+                done, total = task["done"], task["total"]
+                if task["sub"]:  # one fit's epochs: shown while it runs
+                    if total and done < total:
+                        fits.append(f"{task['name']} {done}/{total}")
+                    continue
+                text = f"{task['name']} {done}/{total}"
+                span = time.monotonic() - task.get("since", time.monotonic())
+                if task["name"] == "episodes" and done > 1 and span > 0:
+                    rate = (done - 1) / span
+                    text += f" ({rate:.2f}/s, eta {_clock(max(total - done, 0) / rate)})"
+                parts.append(text)
+        line = f"[{_clock(elapsed)}] " + " | ".join(parts)
+        if fits:
+            line += " | fitting: " + ", ".join(fits)
+        print(line, file=sys.stderr, flush=True)
 
 
 def _budget(yes: bool, max_episodes: int) -> int | None:
@@ -138,15 +228,23 @@ def run(
     max_episodes: BudgetOption = EPISODE_BUDGET,
     executor: ExecutorOption = ExecutorName.local,
     address: AddressOption = None,
+    profile: Annotated[bool, typer.Option(
+        "--profile", help="Then print where the time went, per stage and detector.")] = False,
 ) -> None:
     """Run every cell of MATRIX (skipping stored work) and store the results. Exit code 1
     when some cells failed (the others are stored)."""
-    summary = _run_one(matrix, db, workers, _registry(), _budget(yes, max_episodes),
+    registry = _registry()
+    summary = _run_one(matrix, db, workers, registry, _budget(yes, max_episodes),
                        executor.value, address)
     out.print(
         f"run {summary.run_id}: {summary.cells} cells, {summary.episodes_run} episodes run, "
         f"{summary.episodes_skipped} already stored -> {summary.db}"
     )
+    if profile:
+        from regime.core.bench import domain_floors
+
+        _print_profile(summary.timings, workers, domain_floors(registry, summary.matrix),
+                       f"profile of run {summary.run_id}")
     if table:
         _print_table(summary.db, table, summary.matrix.tolerances[0], False, "rich",
                      summary.matrix.name)
@@ -154,20 +252,27 @@ def run(
         raise typer.Exit(1)
 
 
-def _parse_params(items: list[str] | None) -> dict[str, Any]:
-    """KEY=VALUE options (values read as YAML scalars: 3, true, "Full UA-ToM")."""
-    import yaml
+PROFILE_COLUMNS = ["stage", "domain", "detector", "tasks", "cached", "cpu_s", "wall_s",
+                   "steps", "steps_per_s", "floor_pct", "epochs"]
 
-    params = {}
-    for item in items or []:
-        key, sep, value = item.partition("=")
-        if not sep or not key:
-            fail(f"--param {item!r}: expected KEY=VALUE")
-        try:
-            params[key] = yaml.safe_load(value)
-        except yaml.YAMLError:
-            params[key] = value
-    return params
+
+def _print_profile(timings: list[Any], workers: int, floors: dict[str, float],
+                   title: str) -> None:
+    """Per stage, domain and detector: tasks, CPU seconds, steps/s and the share of the raw
+    simulator floor; then the run's wall time, worker utilisation and cost over its floors."""
+    from regime.core import profile
+
+    _print_figures(profile.stage_rows(timings, floors), "rich",
+                   f"{title} (floor_pct: share of the raw simulator's time)", PROFILE_COLUMNS)
+    use = profile.utilisation(timings, workers)
+    ratio = profile.floor_ratio(timings, workers, floors)
+    line = (f"wall {use['wall_s']:.1f} s on {workers} worker(s), {use['task_wall_s']:.1f} s in "
+            f"tasks, workers busy {use['busy_pct']}%")
+    if ratio["ratio"] is not None:
+        line += (f"; floors: raw simulator {ratio['sim_floor_s']:.1f} s + training loops "
+                 f"{ratio['train_floor_s']:.1f} s; cost / floors = {ratio['ratio']:.2f}")
+    out.print(line, markup=False, highlight=False)
+
 
 
 def _builder_options(builder: Any, what: str, superseded: bool,
@@ -260,7 +365,7 @@ def table(
     By default a table shows the cells of every matrix's current definition (what its
     latest run expanded); --matrix shows one matrix's."""
     _print_table(db, table, tolerance, ci, "latex" if latex else format.value, matrix,
-                 all_cells, _parse_params(param))
+                 all_cells, _params(param))
 
 
 @app.command()
@@ -283,7 +388,7 @@ def plot(
         builder = _registry().get("plot", name)
     except PluginError as exc:
         fail(f"plot: {exc}")
-    options = _builder_options(builder, f"figure {name!r}", all_cells, _parse_params(param))
+    options = _builder_options(builder, f"figure {name!r}", all_cells, _params(param))
     try:
         store = Store.open(db, create=False)
         out_dir.mkdir(parents=True, exist_ok=True)
@@ -300,10 +405,29 @@ def plot(
 
 PAPER_MATRICES = ["paper-main.yaml", "paper-extended.yaml", "paper-overcooked.yaml",
                   "paper-ablation.yaml"]
+REDUCED = "-r"  # experiments/reduced/paper-X-r.yaml: paper-X at reduced scale
+
+
+class Scale(StrEnum):
+    full = "full"
+    reduced = "reduced"
+
+
+ScaleOption = Annotated[Scale, typer.Option(
+    "--scale", help="full: experiments/paper-*.yaml, the paper's protocols; reduced: "
+    "experiments/reduced/paper-*-r.yaml, every method, seed and transition at a scale that "
+    "runs in about 2.5 h on 2 cores (docs/cost.md).")]
 
 
 def _experiments() -> Path:
     return Path(__file__).resolve().parent / "experiments"
+
+
+def _paper_matrices(scale: Scale) -> list[Path]:
+    if scale == Scale.reduced:
+        return [_experiments() / "reduced" / name.replace(".yaml", f"{REDUCED}.yaml")
+                for name in PAPER_MATRICES]
+    return [_experiments() / name for name in PAPER_MATRICES]
 
 
 @app.command()
@@ -320,6 +444,7 @@ def reproduce(
     max_episodes: BudgetOption = EPISODE_BUDGET,
     executor: ExecutorOption = ExecutorName.local,
     address: AddressOption = None,
+    scale: ScaleOption = Scale.full,
 ) -> None:
     """Run the matrices, then build each table and figure a matrix lists (`tables:`,
     `figures:`) from that matrix's cells alone, into OUT/MATRIX/tables and OUT/MATRIX/figures.
@@ -330,7 +455,9 @@ def reproduce(
     from regime.core.matrix import MatrixError, load_matrix
     from regime.core.store import Store
 
-    paths = matrices or [_experiments() / name for name in PAPER_MATRICES]
+    if matrices and scale != Scale.full:
+        fail("--scale: chooses the paper matrices; expected no MATRICES with it")
+    paths = matrices or _paper_matrices(scale)
     registry = _registry()
     problems, specs = [], []
     for path in paths:  # validate every matrix before running any
@@ -511,6 +638,9 @@ def report(
     matrix: Annotated[list[str] | None, typer.Option(
         "--matrix", help="PAPER=STORED[:CONDITION]: read a paper matrix's tables from another "
         "stored matrix (and one of its conditions). Repeatable.")] = None,
+    scale: Annotated[Scale, typer.Option(
+        "--scale", help="reduced: read each paper matrix from its reduced copy "
+        "(paper-main from paper-main-r, ...), unless --matrix names another.")] = Scale.full,
 ) -> None:
     """Write the paper's tables beside ours, the scale run at and a verdict per claim."""
     from regime.core.store import Store, StoreError
@@ -521,7 +651,9 @@ def report(
     try:
         paper = load_paper()
         claims = load_claims()
-        sources = _sources(matrix or [], paper.protocols)
+        defaults = [f"{name}={name}{REDUCED}" for name in paper.protocols
+                    if scale == Scale.reduced]
+        sources = _sources(defaults + (matrix or []), paper.protocols)
         store = Store.open(db, create=False)
     except DataError as exc:
         fail(exc.problems)
@@ -565,12 +697,12 @@ def plugins(
         raise typer.Exit(1)
 
 
-def _params(pairs: list[str], option: str) -> dict[str, Any]:
-    """k=v pairs, each value read as YAML (2, 0.5, true, [1, 2], text)."""
+def _params(pairs: list[str] | None, option: str = "--param") -> dict[str, Any]:
+    """k=v pairs, each value read as YAML (2, 0.5, true, [1, 2], "Full UA-ToM", text)."""
     import yaml
 
     params: dict[str, Any] = {}
-    for pair in pairs:
+    for pair in pairs or []:
         key, sep, value = pair.partition("=")
         if not sep or not key:
             fail(f"{option}: expected KEY=VALUE; got {pair!r}")
@@ -579,6 +711,25 @@ def _params(pairs: list[str], option: str) -> dict[str, Any]:
         except yaml.YAMLError:
             params[key] = value
     return params
+
+
+def _detector_class(registry: Any, name: str, params: dict[str, Any], what: str) -> Any:
+    """A registered detector whose Config accepts `params`; else one line per problem, exit 2."""
+    from pydantic import ValidationError
+
+    from regime.core.matrix import format_loc
+    from regime.core.registry import PluginError
+
+    try:
+        cls = registry.get("detector", name)
+    except PluginError as exc:
+        fail(f"{what}: {exc}")
+    try:
+        cls.Config.model_validate(params)
+    except ValidationError as exc:
+        fail([f"--param {format_loc(e['loc'])}: {e['msg']}; got {e.get('input')!r}"
+              + (f" ({name})" if what != "audit" else "") for e in exc.errors()])
+    return cls
 
 
 @app.command()
@@ -596,23 +747,12 @@ def audit(
     episodes; exit 1 on any violation."""
     import tempfile
 
-    from pydantic import ValidationError
-
     from regime.core import conformance
-    from regime.core.matrix import format_loc
     from regime.core.registry import PluginError
 
     registry = _registry()
-    params = _params(param or [], "--param")
-    try:
-        cls = registry.get("detector", detector)
-    except PluginError as exc:
-        fail(f"audit: {exc}")
-    try:
-        cls.Config.model_validate(params)
-    except ValidationError as exc:
-        fail([f"--param {format_loc(e['loc'])}: {e['msg']}; got {e.get('input')!r}"
-              for e in exc.errors()])
+    params = _params(param)
+    cls = _detector_class(registry, detector, params, "audit")
     infos = {}
     for name in domain or list(conformance.SYNTHETIC):
         if name in conformance.SYNTHETIC:
@@ -709,7 +849,8 @@ def bench_adaptation(
     seed: Annotated[int, typer.Option(help="Cell seed of the episodes (a matrix seed).")] = 0,
     protocol: Annotated[str | None, typer.Option(help="Default: the domain's first.")] = None,
     detectors: Annotated[list[str] | None, typer.Option(
-        "--detector", help="Repeatable; detectors that need no fitting.")] = None,
+        "--detector", help="Repeatable; detectors that need no fitting. Default: the controls "
+        "(the no-detection and oracle roles).")] = None,
     by_transition: Annotated[bool, typer.Option(help="Also one row per transition.")] = False,
     format: Annotated[str, typer.Option("--format")] = "rich",
 ) -> None:
@@ -718,9 +859,10 @@ def bench_adaptation(
     from regime.core.matrix import MatrixError
     from regime.core.registry import PluginError
 
-    names = detectors or ["no-detect", "oracle"]
+    registry = _registry()
+    names = detectors or registry.with_role("no-detection") + registry.with_role("oracle")
     try:
-        rows = bench.adaptation(_registry(), domain, names, episodes, seed, protocol)
+        rows = bench.adaptation(registry, domain, names, episodes, seed, protocol)
     except (PluginError, MatrixError, ValueError) as exc:
         fail(f"bench adaptation: {exc}")
     if format == "json":
@@ -737,6 +879,9 @@ def bench_adaptation(
 @bench_app.command("latency")
 def bench_latency(
     detectors: Annotated[list[str] | None, typer.Option("--detector", help="Repeatable.")] = None,
+    param: Annotated[list[str] | None, typer.Option(
+        "--param", help="An option KEY=VALUE of every --detector (repeatable; VALUE is read as "
+        "YAML); mode=stream|window times that mode only.")] = None,
     domain: Annotated[str, typer.Option(help="Domain whose shapes to use.")] = "maniskill",
     steps: Annotated[int, typer.Option(min=10)] = 500,
     format: Annotated[str, typer.Option("--format")] = "rich",
@@ -744,22 +889,32 @@ def bench_latency(
 ) -> None:
     """Per-step latency (mean, P99) at batch 1 for each detector: the inference table."""
     from regime.core import bench
+    from regime.core.registry import PluginError
     from regime.core.store import Store, StoreError
 
     registry = _registry()
+    params = _params(param)
+    if params and not detectors:
+        fail("--param: name the detectors it applies to with --detector")
     names = detectors or sorted(registry.names("detector"))
+    for name in names:
+        _detector_class(registry, name, params, "--detector")
+    try:
+        info = bench.resolve_info(registry, domain)
+    except PluginError as exc:
+        fail(f"--domain: {exc}")
     try:
         store = Store.open(db) if db is not None else None  # a bad db fails before the bench
     except StoreError as exc:
         fail(str(exc))
-    rows = bench.latency(registry, names, domain, steps)
+    rows = bench.latency(registry, names, info, steps, params=params)
     if store is not None:
         try:
             _store_latency(store, rows, None)
         except StoreError as exc:
             fail(str(exc))
     _print_figures(rows, format, f"bench latency ({domain} shapes, batch 1, one thread)",
-                   ["detector", "mode", "params", "mean_ms", "p99_ms", "budget_pct",
+                   ["detector", "mode", "options", "params", "mean_ms", "p99_ms", "budget_pct",
                     "window_speedup", "error"])
 
 
@@ -830,6 +985,31 @@ def _projection_note(projection: dict[str, Any]) -> str:
     return "; ".join(notes)
 
 
+def _cost_row(name: str, cost: dict[str, Any]) -> dict[str, Any]:
+    row = {"matrices": name, "test_cpu_h": cost["test_s"] / 3600,
+           "data_cpu_h": cost["data_s"] / 3600, "fit_cpu_h": cost["fit_s"] / 3600,
+           "longest_fit_h": cost["longest_fit_s"] / 3600}
+    for workers, seconds in cost["wall_s"].items():
+        row[f"wall_h_{workers}w"] = seconds / 3600
+    if cost.get("sim_floor_s") is not None:
+        floor = cost["sim_floor_s"] + cost["train_floor_s"]
+        row["floor_h"] = floor / 3600
+        for workers, seconds in cost["wall_s"].items():
+            row[f"cost_per_floor_{workers}w"] = seconds * workers / floor if floor else None
+    row["shared_fits"] = cost["shared_fits"]
+    row["unmeasured"] = ", ".join(cost["guessed"])
+    return row
+
+
+def _load_matrices(paths: list[Path], registry: Any) -> list[tuple[Path, Any]]:
+    from regime.core.matrix import MatrixError, load_matrix
+
+    try:
+        return [(p, load_matrix(p, registry, None)) for p in paths]
+    except MatrixError as exc:
+        fail(exc.problems)
+
+
 @bench_app.command("cost")
 def bench_cost(
     matrices: Annotated[list[Path] | None, typer.Argument(help="Default: experiments/paper-*.")]
@@ -839,53 +1019,116 @@ def bench_cost(
     machines: Annotated[list[int] | None, typer.Option("--machines", min=1,
                                                        help="Repeatable.")] = None,
     cores: Annotated[int, typer.Option(min=1, help="Worker cores per machine.")] = 2,
+    scale: ScaleOption = Scale.full,
     format: Annotated[str, typer.Option("--format")] = "rich",
 ) -> None:
     """Estimate what running MATRICES costs on N machines, from the per-step and per-fit
-    times stored in DB (an estimate: see regime.core.cost)."""
-    from regime.core.cost import estimate, measured_prices, wall_hours
-    from regime.core.matrix import MatrixError, load_matrix
+    times stored in DB (an estimate: see regime.core.cost). Each matrix alone, then all of
+    them run one after another, sharing what the caches share."""
+    from regime.core.cost import estimate, measured_prices
     from regime.core.store import Store, StoreError
 
     registry = _registry()
-    root = Path(__file__).resolve().parent / "experiments"
     try:
         prices = measured_prices(Store.open(db, create=False).db)
-        specs = [(p, load_matrix(p, registry, None))
-                 for p in matrices or [root / name for name in PAPER_MATRICES]]
     except StoreError as exc:
         fail(str(exc))
-    except MatrixError as exc:
-        fail(exc.problems)
-    rows, total = [], {"test_s": 0.0, "data_s": 0.0, "fit_s": 0.0, "longest_fit_s": 0.0}
+    specs = _load_matrices(matrices or _paper_matrices(scale), registry)
+    workers = [n * cores for n in machines or [1, 4, 16]]
+    rows = [_cost_row(p.name, estimate(m, registry, prices, workers)) for p, m in specs]
+    rows.append(_cost_row("all", estimate([m for _, m in specs], registry, prices, workers)))
+    _print_figures(rows, format, f"estimated cost (priced from {db}; wall_h_Nw: the runner's "
+                   f"schedule on N workers, {cores} per machine; an estimate)")
+
+
+@bench_app.command("matrix")
+def bench_matrix(
+    matrices: Annotated[list[Path] | None, typer.Argument(help="Default: experiments/paper-*.")]
+    = None,
+    episodes: Annotated[int, typer.Option(min=1, help="Sample: test episodes per cell.")] = 4,
+    train: Annotated[int, typer.Option(min=1, help="Sample: training episodes.")] = 16,
+    val: Annotated[int, typer.Option(min=1, help="Sample: validation episodes.")] = 8,
+    epochs: Annotated[int, typer.Option(min=2, help="Sample: epochs per fit.")] = 2,
+    workers: Annotated[int, typer.Option(min=1, help="Sample: worker processes.")] = 1,
+    project: Annotated[list[int] | None, typer.Option(
+        "--project", min=1, help="Project onto this many workers (repeatable).")] = None,
+    scale: ScaleOption = Scale.full,
+    format: Annotated[str, typer.Option("--format")] = "rich",
+) -> None:
+    """Profile each MATRIX on a short sample (its first seed, a few test episodes per cell,
+    short fits, in a throwaway db and cache: every stage of the real runner) and project the
+    full matrix's cost from it: per stage and detector, CPU hours, wall hours on the
+    runner's schedule, and the cost over the floors (raw simulator + training loops)."""
+    from regime.core import bench
+    from regime.core.cost import Shared, estimate, sampled_prices
+    from regime.core.matrix import expand
+
+    registry = _registry()
+    specs = _load_matrices(matrices or _paper_matrices(scale), registry)
+    targets = project or [2]
+    rows, detector_rows, all_prices, all_floors = [], [], [], {}
     for path, matrix in specs:
-        cost = estimate(matrix, registry, prices)
-        for key in total:
-            total[key] = max(total[key], cost[key]) if key == "longest_fit_s" else \
-                total[key] + cost[key]
-        rows.append((path.name, cost))
-    rows.append(("all", {**total, "guessed": sorted({g for _, c in rows for g in c["guessed"]})}))
-    out_rows = []
-    for name, cost in rows:
-        row = {"matrices": name, "test_cpu_h": cost["test_s"] / 3600,
-               "data_cpu_h": cost["data_s"] / 3600, "fit_cpu_h": cost["fit_s"] / 3600,
-               "longest_fit_h": cost["longest_fit_s"] / 3600}
-        for n in machines or [1, 4, 16]:
-            row[f"wall_h_{n}x{cores}"] = wall_hours(cost, n, cores)
-        row["unmeasured"] = ", ".join(cost["guessed"])
-        out_rows.append(row)
-    _print_figures(out_rows, format, f"estimated cost (priced from {db}; an estimate)")
+        sample = bench.sample_matrix(matrix, episodes, train, val, epochs)
+        with _progress() as progress:
+            summary = bench.run_sample(registry, sample, workers, progress)
+        _report_failures(summary)
+        floors = bench.domain_floors(registry, matrix)
+        all_floors.update(floors)
+        if format != "json":
+            _print_profile(summary.timings, workers, floors,
+                           f"{path.name}: sample (seed {sample.seeds[0]}, {episodes} episodes "
+                           f"per cell, fits on {train} / {val} episodes x {epochs} epochs)")
+        prices = sampled_prices(summary.timings, expand(sample, registry))
+        all_prices.append(prices)
+        cost = estimate(matrix, registry, prices, targets, floors=floors)
+        rows.append(_cost_row(path.name, cost))
+        for label, parts in cost["by_detector"].items():
+            detector_rows.append({"matrix": path.name, "detector": label,
+                                  "test_cpu_h": parts.get("test_s", 0.0) / 3600,
+                                  "fit_cpu_h": parts.get("fit_s", 0.0) / 3600})
+    if len(specs) > 1:
+        cost = estimate([m for _, m in specs], registry, all_prices, targets, Shared(),
+                        floors=all_floors)
+        rows.append(_cost_row("all, in order (shared work once)", cost))
+    if format == "json":
+        print(json.dumps({"projection": rows, "by_detector": detector_rows}, indent=2))
+        return
+    _print_figures(detector_rows, format, "projected CPU hours per detector (full size)")
+    _print_figures(rows, format, "projected cost of each matrix at full size (wall_h_Nw: the "
+                   "runner's schedule on N workers; floor_h: raw simulator + training loops)")
 
 
 @bench_app.command("train")
 def bench_train(
+    detectors: Annotated[list[str] | None, typer.Option(
+        "--detector", help="Learned detector (repeatable; default ua-tom).")] = None,
+    param: Annotated[list[str] | None, typer.Option(
+        "--param", help="KEY=VALUE detector option (repeatable).")] = None,
+    iters: Annotated[int, typer.Option(min=1, help="Timed steps per shape.")] = 3,
     format: Annotated[str, typer.Option("--format")] = "rich",
 ) -> None:
-    """Training throughput (windows/s): chunked scan against a naive per-step loop."""
-    from regime.core import bench
+    """Training throughput (windows per CPU second, one thread): the model's own scan
+    against a naive per-step loop, for 64 x 50-step windows and 16 whole 200-step episodes."""
+    from pydantic import ValidationError
 
-    rows = bench.train_throughput(_registry())
-    _print_figures(rows if isinstance(rows, list) else [rows], format, "bench train")
+    from regime.core import bench
+    from regime.core.registry import PluginError
+
+    registry = _registry()
+    params = _params(param or [], "--param")
+    rows = []
+    for name in detectors or ["ua-tom"]:
+        try:
+            cls = registry.get("detector", name)
+            cls.Config.model_validate(params)
+        except PluginError as exc:
+            fail(f"--detector: {exc}")
+        except ValidationError as exc:
+            fail(f"--param: {exc.errors()[0]['msg']} ({name})")
+        if not getattr(cls, "learned", False):
+            fail(f"--detector: {name} is not a learned detector")
+        rows += bench.train_throughput(registry, name, iters=iters, params=params)
+    _print_figures(rows, format, "bench train (windows per CPU second)")
 
 
 @bench_app.command("sweep")

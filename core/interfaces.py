@@ -226,6 +226,13 @@ class Environment(ABC):
         t_s = int(rng.integers(switch_window[0], switch_window[1] + 1))
         return Schedule(segments=((before, 0), (after, t_s)), scored=1)
 
+    @classmethod
+    def raw_steps_per_s(cls, config: PluginConfig, steps: int = 200) -> float | None:
+        """Steps/s of the bare simulator on one core, without agents, detectors or observation
+        assembly: the floor `regime bench matrix` and `regime run --profile` compare stages
+        with. None: the domain does not say."""
+        return None
+
     def close(self) -> None:
         """Release simulator resources."""
 
@@ -233,7 +240,8 @@ class Environment(ABC):
 class Backbone(ABC):
     """A frozen feature extractor o_t -> z_t that learned detectors sit on (the paper's VLA).
 
-    `fit` trains it once (e.g. behaviour cloning of the ego) and it stays frozen after.
+    `fit` trains it once without type or switch labels (state-mlp: to predict the partner's
+    next action through a linear probe it then discards), and it stays frozen after.
     """
 
     name: ClassVar[str]
@@ -277,6 +285,9 @@ class Detector(ABC):
     role: ClassVar[Literal["method", "oracle", "no-detection"]] = "method"
     # steps after reset before an alarm counts (a detector needs some history)
     warmup: int = 0
+    # True when the last `fit` loaded a stored result (a checkpoint) instead of fitting:
+    # stored with the cell (fit_info.cached) so cost estimates price real fits only
+    fit_cached: bool = False
 
     def __init__(self, config: PluginConfig | None, domain: DomainInfo) -> None:
         self.config = config or self.Config()
@@ -344,11 +355,10 @@ class Adapter(ABC):
 
 
 class Metric(ABC):
-    """A measured quantity: per-episode values at run time, per-cell aggregates at query time.
+    """A measured quantity: per-episode values at run time, aggregated by the tables.
 
     `episode` reads one finished episode (its StepRecords, alarms and schedule) and returns
-    named floats that the store keeps; `aggregate` is optional for metrics whose cell value
-    is not the mean of the per-episode value.
+    named floats that the store keeps.
     """
 
     name: ClassVar[str]

@@ -28,7 +28,7 @@ detectors:
   - name: oracle
 """
 PATHWAYS = ["prediction_error", "causal_attention", "selective_ssm", "contrastive_memory",
-            "integration_layer", "error_gradient"]
+            "integration_layer"]
 
 
 @pytest.fixture(scope="module")

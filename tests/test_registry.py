@@ -121,6 +121,30 @@ def test_lazy_target_failure_is_reported_at_use(fake_dist):
         registry.get("detector", "ghost")
 
 
+def test_controls_are_found_by_role_and_broken_detectors_skipped(fake_dist):
+    eps = fake_dist(
+        "role-plugin",
+        {
+            "role_plugin_mod": """
+            from regime import Detector, hookimpl
+
+            class Silent(Detector):
+                name = "silent"
+                role = "no-detection"
+
+            @hookimpl
+            def regime_register_detectors(register):
+                register(Silent)
+                register("ghost", "role_plugin_missing_module:Ghost")
+            """
+        },
+        {"roles": "role_plugin_mod"},
+    )
+    registry = load_registry(entry_points=eps)  # the ghost fails to import: skipped
+    assert registry.with_role("no-detection") == ["silent"]
+    assert registry.with_role("oracle") == []
+
+
 def test_each_call_builds_a_fresh_manager():
     assert get_plugin_manager() is not get_plugin_manager()
 
@@ -157,9 +181,6 @@ class Helper(PartnerPolicy):
 
 class Keep(Adapter):
     name = "keep"
-
-    def reset(self, initial_type):
-        return {}
 
     def step(self, belief, alarm):
         return {}
@@ -198,7 +219,7 @@ def test_name_mismatch_is_an_error_at_registration(fake_dist):
 
 def test_class_without_a_name_is_an_error(fake_dist):
     registry = toy_registry(fake_dist, "    register(Nameless)\n    register('n', Nameless)\n")
-    statuses = sorted(c.status for c in registry.of_kind("detector"))
+    statuses = sorted(c.status for c in registry.components if c.kind == "detector")
     assert statuses == ["error: register(toy_mod:Nameless) without a name: the class has no "
                         "`name`", "error: registered as 'n' but toy_mod:Nameless has no name"]
 

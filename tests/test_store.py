@@ -14,11 +14,11 @@ from regime.core.store import (
     MIGRATIONS,
     Store,
     StoreError,
+    cell_listing,
     memberships,
     openloop_row,
     read_openloop,
     read_traces,
-    superseded_cells,
     trace_row,
 )
 
@@ -211,6 +211,10 @@ def test_a_corrupt_old_db_is_one_clear_error(tmp_path):
     assert MIGRATIONS.pending(sqlite_utils.Database(path))  # rolled back, nothing half-done
 
 
+def superseded(db) -> set[str]:
+    return {c["hash"] for c in cell_listing(db) if c["superseded"]}
+
+
 def test_superseded_cells_and_transactional_deletion(tmp_path):
     store = Store.open(tmp_path / "r.db")
     runs = [store.start_run(matrix=m) for m in ("a", "a", "b")]
@@ -232,7 +236,7 @@ def test_superseded_cells_and_transactional_deletion(tmp_path):
     np.testing.assert_array_equal(scores.scores, np.full((2, 5), 0.25))
     assert (scores.idx, scores.switch_times, scores.change_times) == ([0, 1], [40] * 2,
                                                                       [[40]] * 2)
-    assert superseded_cells(store.db) == {"old"}
+    assert superseded(store.db) == {"old"}
     current = {(m.matrix, m.cell_hash): m.episodes for m in memberships(store.db)}
     assert current == {("a", "kept"): 8, ("a", "new"): 8, ("b", "other"): 2}
     every = {(m.matrix, m.cell_hash): m.current for m in memberships(store.db, superseded=True)}
@@ -241,7 +245,7 @@ def test_superseded_cells_and_transactional_deletion(tmp_path):
     counts = store.delete_cells(["old"])
     assert counts == {"traces": 1, "episode_metrics": 1, "episodes": 1, "openloop": 2,
                       "run_cells": 1, "failures": 0, "cells": 1}
-    assert superseded_cells(store.db) == set()
+    assert superseded(store.db) == set()
     assert store.db["episodes"].count == 3
 
 

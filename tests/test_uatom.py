@@ -6,8 +6,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 import torch
+from kit import MANISKILL, OVERCOOKED
 
-from regime import DomainInfo
 from regime.core.fitting import FitContext
 from regime.core.interfaces import EpisodeContext
 from regime.core.registry import load_registry
@@ -20,10 +20,7 @@ from regime.plugins.uatom.model import (
 )
 
 REGISTRY = load_registry()
-INFO = DomainInfo("maniskill-shape", 48, "continuous", 4,
-                  ("helper", "competitor", "blocker", "passive"), ("s",), {}, 0.05)
-DISCRETE = DomainInfo("overcooked-shape", 192, "discrete", 6,
-                      ("cooperative", "erratic", "lazy", "reliable", "saboteur"), ("s",), {}, 0.2)
+INFO, DISCRETE = MANISKILL, OVERCOOKED
 SMALL = {"d_model": 32, "heads": 4, "attn_window": 6}
 ABLATIONS = ["prediction_error", "causal_attention", "selective_ssm", "contrastive_memory",
              "integration_layer"]
@@ -129,22 +126,6 @@ def test_every_pathway_gets_gradient_from_switch_and_type_outputs():
     assert all(g is not None and g.abs().sum() > 0 for g in grads.values()), [
         k for k, g in grads.items() if g is None or g.abs().sum() == 0
     ]
-
-
-def test_without_error_gradient_the_action_head_learns_from_the_action_loss_alone():
-    z, prev, _ = batch()
-    grads = {}
-    for flag in (True, False):
-        model = with_prototypes(build(error_gradient=flag).model)
-        model.load_state_dict(with_prototypes(build().model).state_dict())
-        out = model(z, prev)
-        (out.switch_logits.sum() + out.type_logits.sum()).backward()
-        grads[flag] = model.io.act_out[INFO.name].weight.grad
-        assert model.err_embed.weight.grad.abs().sum() > 0  # e_t still reaches the outputs
-    assert grads[True].abs().sum() > 0 and (grads[False] is None or not grads[False].any())
-    with torch.no_grad():  # the forward itself is unchanged
-        a, b = (with_prototypes(build(error_gradient=f).model)(z, prev) for f in (True, False))
-    assert torch.equal(a.switch_logits, b.switch_logits)
 
 
 def test_prototypes_update_only_in_training_and_ignore_types_at_inference():

@@ -164,7 +164,6 @@ class SharedWorkspace(Environment):
         self._partner_home = np.array([0.0, c.home_y, c.home_z])
         self._obs = self._read()
         self.ego = EgoController(c.ego, goals, np.array([0.0, -c.home_y, c.home_z]))
-        self._partner_holding = False
         return self._record(None)
 
     def _segment_at(self, t: int) -> int:
@@ -247,6 +246,13 @@ class SharedWorkspace(Environment):
         if self._sim is not None:
             self._sim.close()
             self._sim = None
+
+    @classmethod
+    def raw_steps_per_s(cls, config: PluginConfig, steps: int = 200) -> float:
+        """Raw TwoRobotPickCube-v1 stepping in the same control mode (bench.py)."""
+        from .bench import raw_steps_per_s
+
+        return raw_steps_per_s(steps)
 
     @classmethod
     def bench(cls, steps: int = 400) -> dict[str, float]:
