@@ -45,12 +45,13 @@ _LAZY: dict[str, str] = {
     ),
     # episodes, scoring and tables, for domain benchmarks, metrics, tables and figures
     **dict.fromkeys(["EpisodeTrace", "run_episode"], "regime.core.episode"),
-    **dict.fromkeys(["Detection", "alarm_onsets", "effective_warmup", "score_episode",
-                     "switch_f1"], "regime.core.detection"),
+    **dict.fromkeys(["Detection", "OperatingCurve", "alarm_onsets", "effective_warmup",
+                     "operating_curve", "score_episode", "switch_f1"], "regime.core.detection"),
     **dict.fromkeys(["Column", "EmptyResult", "Stat", "Table", "format_value"],
                     "regime.core.tables"),
     # stored results, for tables and figures
-    **dict.fromkeys(["Membership", "memberships", "read_traces"], "regime.core.store"),
+    **dict.fromkeys(["Membership", "OpenLoopScores", "memberships", "read_openloop",
+                     "read_traces"], "regime.core.store"),
     "Trace": "regime.core.traces",
     # caches that verify what they read back
     **dict.fromkeys(["CacheWarning", "read_verified", "write_verified"], "regime.core.cache"),
@@ -81,8 +82,10 @@ if TYPE_CHECKING:  # for type checkers and editors; at run time these load lazil
     from regime.core.dataset import EpisodeSet, Splits, cache_dir
     from regime.core.detection import (
         Detection,
+        OperatingCurve,
         alarm_onsets,
         effective_warmup,
+        operating_curve,
         score_episode,
         switch_f1,
     )
@@ -91,7 +94,13 @@ if TYPE_CHECKING:  # for type checkers and editors; at run time these load lazil
     from regime.core.fitting import FitContext
     from regime.core.matrix import config_tag, content_hash, format_loc
     from regime.core.registry import PluginError, Registry, load_registry
-    from regime.core.store import Membership, memberships, read_traces
+    from regime.core.store import (
+        Membership,
+        OpenLoopScores,
+        memberships,
+        read_openloop,
+        read_traces,
+    )
     from regime.core.tables import Column, EmptyResult, Stat, Table, format_value
     from regime.core.traces import Trace
     from regime.core.training import (
@@ -131,6 +140,8 @@ __all__ = [
     "LearnedDetector",
     "Membership",
     "Metric",
+    "OpenLoopScores",
+    "OperatingCurve",
     "PartnerPolicy",
     "PluginConfig",
     "PluginError",
@@ -161,7 +172,9 @@ __all__ = [
     "make_environment",
     "make_plugin",
     "memberships",
+    "operating_curve",
     "optimise",
+    "read_openloop",
     "read_traces",
     "read_verified",
     "rng",

@@ -123,6 +123,8 @@ def sampled_prices(timings: Iterable[TaskTiming], cells: list[Cell]) -> Prices:
             if t.steps:
                 data[t.domain].append((t.cpu_s - t.setup_s, t.steps))
             continue
+        if t.stage == "openloop":
+            continue  # not projected (docs/cost.md)
         key = (t.domain, t.detector or "")
         if t.stage == "episode":
             test[key].append(t.cpu_s / t.steps)

@@ -23,7 +23,7 @@ class TaskTiming:
     """One finished task: its stage, what it belonged to, when and where it ran (wall clock
     in the worker), the simulator steps it played, and for a prepare task its fit record."""
 
-    stage: str  # dataset, prepare, episode
+    stage: str  # dataset, prepare, openloop, episode
     domain: str  # domain label
     detector: str | None  # detector label (None for a dataset)
     started: float
@@ -91,6 +91,8 @@ def stage_rows(timings: list[TaskTiming], floors: dict[str, float] | None = None
             add("dataset", t.domain, "", t.cpu_s, t.steps, t.cached, wall=t.wall_s)
         elif t.stage == "episode":
             add("episodes", t.domain, t.detector or "", t.cpu_s, t.steps, wall=t.wall_s)
+        elif t.stage == "openloop":
+            add("open-loop scoring", t.domain, t.detector or "", t.cpu_s, wall=t.wall_s)
         else:
             stages = t.fit.get("stages") or {}
             rest = t.cpu_s
@@ -107,7 +109,8 @@ def stage_rows(timings: list[TaskTiming], floors: dict[str, float] | None = None
             add("fit overhead", t.domain, t.detector or "", max(rest - calibration, 0.0),
                 cached=t.cached)
     rows = []
-    order = ("dataset", "backbone", "fit", "fit overhead", "calibration", "episodes")
+    order = ("dataset", "backbone", "fit", "fit overhead", "calibration", "open-loop scoring",
+             "episodes")
     for (stage, domain, detector), g in sorted(
             groups.items(), key=lambda kv: (order.index(kv[0][0]), kv[0][1], kv[0][2])):
         floor = floors.get(domain)

@@ -11,6 +11,7 @@ switch_window: [30, 100]
 traces: {episodes: 0}
 training: {train_episodes: 240, val_episodes: 48, epochs: 50}
 calibration: {tolerance: 3}
+openloop: {episodes: 48}  # paper-main-r's open-loop scoring episodes (`operating`)
 domains:
   - name: maniskill
 detectors:
