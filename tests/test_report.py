@@ -342,3 +342,28 @@ def test_report_at_reduced_scale_reads_the_reduced_matrices(tmp_path):
     for name in ("paper-main", "paper-extended", "paper-overcooked"):
         assert f"{name} (stored as {name}-r)" in text
     assert "paper-ablation (stored as my-ablation)" in text
+
+
+def test_threshold_free_section_ranks_the_methods_from_the_operating_table():
+    """Where a paper matrix's stored matrix has open-loop scores, the report shows its
+    `operating` table and ranks the methods (not the controls) by area and by detection at
+    the calibrated threshold; without open-loop scores there is no such section."""
+    from test_tables import make_store
+
+    from regime.plugins.metrics import report
+
+    store = make_store()
+    blocks = report.build(store.db, load_registry(), load_paper(), load_claims(),
+                          {"paper-main": report.Source("toy")})
+    md = report.render(blocks)[0]
+    part = md[md.index("## Beyond the paper: threshold-free detection"):]
+    part = part[:part.index("\n## ", 3)]
+    assert "`regime table --table operating --matrix toy --tolerance 3`" in part
+    rows = {r["Method"]: r for r in grid(part)}
+    assert set(rows) == {"oracle", "ua-tom", "no-detect"}
+    assert rows["ua-tom"]["Area (FA ≤ 1) ↑"] == "0.844 ± 0.156"  # test_tables: (0.6875 + 1) / 2
+    assert "by area: ua-tom 0.844" in part and "calibrated threshold: ua-tom 87.5" in part
+    assert "oracle" not in part[part.index("by area"):]  # controls are not ranked
+    bare = report.render(report.build(Store.memory().db, load_registry(), load_paper(),
+                                      load_claims()))[0]
+    assert "Beyond the paper" not in bare

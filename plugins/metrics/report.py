@@ -446,6 +446,51 @@ def provenance_section(db: sqlite_utils.Database, matrices: Iterable[str]) -> li
     return blocks
 
 
+def _ranking(table: Table, rows: list[dict[str, Any]], column: str) -> str:
+    """Method rows ordered by a column's mean, best first, with their values."""
+    col = next(c for c in table.columns if c.name == column)
+    ranked = sorted((r for r in rows if finite(getattr(r.get(column), "mean", None))),
+                    key=lambda r: -r[column].mean)
+    return ", ".join(f"{r['Method']} {format_value(Stat(r[column].mean), col)}"
+                     for r in ranked)
+
+
+def operating_section(tables: OurTables, paper: Paper) -> list[Block]:
+    """Our threshold-free view (not in the paper) of each paper matrix whose stored matrix
+    has open-loop scoring episodes: a method's standing at the calibrated threshold can hang
+    on where that threshold landed, its area under detection against false alarms cannot."""
+    blocks: list[Block] = []
+    for matrix in paper.protocols:
+        table = tables.table("operating", matrix, DEFAULT_TOLERANCE)
+        if not isinstance(table, Table):
+            continue
+        source = tables.source(matrix)
+        blocks += [Heading(f"{matrix}: {table.title.lower()}", 3),
+                   Paragraph(f"Ours: `regime table --table operating --matrix {source.matrix} "
+                             f"--tolerance {DEFAULT_TOLERANCE}`, matrix {source}.")]
+        header = [c.title for c in table.columns]
+        body = [[format_value(r.get(c.name), c) for c in table.columns] for r in table.rows]
+        blocks.append(Grid(header, body, list(table.notes)))
+        roles = {c.method: c.role for c in tables.cells(matrix)}
+        methods = [r for r in table.rows if roles.get(r["Method"]) == "method"]
+        ranking = []
+        for condition in dict.fromkeys(r.get("Domain", "") for r in methods):
+            rows = [r for r in methods if r.get("Domain", "") == condition]
+            where = f"{condition}: " if condition else ""
+            ranking += [f"{where}by area: {_ranking(table, rows, 'Area')}",
+                        f"{where}by detection at the calibrated threshold: "
+                        f"{_ranking(table, rows, 'Det. cal.')}"]
+        if ranking:
+            blocks.append(Bullets(ranking))
+    if not blocks:
+        return []
+    return [Heading("Beyond the paper: threshold-free detection"),
+            Paragraph("Hard detection at ±3 against false alarms per episode as the threshold "
+                      "sweeps, on open-loop scoring episodes every detector of a seed shares "
+                      "(docs/metrics.md); the methods (not the controls) ranked by the area "
+                      "and by detection at their calibrated threshold.")] + blocks
+
+
 def build(db: sqlite_utils.Database, registry: Registry, paper: Paper, claims: list[Claim],
           sources: dict[str, Source] | None = None, db_name: str = "results.db") -> list[Block]:
     """The whole report as a document."""
@@ -467,6 +512,7 @@ def build(db: sqlite_utils.Database, registry: Registry, paper: Paper, claims: l
     blocks.append(Heading("Tables"))
     for table_id in paper.all_tables():
         blocks += table_section(tables, paper, table_id)
+    blocks += operating_section(tables, paper)
     blocks += claims_section(judged, paper, tables)
     blocks += provenance_section(db, [tables.stored(m) for m in paper.protocols])
     return blocks
