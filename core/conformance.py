@@ -36,7 +36,7 @@ import numpy as np
 import torch
 
 from regime.core.dataset import EpisodeSet, Splits
-from regime.core.episode import truth_at
+from regime.core.episode import SUM_TOLERANCE, truth_at
 from regime.core.fitting import FitContext
 from regime.core.interfaces import Detector, DetectorOutput, DomainInfo, EpisodeContext, Truth
 from regime.core.registry import Registry
@@ -360,7 +360,8 @@ def _output_problems(out: Any, domain: DomainInfo, t: int, embed: list[int]) -> 
     if probs is None or probs.shape != (k,):
         shape = None if probs is None else probs.shape
         problems.append(f"t={t}: type_probs has shape {shape}; expected ({k},), one per type")
-    elif not (np.isfinite(probs).all() and probs.min() >= -1e-6 and abs(probs.sum() - 1) < 1e-4):
+    elif not (np.isfinite(probs).all() and probs.min() >= -SUM_TOLERANCE
+            and abs(probs.sum() - 1) <= SUM_TOLERANCE):
         problems.append(f"t={t}: type_probs {probs.round(4).tolist()} is not a distribution")
     if out.action_pred is not None:
         pred = _numeric(out.action_pred)
@@ -369,7 +370,7 @@ def _output_problems(out: Any, domain: DomainInfo, t: int, embed: list[int]) -> 
             problems.append(f"t={t}: action_pred has shape {shape} or is not finite; "
                             f"expected ({a},)")
         elif domain.action_kind == "discrete" and not (
-                pred.min() >= -1e-6 and abs(pred.sum() - 1) < 1e-4):
+                pred.min() >= -SUM_TOLERANCE and abs(pred.sum() - 1) <= SUM_TOLERANCE):
             problems.append(f"t={t}: action_pred of a discrete domain is not a distribution")
     if out.embedding is not None:
         emb = _numeric(out.embedding)
