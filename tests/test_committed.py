@@ -33,4 +33,3 @@ def test_reproduction_md_is_the_report_of_the_committed_db(tmp_path, monkeypatch
         "regenerate it with that command")
     assert html.read_text() == (ROOT / "REPRODUCTION.html").read_text()
     assert _digest(ROOT / "results.db") == before
-    assert not (ROOT / "results.db-wal").exists() or before == _digest(ROOT / "results.db")
