@@ -662,13 +662,32 @@ def report(
     for path, option in ((out_path, "--out"), (html, "--html")):
         if not path.parent.is_dir():
             fail(f"{option}: {path.parent} is not a folder")
-    blocks = rep.build(store.db, _registry(), paper, claims, sources, db_name=str(db))
+    registry = _registry()
+    blocks = rep.build(store.db, registry, paper, claims, sources, db_name=str(db),
+                       full_cost=_full_cost(store.db, registry) if sources else None)
     markdown, page = rep.render(blocks)
     try:
         rep.write_atomic({out_path: markdown, html: page})
     except OSError as exc:
         fail(f"{exc.filename or out_path}: cannot write: {exc.strerror}")
     out.print(f"{out_path}, {html}")
+
+
+def _full_cost(db: Any, registry: Any, workers: int = 2) -> dict[str, Any] | None:
+    """What the paper's full-size matrices would cost on one machine with `workers`, priced
+    from the times `db` stores (`regime bench cost --db DB --machines 1`); None without
+    stored times."""
+    from regime.core.cost import estimate, measured_prices
+
+    prices = measured_prices(db)
+    if not prices.step_s:
+        return None
+    specs = _load_matrices(_paper_matrices(Scale.full), registry)
+    cost = _cost_row("all", estimate([m for _, m in specs], registry, prices, [workers]))
+    return {"workers": workers, "wall_h": cost[f"wall_h_{workers}w"],
+            "test_cpu_h": cost["test_cpu_h"], "data_cpu_h": cost["data_cpu_h"],
+            "fit_cpu_h": cost["fit_cpu_h"], "unmeasured": cost["unmeasured"],
+            "matrices": [p.name for p, _ in specs]}
 
 
 @app.command()

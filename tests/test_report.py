@@ -367,3 +367,30 @@ def test_threshold_free_section_ranks_the_methods_from_the_operating_table():
     bare = report.render(report.build(Store.memory().db, load_registry(), load_paper(),
                                       load_claims()))[0]
     assert "Beyond the paper" not in bare
+
+
+def test_a_report_of_other_matrices_states_the_full_protocols_projected_cost(reported,
+                                                                             tmp_path):
+    """Read from other (e.g. reduced) matrices, the report says what the paper's full-size
+    matrices would cost on one 2-worker machine: `regime bench cost --machines 1`'s figures
+    from the same db. Without stored times it says nothing of cost."""
+    import json
+
+    db = reported[0]
+    out = tmp_path / "R.md"
+    result = invoke("report", "--db", db, "--out", out, "--html", tmp_path / "R.html",
+                    "--matrix", "paper-main=paper-main")
+    assert result.exit_code == 0, result.output
+    text = out.read_text()
+    result = invoke("bench", "cost", "--db", db, "--machines", 1, "--format", "json")
+    assert result.exit_code == 0, result.output
+    (every,) = [r for r in json.loads(result.output) if r["matrices"] == "all"]
+    assert f"would take about **{every['wall_h_2w']:.1f} h** on one machine with 2 workers" \
+        in text
+    assert f"{every['fit_cpu_h']:.1f} of fits" in text
+    assert f"`regime bench cost --db {db} --machines 1`" in text
+    Store.open(tmp_path / "empty.db")
+    result = invoke("report", "--db", tmp_path / "empty.db", "--out", out, "--html",
+                    tmp_path / "R.html", "--scale", "reduced")
+    assert result.exit_code == 0, result.output
+    assert "full protocol" not in out.read_text()

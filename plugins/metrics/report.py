@@ -300,6 +300,18 @@ SCALE_ROWS = {"methods": "Methods", "seeds": "Seeds",
               "train_episodes": "Training episodes per seed", "epochs": "Epochs"}
 
 
+def cost_paragraph(cost: dict[str, Any], db_name: str) -> Paragraph:
+    unmeasured = (f"; not measured here, so priced as the slowest measured detector or the "
+                  f"domain's mean: {cost['unmeasured']}" if cost["unmeasured"] else "")
+    return Paragraph(
+        f"The paper's full protocol ({', '.join(cost['matrices'])}) would take about "
+        f"**{cost['wall_h']:.1f} h** on one machine with {cost['workers']} workers: "
+        f"{cost['test_cpu_h']:.1f} CPU-h of test episodes, {cost['data_cpu_h']:.1f} of "
+        f"open-loop datasets, {cost['fit_cpu_h']:.1f} of fits, priced from the per-step and "
+        f"per-fit times this db stores (`regime bench cost --db {db_name} --machines 1`; an "
+        f"estimate{unmeasured}).")
+
+
 def scale_section(tables: OurTables, paper: Paper) -> list[Block]:
     rows = []
     for matrix, protocol in paper.protocols.items():
@@ -492,8 +504,10 @@ def operating_section(tables: OurTables, paper: Paper) -> list[Block]:
 
 
 def build(db: sqlite_utils.Database, registry: Registry, paper: Paper, claims: list[Claim],
-          sources: dict[str, Source] | None = None, db_name: str = "results.db") -> list[Block]:
-    """The whole report as a document."""
+          sources: dict[str, Source] | None = None, db_name: str = "results.db",
+          full_cost: dict[str, Any] | None = None) -> list[Block]:
+    """The whole report as a document; `full_cost`: what the full protocol would cost, for a
+    report read from other (reduced) matrices."""
     tables = OurTables(db, registry, sources)
     judged = judge_all(tables, paper, claims)
     blocks: list[Block] = [
@@ -509,6 +523,8 @@ def build(db: sqlite_utils.Database, registry: Registry, paper: Paper, claims: l
     ]
     blocks += verdict_section(judged)
     blocks += scale_section(tables, paper)
+    if full_cost is not None:
+        blocks.append(cost_paragraph(full_cost, db_name))
     blocks.append(Heading("Tables"))
     for table_id in paper.all_tables():
         blocks += table_section(tables, paper, table_id)
