@@ -301,8 +301,10 @@ SCALE_ROWS = {"methods": "Methods", "seeds": "Seeds",
 
 
 def cost_paragraph(cost: dict[str, Any], db_name: str) -> Paragraph:
-    unmeasured = (f"; not measured here, so priced as the slowest measured detector or the "
-                  f"domain's mean: {cost['unmeasured']}" if cost["unmeasured"] else "")
+    guessed = [g for g in cost["unmeasured"].split(", ") if g]
+    unmeasured = (f"; {len(guessed)} not measured here, so priced as the slowest measured "
+                  f"detector or the domain's mean: {', '.join(guessed[:4])}"
+                  + (", ..." if len(guessed) > 4 else "") if guessed else "")
     return Paragraph(
         f"The paper's full protocol ({', '.join(cost['matrices'])}) would take about "
         f"**{cost['wall_h']:.1f} h** on one machine with {cost['workers']} workers: "
