@@ -5,22 +5,47 @@ reading the db for it changes nothing in it."""
 from __future__ import annotations
 
 import hashlib
+import sqlite3
 from pathlib import Path
 
 import pytest
 from typer.testing import CliRunner
 
 from regime.cli import app
+from regime.core.matrix import expand, load_matrix
+from regime.core.registry import load_registry
 
 ROOT = Path(__file__).resolve().parent.parent
+COMMITTED = pytest.mark.skipif(not (ROOT / "REPRODUCTION.md").exists(),
+                               reason="no committed report yet")
 
 
 def _digest(path: Path) -> str:
     return hashlib.sha256(path.read_bytes()).hexdigest()
 
 
+@pytest.fixture(scope="module")
+def registry():
+    return load_registry()
+
+
+@COMMITTED
+@pytest.mark.parametrize("matrix", sorted((ROOT / "experiments" / "reduced").glob("*.yaml")),
+                         ids=lambda p: p.stem)
+def test_the_committed_db_holds_every_reduced_cell_as_the_code_defines_it(matrix, registry):
+    """Every cell of the reduced matrices, with the identity today's code gives it (code
+    versions included), is stored done: the committed results are not stale against the
+    code, and a change that alters an identity without a rerun fails here."""
+    db = sqlite3.connect(f"file:{ROOT / 'results.db'}?mode=ro", uri=True)
+    status = dict(db.execute("select hash, status from cells"))
+    cells = expand(load_matrix(matrix, registry, None), registry)
+    missing = [f"{c.detector_label} s{c.seed} on {c.domain_label}" for c in cells
+               if status.get(c.hash) != "done"]
+    assert not missing, f"{matrix.name}: not stored as done: {missing[:5]}"
+
+
 @pytest.mark.slow
-@pytest.mark.skipif(not (ROOT / "REPRODUCTION.md").exists(), reason="no committed report yet")
+@COMMITTED
 def test_reproduction_md_is_the_report_of_the_committed_db(tmp_path, monkeypatch):
     monkeypatch.chdir(ROOT)  # the report names the db as given: results.db
     before = _digest(ROOT / "results.db")
