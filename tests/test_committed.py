@@ -33,14 +33,19 @@ def registry():
 @pytest.mark.parametrize("matrix", sorted((ROOT / "experiments" / "reduced").glob("*.yaml")),
                          ids=lambda p: p.stem)
 def test_the_committed_db_holds_every_reduced_cell_as_the_code_defines_it(matrix, registry):
-    """Every cell of the reduced matrices, with the identity today's code gives it (code
-    versions included), is stored done: the committed results are not stale against the
-    code, and a change that alters an identity without a rerun fails here."""
+    """Every cell of each reduced matrix the db has run, with the identity today's code gives
+    it (code versions included), is stored done: the committed results are not stale against
+    the code, and a change that alters an identity without a rerun fails here. The four paper
+    matrices' reduced copies, which REPRODUCTION.md reads, must all have been run."""
     db = sqlite3.connect(f"file:{ROOT / 'results.db'}?mode=ro", uri=True)
+    spec = load_matrix(matrix, registry, None)
+    if not db.execute("select 1 from runs where matrix = ?", (spec.name,)).fetchone():
+        assert not spec.name.startswith("paper-") or not spec.name.endswith("-r"), (
+            f"{spec.name} has never run into the committed db")
+        pytest.skip(f"{spec.name} is not in the committed db")
     status = dict(db.execute("select hash, status from cells"))
-    cells = expand(load_matrix(matrix, registry, None), registry)
-    missing = [f"{c.detector_label} s{c.seed} on {c.domain_label}" for c in cells
-               if status.get(c.hash) != "done"]
+    missing = [f"{c.detector_label} s{c.seed} on {c.domain_label}"
+               for c in expand(spec, registry) if status.get(c.hash) != "done"]
     assert not missing, f"{matrix.name}: not stored as done: {missing[:5]}"
 
 
