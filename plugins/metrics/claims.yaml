@@ -137,7 +137,10 @@ claims:
     table: adaptation
     checks:
       - rule: bounds
-        rows: [Oracle, Ctx-Cond., UA-ToM (MS), Mamba, LIAM, UA-ToM]
+        # not the paper's zero-shot "UA-ToM" row (trained on Overcooked): we do not run it
+        # (docs/fidelity.md, "Cross-domain heads"), so a claim that names it would be
+        # not comparable here whatever the other rows say
+        rows: [Oracle, Ctx-Cond., UA-ToM (MS), Mamba, LIAM]
         columns: [Det%]
         min: {figure: saturation}
         tolerance: 0
@@ -163,7 +166,7 @@ claims:
       - rule: extreme
         direction: lowest
         row: UA-ToM (MS)
-        among: [Oracle, Ctx-Cond., Mamba, LIAM, UA-ToM, No Detection]
+        among: [Oracle, Ctx-Cond., Mamba, LIAM, No Detection]  # no zero-shot row (above)
         columns: [CRT]
         tolerance: 0
 
