@@ -175,7 +175,7 @@ def test_a_run_records_its_pid_and_host(stored):
 WRITER = """\
 name: writers
 seeds: {seeds}
-episodes_per_seed: 6
+episodes_per_seed: 40  # seconds of writing each, so the runs overlap even on a loaded machine
 horizon: 60
 switch_window: [20, 40]
 traces: {{episodes: 1}}
