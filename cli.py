@@ -1060,6 +1060,22 @@ def bench_cost(
                    f"schedule on N workers, {cores} per machine; an estimate)")
 
 
+def _matrix_domain(matrix: Path, domain: str | None, registry: Any) -> tuple[Any, str]:
+    """A bench command's matrix and the evaluated domain (label) it names, the first by
+    default; one-line errors for either."""
+    from regime.core.matrix import MatrixError, load_matrix
+
+    try:
+        spec = load_matrix(matrix, registry)
+    except MatrixError as exc:
+        fail(exc.problems)
+    labels = [d.key for d in spec.domains if d.evaluate]
+    label = domain or labels[0]
+    if label not in labels:
+        fail(f"--domain: expected one of {labels}; got {label!r}")
+    return spec, label
+
+
 @bench_app.command("matrix")
 def bench_matrix(
     matrices: Annotated[list[Path] | None, typer.Argument(help="Default: experiments/paper-*.")]
@@ -1170,18 +1186,10 @@ def bench_sweep(
     from pydantic import ValidationError
 
     from regime.core import bench
-    from regime.core.matrix import MatrixError, load_matrix
     from regime.core.registry import PluginError
 
     registry = _registry()
-    try:
-        spec = load_matrix(matrix, registry)
-    except MatrixError as exc:
-        fail(exc.problems)
-    labels = [d.key for d in spec.domains if d.evaluate]
-    label = domain or labels[0]
-    if label not in labels:
-        fail(f"--domain: expected one of {labels}; got {label!r}")
+    spec, label = _matrix_domain(matrix, domain, registry)
     try:
         cls = registry.get("detector", detector)
     except PluginError as exc:
@@ -1256,17 +1264,9 @@ def bench_diagnose(
     learning curves per loss term, the switch head's calibration, and variants (switch
     weighting, pathways, windows vs whole episodes) fitted like `regime run`'s cells."""
     from regime.core import diagnose
-    from regime.core.matrix import MatrixError, load_matrix
 
     registry = _registry()
-    try:
-        spec = load_matrix(matrix, registry)
-    except MatrixError as exc:
-        fail(exc.problems)
-    labels = [d.key for d in spec.domains if d.evaluate]
-    label = domain or labels[0]
-    if label not in labels:
-        fail(f"--domain: expected one of {labels}; got {label!r}")
+    spec, label = _matrix_domain(matrix, domain, registry)
     families = list(diagnose.FAMILIES) if not vary else [] if vary == ["none"] else vary
     unknown = [f for f in families if f not in diagnose.FAMILIES]
     if unknown:
