@@ -448,9 +448,9 @@ def reproduce(
 ) -> None:
     """Run the matrices, then build each table and figure a matrix lists (`tables:`,
     `figures:`) from that matrix's cells alone, into OUT/MATRIX/tables and OUT/MATRIX/figures.
-    A matrix that lists the `inference` table gets its detectors' latency benchmark, stored
-    in the db, first. Exit code 1 when some cells failed (the rest is stored and reported)
-    or a listed table or figure could not be built."""
+    A matrix that lists the `inference` table gets its detectors' latency benchmark (as the
+    matrix configures them), stored in the db, first. Exit code 1 when some cells failed
+    (the rest is stored and reported) or a listed table or figure could not be built."""
     from regime.core import bench, tables
     from regime.core.matrix import MatrixError, load_matrix
     from regime.core.store import Store
@@ -477,11 +477,10 @@ def reproduce(
     store = Store.open(db)  # writes the latency benchmarks
     for spec in specs:
         if any(t.name == "inference" for t in spec.tables):
-            names = list(dict.fromkeys(d.name for d in spec.detectors))
-            evaluated = next(d.name for d in spec.domains if d.evaluate)
-            _store_latency(store, bench.latency(registry, names, evaluated, latency_steps),
-                           spec.name)
-            out.print(f"{spec.name}: latency benchmark of {len(names)} detectors stored")
+            rows = bench.matrix_latency(registry, spec, latency_steps)
+            _store_latency(store, rows, spec.name)
+            out.print(f"{spec.name}: latency benchmark of "
+                      f"{len({d.key for d in spec.detectors})} detectors stored")
     missing = []
     for spec in specs:
         if not spec.tables and not spec.figures:

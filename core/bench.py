@@ -17,39 +17,48 @@ import numpy as np
 import torch
 
 from regime.core.episode import truth_at
+from regime.core.factory import make_plugin
 from regime.core.fitting import FitContext
 from regime.core.interfaces import DomainInfo, EpisodeContext
+from regime.core.matrix import Matrix
 from regime.core.registry import Registry
 
 BUDGET_MS = 50.0  # paper Sec. "Metrics": a 50 ms control loop
 
 
-def resolve_info(registry: Registry, domain: str | DomainInfo) -> DomainInfo:
-    """A domain's DomainInfo without starting its simulator."""
+def resolve_info(registry: Registry, domain: str | DomainInfo,
+                 options: dict[str, Any] | None = None) -> DomainInfo:
+    """A domain's DomainInfo without starting its simulator; `options`: a matrix's domain
+    options (they may change its shapes)."""
     if isinstance(domain, DomainInfo):
         return domain
     cls = registry.get("domain", domain)
     partners = {p: registry.get("partner", p, domain=domain)()
                 for p in registry.names("partner", domain=domain)}
-    env = cls(None, partners)
+    env = cls(cls.Config.model_validate(options) if options else None, partners)
     try:
         return env.info
     finally:
         env.close()
 
 
-def _context(registry: Registry, info: DomainInfo, seed: int, cache: Path,
-             backbone: str) -> FitContext:
-    cls = registry.get("backbone", backbone)
-    return FitContext(seed, {"window": 50}, cls(None, info), cache, info)
+def _default(field: str) -> dict[str, Any]:
+    """A matrix's default for `field` (its backbone, its training options): benchmarks that
+    name no matrix time what a matrix that names none would run."""
+    return Matrix.model_fields[field].get_default(call_default_factory=True).model_dump()
 
 
 def build_untrained(registry: Registry, name: str, info: DomainInfo, params: dict[str, Any],
-                    cache: Path, seed: int = 0, backbone: str = "state-mlp"):
+                    cache: Path, seed: int = 0, backbone: dict[str, Any] | None = None,
+                    training: dict[str, Any] | None = None):
+    """A detector with seeded, untrained weights, on `backbone` ({"name", "params"}) and with
+    the matrix `training` options (its window); both default to a matrix's defaults."""
     cls = registry.get("detector", name)
     det = cls(cls.Config(**params), info)
     if hasattr(det, "init_untrained"):
-        det.init_untrained(_context(registry, info, seed, cache, backbone))
+        encoder = make_plugin("backbone", backbone or _default("backbone"), registry, info)
+        det.init_untrained(FitContext(seed, training or _default("training"), encoder, cache,
+                                      info))
     elif cls.learned:
         raise TypeError(f"{name} is learned but has no init_untrained(fit)")
     return det
@@ -119,31 +128,65 @@ def latency(
     or in `params["mode"]` only. `params` are options of every detector, recorded with each
     row as `options` (the inference table labels such rows apart from the defaults). With
     `reference`, a last row times a same-size throwaway eager model (machine load)."""
-    info = resolve_info(registry, domain_info)
-    options = dict(params or {})
-    if "mode" in options:
-        modes = (options.pop("mode"),)
-    labelled = {"options": options} if options else {}
+    timed = [(name, name, dict(params or {})) for name in detector_names]
+    return _latency(registry, timed, resolve_info(registry, domain_info), steps, warmup, modes,
+                    reference)
+
+
+def matrix_latency(registry: Registry, matrix: Matrix, steps: int = 500,
+                   warmup: int = 50) -> list[dict[str, Any]]:
+    """`latency` of each detector entry of `matrix` as the matrix runs it: the entry's params,
+    the matrix's backbone and window, its first evaluated domain's shapes (and options).
+    Rows are named by the entry's label; what differs from the defaults is recorded as
+    `options`, so the inference table never shows such a row as the default's."""
+    domain = next(d for d in matrix.domains if d.evaluate)
+    info = resolve_info(registry, domain.name, domain.options)
+    backbone, training = matrix.backbone.model_dump(), matrix.training.model_dump()
+    setup: dict[str, Any] = {}
+    if backbone != _default("backbone"):
+        setup["backbone"] = backbone["name"] + (
+            f"({', '.join(f'{k}={v}' for k, v in sorted(backbone['params'].items()))})"
+            if backbone["params"] else "")
+    if training["window"] != _default("training")["window"]:
+        setup["window"] = training["window"]
+    entries = {d.key: d for d in matrix.detectors}  # one row set per label
+    timed = [(key, d.name, dict(d.params)) for key, d in entries.items()]
+    return _latency(registry, timed, info, steps, warmup, ("stream", "window"), True,
+                    backbone, training, setup)
+
+
+def _latency(registry: Registry, timed: list[tuple[str, str, dict[str, Any]]],
+             info: DomainInfo, steps: int, warmup: int, modes: tuple[str, ...],
+             reference: bool, backbone: dict[str, Any] | None = None,
+             training: dict[str, Any] | None = None,
+             setup: dict[str, Any] | None = None) -> list[dict[str, Any]]:
+    """Rows for each (label, detector, params) of `timed`; `setup`: non-default backbone or
+    window, recorded in every row's `options`."""
     threads = torch.get_num_threads()
     torch.set_num_threads(1)
     rows: list[dict[str, Any]] = []
     try:
         with tempfile.TemporaryDirectory() as tmp:
-            for name in detector_names:
+            for label, name, params in timed:
+                options = dict(params)
+                chosen = (options.pop("mode"),) if "mode" in options else modes
+                shown = {**options, **(setup or {})}
+                labelled = {"options": shown} if shown else {}
                 cls = registry.get("detector", name)
                 has_mode = "mode" in cls.Config.model_fields
-                for mode in modes if has_mode else ("stream",):
+                for mode in chosen if has_mode else ("stream",):
                     given = {**options, "mode": mode} if has_mode else options
                     try:
-                        det = build_untrained(registry, name, info, given, Path(tmp))
+                        det = build_untrained(registry, name, info, given, Path(tmp),
+                                              backbone=backbone, training=training)
                         ms = time_steps(det, info, steps, warmup)
                     except Exception as exc:  # one broken detector must not hide the rest
-                        rows.append({"detector": name, "mode": mode, **labelled,
+                        rows.append({"detector": label, "mode": mode, **labelled,
                                      "error": repr(exc)})
                         continue
                     mean = float(ms.mean())
                     rows.append({
-                        "detector": name,
+                        "detector": label,
                         "mode": mode,
                         **labelled,
                         "params": int(det.parameter_count()),
@@ -273,8 +316,8 @@ def small_run(
                 cls = registry.get("detector", name)
                 params = {"epochs": epochs} if "epochs" in cls.Config.model_fields else {}
                 det = cls(cls.Config(**params), info)
-                backbone = registry.get("backbone", "state-mlp")(None, info)
-                fit = FitContext(seed, {"window": 50}, backbone, cache or Path(tmp), info)
+                backbone = make_plugin("backbone", _default("backbone"), registry, info)
+                fit = FitContext(seed, _default("training"), backbone, cache or Path(tmp), info)
                 start = time.perf_counter()
                 det.fit(splits, fit)
                 fit_s = time.perf_counter() - start

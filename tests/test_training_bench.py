@@ -4,6 +4,7 @@ from __future__ import annotations
 
 from regime import DomainInfo
 from regime.core import bench
+from regime.core.matrix import Matrix
 from regime.core.registry import load_registry
 
 REGISTRY = load_registry()
@@ -28,3 +29,35 @@ def test_train_throughput_compares_scan_and_loop():
     row = rows[0]
     assert row["scan_windows_per_s"] > 0 and row["loop_windows_per_s"] > 0
     assert row["speedup"] == round(row["scan_windows_per_s"] / row["loop_windows_per_s"], 2)
+
+
+def test_matrix_latency_times_each_entry_as_the_matrix_configures_it():
+    """reproduce's latency benchmark: the entry's params, the matrix's backbone and window,
+    each recorded so that no row stands for a default it was not timed with."""
+    matrix = Matrix.model_validate({
+        "name": "m", "seeds": [0], "episodes_per_seed": 1, "domains": [{"name": "overcooked"}],
+        "backbone": {"name": "state-mlp", "params": {"out_dim": 16}},
+        "training": {"window": 20},
+        "detectors": [{"name": "gru", "label": "gru-small", "params": {"hidden": 8}},
+                      {"name": "gru"}, {"name": "no-detect"}]})
+    rows = bench.matrix_latency(REGISTRY, matrix, steps=10, warmup=2)
+    timed = {(r["detector"], r["mode"]): r for r in rows}
+    assert set(timed) == {("gru-small", "stream"), ("gru-small", "window"), ("gru", "stream"),
+                          ("gru", "window"), ("no-detect", "stream"),
+                          ("reference-eager", "stream")}
+    setup = {"backbone": "state-mlp(out_dim=16)", "window": 20}
+    assert timed[("gru", "stream")]["options"] == setup
+    assert timed[("gru-small", "window")]["options"] == {"hidden": 8, **setup}
+    assert timed[("gru-small", "stream")]["params"] < timed[("gru", "stream")]["params"]
+    defaults = bench.latency(REGISTRY, ["gru"], "overcooked", steps=10, warmup=2)
+    assert timed[("gru", "stream")]["params"] != defaults[0]["params"]  # the 16-wide backbone
+
+
+def test_build_untrained_uses_the_given_backbone_and_window(tmp_path):
+    info = bench.resolve_info(REGISTRY, "overcooked")
+    default = bench.build_untrained(REGISTRY, "gru", info, {}, tmp_path)
+    given = bench.build_untrained(REGISTRY, "gru", info, {}, tmp_path,
+                                  backbone={"name": "state-mlp", "params": {"out_dim": 16}},
+                                  training={"window": 20})
+    assert (default.T, given.T) == (50, 20)
+    assert default.backbone.out_dim == 64 and given.backbone.out_dim == 16
