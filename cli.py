@@ -708,11 +708,26 @@ def plugins(
         for row in rows:
             status = row["status"]
             style = {"ok": "green", "unavailable": "yellow"}.get(status.split(":")[0], "red")
-            grid.add_row(row["kind"], row["name"], row["provider"], row["version"], row["plugin"],
+            name = row["name"] + (" (default)" if row.get("default") else "")
+            grid.add_row(row["kind"], name, row["provider"], row["version"], row["plugin"],
                          f"[{style}]{escape(status)}[/{style}]")
         out.print(grid)
     if registry.problems():
         raise typer.Exit(1)
+
+
+DomainOption = Annotated[str | None, typer.Option(
+    help="Domain plugin name. Default: the registered default domain (`regime plugins`).")]
+
+
+def _default_of(registry: Any, kind: str, option: str) -> str:
+    """The default `kind` a plugin registers, for a command whose `option` was not given."""
+    from regime.core.registry import PluginError
+
+    try:
+        return registry.default(kind)
+    except PluginError as exc:
+        fail(f"{option}: {exc}")
 
 
 def _params(pairs: list[str] | None, option: str = "--param") -> dict[str, Any]:
@@ -838,15 +853,17 @@ def _print_figures(
 
 @bench_app.command("env")
 def bench_env(
-    domain: Annotated[str, typer.Option(help="Domain plugin name.")] = "maniskill",
+    domain: DomainOption = None,
     steps: Annotated[int, typer.Option(min=10)] = 400,
     format: Annotated[str, typer.Option("--format")] = "rich",
 ) -> None:
     """Episode-loop steps/s against the raw simulator, side by side."""
     from regime.core.registry import PluginError
 
+    registry = _registry()
+    domain = domain or _default_of(registry, "domain", "--domain")
     try:
-        cls = _registry().get("domain", domain)
+        cls = registry.get("domain", domain)
     except PluginError as exc:
         fail(f"--domain: {exc}")
     if not hasattr(cls, "bench"):
@@ -862,7 +879,7 @@ ADAPTATION_COLUMNS = ["detector", "episodes", "post_switch_collisions", "pre_swi
 
 @bench_app.command("adaptation")
 def bench_adaptation(
-    domain: Annotated[str, typer.Option(help="Domain plugin name.")] = "maniskill",
+    domain: DomainOption = None,
     episodes: Annotated[int, typer.Option(min=1, help="Test episodes per detector.")] = 48,
     seed: Annotated[int, typer.Option(help="Cell seed of the episodes (a matrix seed).")] = 0,
     protocol: Annotated[str | None, typer.Option(help="Default: the domain's first.")] = None,
@@ -878,6 +895,7 @@ def bench_adaptation(
     from regime.core.registry import PluginError
 
     registry = _registry()
+    domain = domain or _default_of(registry, "domain", "--domain")
     names = detectors or registry.with_role("no-detection") + registry.with_role("oracle")
     try:
         rows = bench.adaptation(registry, domain, names, episodes, seed, protocol)
@@ -900,7 +918,7 @@ def bench_latency(
     param: Annotated[list[str] | None, typer.Option(
         "--param", help="An option KEY=VALUE of every --detector (repeatable; VALUE is read as "
         "YAML); mode=stream|window times that mode only.")] = None,
-    domain: Annotated[str, typer.Option(help="Domain whose shapes to use.")] = "maniskill",
+    domain: DomainOption = None,
     steps: Annotated[int, typer.Option(min=10)] = 500,
     format: Annotated[str, typer.Option("--format")] = "rich",
     db: Annotated[Path | None, typer.Option(help="Also store the figures here.")] = None,
@@ -911,6 +929,7 @@ def bench_latency(
     from regime.core.store import Store, StoreError
 
     registry = _registry()
+    domain = domain or _default_of(registry, "domain", "--domain")
     params = _params(param)
     if params and not detectors:
         fail("--param: name the detectors it applies to with --detector")
@@ -1135,7 +1154,8 @@ def bench_matrix(
 @bench_app.command("train")
 def bench_train(
     detectors: Annotated[list[str] | None, typer.Option(
-        "--detector", help="Learned detector (repeatable; default ua-tom).")] = None,
+        "--detector", help="Learned detector (repeatable; default: the registered default "
+        "detector, `regime plugins`).")] = None,
     param: Annotated[list[str] | None, typer.Option(
         "--param", help="KEY=VALUE detector option (repeatable).")] = None,
     iters: Annotated[int, typer.Option(min=1, help="Timed steps per shape.")] = 3,
@@ -1151,7 +1171,7 @@ def bench_train(
     registry = _registry()
     params = _params(param or [], "--param")
     rows = []
-    for name in detectors or ["ua-tom"]:
+    for name in detectors or [_default_of(registry, "detector", "--detector")]:
         try:
             cls = registry.get("detector", name)
             cls.Config.model_validate(params)

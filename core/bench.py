@@ -20,7 +20,7 @@ from regime.core.episode import truth_at
 from regime.core.factory import make_plugin
 from regime.core.fitting import FitContext
 from regime.core.interfaces import DomainInfo, EpisodeContext
-from regime.core.matrix import Matrix
+from regime.core.matrix import Matrix, Training, chosen
 from regime.core.registry import Registry
 
 BUDGET_MS = 50.0  # paper Sec. "Metrics": a 50 ms control loop
@@ -42,10 +42,14 @@ def resolve_info(registry: Registry, domain: str | DomainInfo,
         env.close()
 
 
-def _default(field: str) -> dict[str, Any]:
-    """A matrix's default for `field` (its backbone, its training options): benchmarks that
-    name no matrix time what a matrix that names none would run."""
-    return Matrix.model_fields[field].get_default(call_default_factory=True).model_dump()
+def _default_training() -> dict[str, Any]:
+    """A matrix's default training options (its window): benchmarks that name no matrix
+    time what a matrix that names none would run."""
+    return Training().model_dump()
+
+
+def _default_backbone(registry: Registry) -> dict[str, Any]:
+    return {"name": registry.default("backbone"), "params": {}}
 
 
 def build_untrained(registry: Registry, name: str, info: DomainInfo, params: dict[str, Any],
@@ -56,8 +60,9 @@ def build_untrained(registry: Registry, name: str, info: DomainInfo, params: dic
     cls = registry.get("detector", name)
     det = cls(cls.Config(**params), info)
     if hasattr(det, "init_untrained"):
-        encoder = make_plugin("backbone", backbone or _default("backbone"), registry, info)
-        det.init_untrained(FitContext(seed, training or _default("training"), encoder, cache,
+        encoder = make_plugin("backbone", backbone or _default_backbone(registry), registry,
+                              info)
+        det.init_untrained(FitContext(seed, training or _default_training(), encoder, cache,
                                       info))
     elif cls.learned:
         raise TypeError(f"{name} is learned but has no init_untrained(fit)")
@@ -141,13 +146,14 @@ def matrix_latency(registry: Registry, matrix: Matrix, steps: int = 500,
     `options`, so the inference table never shows such a row as the default's."""
     domain = next(d for d in matrix.domains if d.evaluate)
     info = resolve_info(registry, domain.name, domain.options)
-    backbone, training = matrix.backbone.model_dump(), matrix.training.model_dump()
+    backbone = chosen(matrix, "backbone", registry).model_dump()
+    training = matrix.training.model_dump()
     setup: dict[str, Any] = {}
-    if backbone != _default("backbone"):
+    if backbone != _default_backbone(registry):
         setup["backbone"] = backbone["name"] + (
             f"({', '.join(f'{k}={v}' for k, v in sorted(backbone['params'].items()))})"
             if backbone["params"] else "")
-    if training["window"] != _default("training")["window"]:
+    if training["window"] != _default_training()["window"]:
         setup["window"] = training["window"]
     entries = {d.key: d for d in matrix.detectors}  # one row set per label
     timed = [(key, d.name, dict(d.params)) for key, d in entries.items()]
@@ -216,7 +222,7 @@ def _latency(registry: Registry, timed: list[tuple[str, str, dict[str, Any]]],
 
 def train_throughput(
     registry: Registry,
-    detector: str = "ua-tom",
+    detector: str,
     domain: str | DomainInfo | None = None,
     shapes: tuple[tuple[int, int], ...] = ((64, 50), (16, 200)),
     iters: int = 3,
@@ -316,8 +322,8 @@ def small_run(
                 cls = registry.get("detector", name)
                 params = {"epochs": epochs} if "epochs" in cls.Config.model_fields else {}
                 det = cls(cls.Config(**params), info)
-                backbone = make_plugin("backbone", _default("backbone"), registry, info)
-                fit = FitContext(seed, _default("training"), backbone, cache or Path(tmp), info)
+                backbone = make_plugin("backbone", _default_backbone(registry), registry, info)
+                fit = FitContext(seed, _default_training(), backbone, cache or Path(tmp), info)
                 start = time.perf_counter()
                 det.fit(splits, fit)
                 fit_s = time.perf_counter() - start
@@ -392,7 +398,8 @@ def sweep(
         env.close()
     info, data = splits.train.domain, splits.val
     cls = registry.get("detector", detector)
-    bcls = registry.get("backbone", matrix.backbone.name)
+    chosen_backbone = chosen(matrix, "backbone", registry)
+    bcls = registry.get("backbone", chosen_backbone.name)
     changes = [[int(c) for c in row if c >= 0] for row in data.change_times]
     rows = []
     threads = torch.get_num_threads()
@@ -401,7 +408,7 @@ def sweep(
         for values in product(*grid.values()):
             params = {**(base or {}), **dict(zip(grid, values, strict=True))}
             det = cls(cls.Config.model_validate(params), info)
-            backbone = bcls(bcls.Config.model_validate(matrix.backbone.params), info)
+            backbone = bcls(bcls.Config.model_validate(chosen_backbone.params), info)
             fit = FitContext(seed, training, backbone, cache_dir() / "checkpoints", info)
             fit.cache_dir.mkdir(parents=True, exist_ok=True)
             start = time.perf_counter()

@@ -264,7 +264,7 @@ class Subject:
     workdir: Path
     splits: Splits | None = None  # default: synthetic episodes of the domain's shapes
     episodes: list[Episode] | None = None  # probe inputs (>= 2); default: validation ones
-    backbone: str = "state-mlp"
+    backbone: str | None = None  # None: the registered default backbone
     training: dict[str, Any] = field(default_factory=lambda: dict(TRAINING))
 
     def __post_init__(self) -> None:
@@ -289,7 +289,8 @@ class Subject:
                 progress: Callable[[str, int, int], None] | None = None) -> FitContext:
         backbone = None
         if self.learned:
-            bcls = self.registry.get("backbone", self.backbone)
+            bcls = self.registry.get("backbone",
+                                     self.backbone or self.registry.default("backbone"))
             backbone = bcls(bcls.Config(), self.domain)
         ctx = FitContext(seed, dict(self.training), backbone, self.workdir / tag, self.domain)
         if progress is not None:

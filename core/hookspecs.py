@@ -5,7 +5,8 @@ implements any subset of these hooks with `@regime.hookimpl`. `register(name, ta
 a component name and either the class itself or a lazy ``"package.module:Class"`` string,
 imported only when a matrix uses it (so `regime plugins` stays fast with torch-heavy plugins);
 `register(Class)` takes the name from the class. `extra="x"` marks a component that needs
-its distribution's optional extra `x` (core/registry.py).
+its distribution's optional extra `x` (core/registry.py); `default=True` makes it its kind's
+default, used where a matrix or command names none (`Registry.default`).
 New keyword arguments may be added to these hooks; pluggy passes each implementation only
 the arguments it names, so old plugins keep working.
 """

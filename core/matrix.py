@@ -174,8 +174,8 @@ class Matrix(Strict):
     switch_window: tuple[int, int] = (30, 100)  # paper: t_s ~ U[30, 100]
     domains: list[DomainEntry] = Field(min_length=1)
     detectors: list[DetectorEntry] = Field(min_length=1)
-    adapter: PluginRef = PluginRef(name="belief")
-    backbone: PluginRef = PluginRef(name="state-mlp")
+    adapter: PluginRef | None = None  # None: the registered default adapter (`chosen`)
+    backbone: PluginRef | None = None  # None: the registered default backbone
     training: Training = Training()
     calibration: Calibration = Calibration()
     traces: Traces = Traces()
@@ -589,7 +589,11 @@ def validate_plugins(matrix: Matrix, registry: Registry, path: Path, root) -> li
                 if not found:
                     _check_adapter(acls, entry.adapter.params, described, matrix, report, loc)
     for field_name in ("adapter", "backbone"):
-        ref: PluginRef = getattr(matrix, field_name)
+        try:
+            ref = chosen(matrix, field_name, registry)
+        except PluginError as exc:
+            report((field_name,), f"{exc}; expected {field_name}: {{name: NAME}}")
+            continue
         cls = get(field_name, ref.name, (field_name, "name"))
         if cls is not None:
             found = _check_config(cls, ref.params, path, root, (field_name, "params"))
@@ -749,6 +753,13 @@ def resolve_domain(matrix: Matrix, entry: DomainEntry, registry: Registry) -> di
     }
 
 
+def chosen(matrix: Matrix, kind: str, registry: Registry) -> PluginRef:
+    """The matrix's `adapter` or `backbone`; when it names none, the one a plugin registers
+    as that kind's default (`regime plugins` marks it), so core names no component."""
+    ref = getattr(matrix, kind)
+    return ref if ref is not None else PluginRef(name=registry.default(kind))
+
+
 def expand(matrix: Matrix, registry: Registry) -> list[Cell]:
     """Cells in a stable order: domain x detector x seed.
 
@@ -762,12 +773,13 @@ def expand(matrix: Matrix, registry: Registry) -> list[Cell]:
     entries = {d.key: d for d in matrix.domains}
     cells = []
     evaluated = {d.key for d in matrix.domains if d.evaluate}
+    default_adapter, backbone = (chosen(matrix, f, registry) for f in ("adapter", "backbone"))
     for dkey, domain in domains.items():
         if dkey not in evaluated:
             continue
         for det in matrix.detectors:
             cls = registry.get("detector", det.name)
-            adapter_ref = det.adapter or entries[dkey].adapter or matrix.adapter
+            adapter_ref = det.adapter or entries[dkey].adapter or default_adapter
             adapter_cls = registry.get("adapter", adapter_ref.name)
             detector = {
                 "name": det.name,
@@ -802,14 +814,14 @@ def expand(matrix: Matrix, registry: Registry) -> list[Cell]:
                 if det.train_on and det.train_on != dkey:
                     code["train_domain"] = identity.domain(domains[det.train_on])
             if learned:
-                bcls = registry.get("backbone", matrix.backbone.name)
+                bcls = registry.get("backbone", backbone.name)
                 spec["backbone"] = {
-                    "name": matrix.backbone.name,
-                    "params": bcls.Config.model_validate(matrix.backbone.params).model_dump(
+                    "name": backbone.name,
+                    "params": bcls.Config.model_validate(backbone.params).model_dump(
                         mode="json"
                     ),
                 }
-                code["backbone"] = identity("backbone", matrix.backbone.name)
+                code["backbone"] = identity("backbone", backbone.name)
             spec["code"] = code
             for seed in matrix.seeds:
                 cell_spec = {**spec, "seed": seed}

@@ -126,6 +126,7 @@ class Component:
             "target": target,
             "status": self.status,
             **({"domain": self.meta["domain"]} if "domain" in self.meta else {}),
+            **({"default": True} if self.meta.get("default") else {}),
         }
 
 
@@ -214,6 +215,21 @@ class Registry:
             out.append(n)
         return out
 
+    def default(self, kind: str) -> str:
+        """The one component of `kind` a plugin registered with `default=True`: what a
+        matrix or command that names none uses, so core names no domain or method."""
+        marked = self._defaults(kind)
+        if len(marked) == 1:
+            return marked[0].name
+        if not marked:
+            raise PluginError(f"no default {kind} is registered (known: "
+                              f"{', '.join(sorted(self.names(kind))) or 'none'})")
+        raise PluginError(f"{len(marked)} plugins register a default {kind}: "
+                          + ", ".join(sorted(f"{c.name} ({c.provider})" for c in marked)))
+
+    def _defaults(self, kind: str) -> list[Component]:
+        return [c for c in self._index.values() if c.kind == kind and c.meta.get("default")]
+
     def with_role(self, role: str) -> list[str]:
         """Detectors whose class declares `role` ("oracle", "no-detection"): the controls,
         chosen by what they declare, never by name (loads each detector; broken ones are
@@ -236,6 +252,12 @@ class Registry:
             for c in self.components
             if c.status.startswith("error")
         ]
+        for kind in KINDS:
+            if len(self._defaults(kind)) > 1:
+                try:
+                    self.default(kind)
+                except PluginError as exc:
+                    lines.append(str(exc))
         return lines
 
     def rows(self) -> list[dict[str, Any]]:

@@ -140,3 +140,17 @@ def test_the_framework_works_without_maniskill(tmp_path):
     result = without_maniskill("run", str(path), "--db", str(db), cwd=tmp_path)
     assert result.returncode == 0, result.stderr[-2000:]
     assert "2 episodes run" in result.stdout
+
+
+def test_a_matrix_without_adapter_or_backbone_uses_the_registered_defaults(fake_dist, tmp_path):
+    """With two adapters marked default, a matrix naming none cannot be resolved: validate says
+    which field to set, in one line, exit 2; naming one resolves it."""
+    second = WRONG_KIND.replace("regime_register_detectors", "regime_register_adapters")
+    second = second.replace('register("keep", Keep)', 'register("keep", Keep, default=True)')
+    fake_dist("regime-keep", {"regime_keep": second}, {"keep": "regime_keep"})
+    path = matrix(tmp_path, "oracle")
+    line = one_line_error(runner.invoke(app, ["validate", str(path)]))
+    assert line.endswith("adapter: 2 plugins register a default adapter: belief (regime), keep "
+                         "(regime-keep); expected adapter: {name: NAME}"), line
+    path.write_text(path.read_text() + "adapter: {name: belief}\n")
+    assert runner.invoke(app, ["validate", str(path)]).exit_code == 0

@@ -1,6 +1,7 @@
 """Plugin discovery: built-ins through entry points, broken and duplicate plugins reported."""
 
 import importlib.metadata as md
+import re
 
 import pytest
 
@@ -284,3 +285,37 @@ def test_every_builtin_component_loads_and_passes_its_checks():
         component.load()
     assert registry.problems() == []
     assert {c.version for c in registry.components} == {md.version("regime")}
+
+
+def test_defaults_are_registered_by_plugins_not_named_by_core():
+    registry = load_registry()
+    assert {kind: registry.default(kind) for kind in ("domain", "detector", "adapter",
+                                                      "backbone")} == {
+        "domain": "maniskill", "detector": "ua-tom", "adapter": "belief",
+        "backbone": "state-mlp"}
+    marked = {(r["kind"], r["name"]) for r in registry.rows() if r.get("default")}
+    assert marked == {("domain", "maniskill"), ("detector", "ua-tom"), ("adapter", "belief"),
+                      ("backbone", "state-mlp")}
+    with pytest.raises(PluginError, match="no default metric is registered"):
+        registry.default("metric")
+
+
+def test_two_defaults_of_one_kind_are_a_problem_naming_both(fake_dist):
+    eps = fake_dist(
+        "other-adapter",
+        {
+            "other_adapter_mod": """
+            from regime import hookimpl
+
+            @hookimpl
+            def regime_register_adapters(register):
+                register("keep", "other_adapter_mod:Keep", default=True)
+            """
+        },
+        {"other": "other_adapter_mod"},
+    )
+    registry = load_registry(entry_points=builtin_entry_points() + eps)
+    message = "2 plugins register a default adapter: belief (regime), keep (other-adapter)"
+    with pytest.raises(PluginError, match=re.escape(message)):
+        registry.default("adapter")
+    assert message in registry.problems()

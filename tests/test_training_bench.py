@@ -24,7 +24,7 @@ def test_latency_rows_per_detector_and_mode():
 
 
 def test_train_throughput_compares_scan_and_loop():
-    rows = bench.train_throughput(REGISTRY, shapes=((4, 12),), iters=1)
+    rows = bench.train_throughput(REGISTRY, "ua-tom", shapes=((4, 12),), iters=1)
     assert len(rows) == 1
     row = rows[0]
     assert row["scan_windows_per_s"] > 0 and row["loop_windows_per_s"] > 0

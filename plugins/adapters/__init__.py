@@ -5,5 +5,5 @@ from regime import hookimpl
 
 @hookimpl
 def regime_register_adapters(register):
-    register("belief", "regime.plugins.adapters.belief:BeliefAdapter")
+    register("belief", "regime.plugins.adapters.belief:BeliefAdapter", default=True)
     register("fixed", "regime.plugins.adapters.fixed:FixedAdapter")

@@ -6,4 +6,4 @@ from regime import hookimpl
 
 @hookimpl
 def regime_register_backbones(register):
-    register("state-mlp", "regime.plugins.backbones.state:StateBackbone")
+    register("state-mlp", "regime.plugins.backbones.state:StateBackbone", default=True)

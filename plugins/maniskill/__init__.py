@@ -7,7 +7,7 @@ _PKG = "regime.plugins.maniskill"
 
 @hookimpl
 def regime_register_domains(register):
-    register("maniskill", f"{_PKG}.domain:SharedWorkspace", extra="maniskill")
+    register("maniskill", f"{_PKG}.domain:SharedWorkspace", extra="maniskill", default=True)
 
 
 @hookimpl

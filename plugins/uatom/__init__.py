@@ -6,4 +6,4 @@ from regime import hookimpl
 
 @hookimpl
 def regime_register_detectors(register):
-    register("ua-tom", "regime.plugins.uatom.detector:UAToM")
+    register("ua-tom", "regime.plugins.uatom.detector:UAToM", default=True)
