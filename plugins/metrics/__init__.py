@@ -31,6 +31,7 @@ def regime_register_tables(register):
         "separability",
         "ablation",
         "operating",
+        "paired",
         "inference",
     ):
         register(name, f"{_M}.tables:{name}")

@@ -505,6 +505,41 @@ def operating_section(tables: OurTables, paper: Paper) -> list[Block]:
                       "and by detection at their calibrated threshold.")] + blocks
 
 
+def paired_matrices(tables: OurTables, paper: Paper) -> dict[str, Table]:
+    """Each other stored matrix whose cells face a paper matrix's stored episodes with the same
+    detector (the `paired` table), with that table."""
+    sources = {tables.stored(m) for m in paper.protocols}
+    found = {}
+    for (matrix,) in tables.db.execute("select matrix from runs group by matrix order by "
+                                       "min(id)"):
+        if matrix in sources or matrix is None:
+            continue
+        table = tables.table("paired", matrix, DEFAULT_TOLERANCE)
+        if isinstance(table, Table) and any(r["Matrix"] in sources for r in table.rows):
+            found[matrix] = table
+    return found
+
+
+def paired_section(paired: dict[str, Table]) -> list[Block]:
+    """Our stored matrices beside the paper matrices they share episodes with (e.g. the
+    reduced scale's seed fitted at the paper's training size): what a configuration change
+    does, episode for episode."""
+    blocks: list[Block] = []
+    for matrix, table in paired.items():
+        header = [c.title for c in table.columns]
+        body = [[format_value(r.get(c.name), c) for c in table.columns] for r in table.rows]
+        blocks += [Heading(f"{matrix}: {table.title.split(' beside ', 1)[-1]}", 3),
+                   Paragraph(f"Ours: `regime table --table paired --matrix {matrix} "
+                             f"--tolerance {DEFAULT_TOLERANCE} --ci`."),
+                   Grid(header, body, list(table.notes))]
+    if not blocks:
+        return []
+    return [Heading("Beyond the paper: the same episodes under another configuration"),
+            Paragraph("Stored matrices whose cells face the very test episodes of a paper "
+                      "matrix's cells (the same resolved domain and seed) with the same "
+                      "detector, each pair side by side with the options that differ.")] + blocks
+
+
 def build(db: sqlite_utils.Database, registry: Registry, paper: Paper, claims: list[Claim],
           sources: dict[str, Source] | None = None, db_name: str = "results.db",
           full_cost: dict[str, Any] | None = None) -> list[Block]:
@@ -531,8 +566,10 @@ def build(db: sqlite_utils.Database, registry: Registry, paper: Paper, claims: l
     for table_id in paper.all_tables():
         blocks += table_section(tables, paper, table_id)
     blocks += operating_section(tables, paper)
+    paired = paired_matrices(tables, paper)
+    blocks += paired_section(paired)
     blocks += claims_section(judged, paper, tables)
-    blocks += provenance_section(db, [tables.stored(m) for m in paper.protocols])
+    blocks += provenance_section(db, [tables.stored(m) for m in paper.protocols] + list(paired))
     return blocks
 
 

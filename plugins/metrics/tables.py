@@ -12,6 +12,7 @@ are footnoted.
 from __future__ import annotations
 
 from collections.abc import Callable, Sequence
+from dataclasses import replace
 from typing import Any
 
 import numpy as np
@@ -585,6 +586,94 @@ def operating(db: sqlite_utils.Database, tolerance: int = 3, ci: bool = False,
             "at the threshold calibrated on validation episodes. Mean ± sd over seeds"
             + ("; no bootstrap CI (the area is not a mean over episodes)." if ci else "."),
         ),
+    )
+
+
+# ----------------------------------------------------------------------------- paired
+
+
+def _flat(spec: dict[str, Any], prefix: str = "") -> dict[str, Any]:
+    out: dict[str, Any] = {}
+    for key, value in spec.items():
+        if isinstance(value, dict):
+            out.update(_flat(value, f"{prefix}{key}."))
+        else:
+            out[f"{prefix}{key}"] = value
+    return out
+
+
+def _differences(reference: Cell, cell: Cell) -> str:
+    """What `cell`'s resolved spec sets otherwise than `reference`'s, as 'key a → b' (the
+    code versions and the seed are not options; the domain is the same by pairing)."""
+    def options(c: Cell) -> dict[str, Any]:
+        return _flat({k: v for k, v in c.spec.items() if k not in ("code", "seed", "domain")})
+
+    a, b = options(reference), options(cell)
+    return "; ".join(f"{k} {a.get(k, '–')} → {b.get(k, '–')}" for k in sorted(a.keys() | b.keys())
+                     if a.get(k) != b.get(k)) or "none"
+
+
+def paired(db: sqlite_utils.Database, tolerance: int = 3, ci: bool = False,
+           matrix: str | None = None, superseded: bool = False,
+           max_false_alarms: float = MAX_FALSE_ALARMS) -> Table:
+    """`matrix`'s cells beside every other stored cell that faces the very same episodes (the
+    same resolved domain and seed) with the same detector: what a change of configuration
+    (e.g. the reduced scale's epochs) does, episode for episode. Each pair compares only the
+    test episodes both played; the open-loop area only where both scored the same number of
+    open-loop episodes."""
+    if matrix is None:
+        raise EmptyResult("paired: name the matrix whose cells to pair (--matrix)")
+    mine = q.load_cells(db, matrix, superseded)
+    others = [c for c in q.load_cells(db, None, superseded) if c.matrix != matrix]
+    curves = {v.cell.hash: v.curve for v in q.openloop(db, mine + others, tolerance)}
+    rows: list[dict[str, Any]] = []
+    rules: list[int] = []
+
+    def row(cell: Cell, shared: set[int], differs: str | None) -> dict[str, Any]:
+        view = replace(cell, episodes=[e for e in cell.episodes if e.idx in shared])
+        hits = [e.detection(tolerance) for e in view.episodes]
+        return {"Method": cell.method, "Seed": cell.seed, "Matrix": cell.matrix,
+                "Det": q.detection_stat([view], tolerance, ci),
+                "F1": q.cell_f1(view, tolerance),
+                "FA": float(np.mean([h.false_alarms for h in hits])),
+                "Episodes": len(view.episodes), "Differs": differs}
+
+    for cell in sorted(mine, key=lambda c: (q.rank(c), c.method, c.seed)):
+        partners = [o for o in others if o.seed == cell.seed and o.detector == cell.detector
+                    and o.spec.get("domain") == cell.spec.get("domain")]
+        for other in partners:
+            shared = {e.idx for e in cell.episodes} & {e.idx for e in other.episodes}
+            if not shared:
+                continue
+            pair = [row(other, shared, None), row(cell, shared, _differences(other, cell))]
+            a, b = curves.get(other.hash), curves.get(cell.hash)
+            if a is not None and b is not None and a.episodes == b.episodes:
+                pair[0]["Area"], pair[1]["Area"] = (a.area(max_false_alarms),
+                                                    b.area(max_false_alarms))
+            if rows:
+                rules.append(len(rows))
+            rows += pair
+    if not rows:
+        raise EmptyResult(f"paired: no stored cell of another matrix faces the episodes of "
+                          f"{matrix!r}'s cells with the same detector")
+    return Table(
+        title=f"{matrix} beside the same detectors on the same episodes (±{tolerance})",
+        columns=[Column("Method", align="l"), Column("Seed", digits=0),
+                 Column("Matrix", align="l"), Column("Det", header=f"Det% ±{tolerance}",
+                                                      digits=1, align="c"),
+                 Column("F1", digits=3), Column("FA", header="FA/ep", digits=2),
+                 Column("Area", header=f"Area (FA ≤ {max_false_alarms:g})", digits=3),
+                 Column("Episodes", digits=0), Column("Differs", align="l")],
+        rows=rows,
+        rules=tuple(rules),
+        label="tab:paired",
+        notes=_notes(db, mine + [o for o in others if o.matrix in {r["Matrix"] for r in rows}],
+                     False, "Pairs: the same resolved domain, seed and detector, so both rows "
+                     "score the same test episodes (Episodes: those both played). Det% with "
+                     + ("95% bootstrap CI over episodes; " if ci else "")
+                     + "F1 and FA/ep at the calibrated threshold; Area: threshold-free, on the "
+                     "shared open-loop scoring episodes (– where either has none). Differs: the "
+                     "options the second row's cell sets otherwise."),
     )
 
 

@@ -1,0 +1,103 @@
+"""The `paired` table: a matrix's cells beside other matrices' cells on the very same episodes
+(real Overcooked runs, a tiny GRU), compared only on the episodes both played, never paired
+across a different domain."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import sqlite_utils
+
+import regime.core.runner as runner
+from regime import EmptyResult
+from regime.core.registry import load_registry
+
+MATRIX = """\
+name: {name}
+seeds: [0]
+episodes_per_seed: {episodes}
+horizon: 60
+switch_window: [20, 40]
+training: {{train_episodes: 4, val_episodes: 2, epochs: {epochs}, batch_size: 8, window: 20}}
+openloop: {{episodes: 3}}
+domains:
+  - {{name: overcooked, protocol: v1, options: {{layout: {layout}}}}}
+detectors:
+  - {{name: gru, params: {{hidden: 8}}}}
+"""
+
+TABLES = load_registry()
+
+
+def table(name, db, **options):
+    return TABLES.get("table", name)(sqlite_utils.Database(db), **options)
+
+
+@pytest.fixture(scope="module")
+def db(tmp_path_factory):
+    folder = tmp_path_factory.mktemp("paired")
+    path = folder / "r.db"
+    for name, episodes, epochs, layout in (("base", 2, 1, "cramped_room"),
+                                           ("longer", 3, 2, "cramped_room"),
+                                           ("elsewhere", 2, 2, "asymmetric_advantages")):
+        matrix = folder / f"{name}.yaml"
+        matrix.write_text(MATRIX.format(name=name, episodes=episodes, epochs=epochs,
+                                        layout=layout))
+        runner.run_matrix(matrix, path, workers=1)
+    return path
+
+
+def test_pairs_compare_the_shared_episodes_and_name_what_differs(db):
+    result = table("paired", db, matrix="longer")
+    assert [(r["Matrix"], r["Seed"], r["Episodes"]) for r in result.rows] == [
+        ("base", 0, 2), ("longer", 0, 2)]  # longer played 3: only the 2 both played count
+    reference, changed = result.rows
+    assert reference["Differs"] is None
+    assert changed["Differs"] == "training.epochs 1 → 2"
+    # the reference row is exactly base's own figures (it played just those episodes)
+    assert reference["Det"].mean == table("perseed", db, matrix="base").rows[0]["S0"]
+    # the changed row is longer's first two episodes, not its three
+    from regime.plugins.metrics import query as q
+
+    (longer,) = q.load_cells(sqlite_utils.Database(db), "longer")
+    (base,) = q.load_cells(sqlite_utils.Database(db), "base")
+    assert [(e.transition, e.switch_time) for e in base.episodes] == [
+        (e.transition, e.switch_time) for e in longer.episodes[:2]]  # the very same episodes
+    first_two = [e.detection(3).detected for e in longer.episodes if e.idx < 2]
+    assert changed["Det"].mean == pytest.approx(100 * np.mean(first_two))
+    # both scored the same 3 open-loop episodes: their areas are the operating table's
+    for row in result.rows:
+        (own,) = table("operating", db, matrix=row["Matrix"]).rows
+        assert row["Area"] == pytest.approx(own["Area"].mean)
+
+
+def test_a_different_domain_never_pairs(db):
+    with pytest.raises(EmptyResult, match="no stored cell of another matrix faces"):
+        table("paired", db, matrix="elsewhere")
+    base = table("paired", db, matrix="base")
+    assert {r["Matrix"] for r in base.rows} == {"base", "longer"}
+    with pytest.raises(EmptyResult, match="name the matrix"):
+        table("paired", db)
+
+
+def test_the_report_sets_a_paired_matrix_beside_the_paper_matrix_it_shares_episodes_with(db):
+    from regime.plugins.metrics import report
+    from regime.plugins.metrics.claims import load_claims
+    from regime.plugins.metrics.paper import load_paper
+
+    def render(sources):
+        blocks = report.build(sqlite_utils.Database(db), TABLES, load_paper(), load_claims(),
+                              sources)
+        return report.render(blocks)[0]
+
+    md = render({"paper-main": report.Source("base")})
+    part = md[md.index("## Beyond the paper: the same episodes under another configuration"):]
+    part = part[:part.index("\n## ", 3)]
+    assert "`regime table --table paired --matrix longer --tolerance 3 --ci`" in part
+    assert "training.epochs 1 → 2" in part
+    assert "elsewhere" not in part  # shares no episodes with base
+    runs = md[md.index("## Runs"):]
+    assert "| longer |" in runs
+    # read from a matrix nothing pairs with, there is no such section
+    assert "under another configuration" not in render({"paper-main": report.Source(
+        "elsewhere")})
