@@ -23,7 +23,7 @@ openloop: {{episodes: 3}}
 domains:
   - {{name: overcooked, protocol: v1, options: {{layout: {layout}}}}}
 detectors:
-  - {{name: gru, params: {{hidden: 8}}}}
+  - {{name: gru, params: {{hidden: {hidden}}}}}
 """
 
 TABLES = load_registry()
@@ -37,12 +37,12 @@ def table(name, db, **options):
 def db(tmp_path_factory):
     folder = tmp_path_factory.mktemp("paired")
     path = folder / "r.db"
-    for name, episodes, epochs, layout in (("base", 2, 1, "cramped_room"),
-                                           ("longer", 3, 2, "cramped_room"),
-                                           ("elsewhere", 2, 2, "asymmetric_advantages")):
+    for name, episodes, epochs, layout, hidden in (
+            ("base", 2, 1, "cramped_room", 8), ("longer", 3, 2, "cramped_room", 8),
+            ("elsewhere", 2, 2, "asymmetric_advantages", 8), ("wider", 2, 1, "cramped_room", 16)):
         matrix = folder / f"{name}.yaml"
         matrix.write_text(MATRIX.format(name=name, episodes=episodes, epochs=epochs,
-                                        layout=layout))
+                                        layout=layout, hidden=hidden))
         runner.run_matrix(matrix, path, workers=1)
     return path
 
@@ -71,9 +71,10 @@ def test_pairs_compare_the_shared_episodes_and_name_what_differs(db):
         assert row["Area"] == pytest.approx(own["Area"].mean)
 
 
-def test_a_different_domain_never_pairs(db):
-    with pytest.raises(EmptyResult, match="no stored cell of another matrix faces"):
-        table("paired", db, matrix="elsewhere")
+def test_a_different_domain_or_detector_configuration_never_pairs(db):
+    for matrix in ("elsewhere", "wider"):
+        with pytest.raises(EmptyResult, match="no stored cell of another matrix faces"):
+            table("paired", db, matrix=matrix)
     base = table("paired", db, matrix="base")
     assert {r["Matrix"] for r in base.rows} == {"base", "longer"}
     with pytest.raises(EmptyResult, match="name the matrix"):

@@ -604,9 +604,12 @@ def _flat(spec: dict[str, Any], prefix: str = "") -> dict[str, Any]:
 
 def _differences(reference: Cell, cell: Cell) -> str:
     """What `cell`'s resolved spec sets otherwise than `reference`'s, as 'key a → b' (the
-    code versions and the seed are not options; the domain is the same by pairing)."""
+    code versions, the seed and the label are not options; the domain and the detector's
+    params are the same by pairing)."""
     def options(c: Cell) -> dict[str, Any]:
-        return _flat({k: v for k, v in c.spec.items() if k not in ("code", "seed", "domain")})
+        flat = _flat({k: v for k, v in c.spec.items() if k not in ("code", "seed", "domain")})
+        flat.pop("detector.label", None)
+        return flat
 
     a, b = options(reference), options(cell)
     return "; ".join(f"{k} {a.get(k, '–')} → {b.get(k, '–')}" for k in sorted(a.keys() | b.keys())
@@ -617,10 +620,10 @@ def paired(db: sqlite_utils.Database, tolerance: int = 3, ci: bool = False,
            matrix: str | None = None, superseded: bool = False,
            max_false_alarms: float = MAX_FALSE_ALARMS) -> Table:
     """`matrix`'s cells beside every other stored cell that faces the very same episodes (the
-    same resolved domain and seed) with the same detector: what a change of configuration
-    (e.g. the reduced scale's epochs) does, episode for episode. Each pair compares only the
-    test episodes both played; the open-loop area only where both scored the same number of
-    open-loop episodes."""
+    same resolved domain and seed) with the same detector and params: what a change of the
+    rest (e.g. the reduced scale's epochs, the adapter) does, episode for episode. Each pair
+    compares only the test episodes both played; the open-loop area only where both scored
+    the same number of open-loop episodes."""
     if matrix is None:
         raise EmptyResult("paired: name the matrix whose cells to pair (--matrix)")
     mine = q.load_cells(db, matrix, superseded)
@@ -640,7 +643,8 @@ def paired(db: sqlite_utils.Database, tolerance: int = 3, ci: bool = False,
 
     for cell in sorted(mine, key=lambda c: (q.rank(c), c.method, c.seed)):
         partners = [o for o in others if o.seed == cell.seed and o.detector == cell.detector
-                    and o.spec.get("domain") == cell.spec.get("domain")]
+                    and o.spec.get("domain") == cell.spec.get("domain")
+                    and o.spec["detector"]["params"] == cell.spec["detector"]["params"]]
         for other in partners:
             shared = {e.idx for e in cell.episodes} & {e.idx for e in other.episodes}
             if not shared:
@@ -655,7 +659,7 @@ def paired(db: sqlite_utils.Database, tolerance: int = 3, ci: bool = False,
             rows += pair
     if not rows:
         raise EmptyResult(f"paired: no stored cell of another matrix faces the episodes of "
-                          f"{matrix!r}'s cells with the same detector")
+                          f"{matrix!r}'s cells with the same detector and params")
     return Table(
         title=f"{matrix} beside the same detectors on the same episodes (±{tolerance})",
         columns=[Column("Method", align="l"), Column("Seed", digits=0),
@@ -668,10 +672,11 @@ def paired(db: sqlite_utils.Database, tolerance: int = 3, ci: bool = False,
         rules=tuple(rules),
         label="tab:paired",
         notes=_notes(db, mine + [o for o in others if o.matrix in {r["Matrix"] for r in rows}],
-                     False, "Pairs: the same resolved domain, seed and detector, so both rows "
-                     "score the same test episodes (Episodes: those both played). Det% with "
-                     + ("95% bootstrap CI over episodes; " if ci else "")
-                     + "F1 and FA/ep at the calibrated threshold; Area: threshold-free, on the "
+                     False, "Pairs: the same resolved domain, seed, detector and detector "
+                     "params, so both rows "
+                     "score the same test episodes (Episodes: those both played). Det%"
+                     + (" with 95% bootstrap CI over episodes" if ci else "")
+                     + "; F1 and FA/ep at the calibrated threshold; Area: threshold-free, on the "
                      "shared open-loop scoring episodes (– where either has none). Differs: the "
                      "options the second row's cell sets otherwise."),
     )
