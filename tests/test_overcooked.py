@@ -8,7 +8,7 @@ from itertools import combinations
 import numpy as np
 import pytest
 
-from regime import Schedule
+from regime import CacheWarning, Schedule
 from regime.core.dataset import EpisodeSet
 from regime.core.episode import run_episode
 from regime.core.factory import make_environment, make_plugin
@@ -136,7 +136,8 @@ def test_planner_cache_goes_to_our_folder(tmp_path):
         game.step(((0, 0), (0, 0)))  # the step that raises PermissionError on a read-only install
         (tmp_path / "cramped_room_am.pkl").write_bytes(b"\x80\x05not a pickle")  # killed writer
         compat.forget_layouts()
-        assert compat.load_layout("cramped_room").mlam.mdp == kitchen.mdp
+        with pytest.warns(CacheWarning, match="content hash mismatch"):  # said, then rebuilt
+            assert compat.load_layout("cramped_room").mlam.mdp == kitchen.mdp
     finally:
         compat.use_planner_dir(previous)
         compat.forget_layouts()

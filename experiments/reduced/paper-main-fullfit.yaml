@@ -1,7 +1,8 @@
 # What the reduced scale's epoch cut costs (issue 13): seed 0 of paper-main-r, UA-ToM and two
 # other methods trained at the paper's size (240 training episodes, 50 epochs) instead of 15
 # epochs, on the very test episodes paper-main-r's seed 0 plays (a paired comparison:
-# `regime table --table perseed` shows both matrices' rows). About 10 minutes on 2 cores.
+# `regime table --table paired --matrix paper-main-fullfit` sets them side by side). 5 min 44 s
+# on 2 cores here (the runs table of the committed results.db).
 name: paper-main-fullfit
 description: paper-main seed 0 at the paper's training size (50 epochs), beside paper-main-r
 seeds: [0]
