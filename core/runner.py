@@ -21,6 +21,7 @@ import sys
 import threading
 import time
 import traceback
+from collections import deque
 from collections.abc import Callable, Iterator
 from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
 from concurrent.futures.process import BrokenProcessPool
@@ -505,6 +506,13 @@ class _Executor:
 
     submit(fn, stage, *args) returns a handle; wait() blocks until at least one task ends
     and returns (handle, result) pairs, a result being what fn returned or a TaskFailure.
+
+    A worker that dies (killed, out of memory, crashed) breaks the whole pool, so every task
+    on it is lost, innocent or not. The pool holds only as many tasks as it has workers (the
+    rest wait here), so the lost ones are those that were running: each is retried on a fresh
+    pool; one lost twice runs once more alone, in a pool of its own, and only a task that
+    kills even that worker is reported failed (stage "worker"). One bad task never fails
+    the tasks that happened to share the pool with it.
     """
 
     def __init__(self, workers: int, on_report: Callable[[tuple], None] | None = None):
@@ -514,7 +522,11 @@ class _Executor:
         self.report = None
         self.queue: list[tuple[int, Callable, str, tuple]] = []  # in-process: not yet run
         self.counter = 0
+        self.tasks: dict[int, tuple[Callable, str, tuple]] = {}  # pool mode: not yet ended
+        self.backlog: deque[int] = deque()  # submitted, waiting for a free worker
         self.futures: dict[Future, int] = {}
+        self.lost: dict[int, int] = {}  # times a task was lost with a dying worker
+        self.alone: dict[Future, tuple[int, ProcessPoolExecutor]] = {}
         if workers > 1:
             context = get_context("spawn")
             if on_report is not None:
@@ -522,49 +534,91 @@ class _Executor:
                 queue = self.manager.Queue()
                 self.report = _QueueReport(queue)
                 threading.Thread(target=_drain, args=(queue.get, on_report), daemon=True).start()
-            self._start_pool()
+            self.pool = self._new_pool(workers)
         else:
             _init_worker(on_report)
 
-    def _start_pool(self) -> None:
-        self.pool = ProcessPoolExecutor(self.workers, mp_context=get_context("spawn"),
-                                        initializer=_init_worker, initargs=(self.report,))
+    def _new_pool(self, workers: int) -> ProcessPoolExecutor:
+        return ProcessPoolExecutor(workers, mp_context=get_context("spawn"),
+                                   initializer=_init_worker, initargs=(self.report,))
 
     def submit(self, fn: Callable, stage: str, *args: Any) -> int:
         self.counter += 1
         if self.pool is None:
             self.queue.append((self.counter, fn, stage, args))
         else:
+            self.tasks[self.counter] = (fn, stage, args)
+            self.backlog.append(self.counter)
+        return self.counter
+
+    def _fill(self) -> None:
+        """Hand waiting tasks to the pool while a worker is free, on a fresh pool if the last
+        one broke."""
+        while self.backlog and len(self.futures) < self.workers:
+            handle = self.backlog.popleft()
+            fn, stage, args = self.tasks[handle]
+            assert self.pool is not None
             try:
                 future = self.pool.submit(run_task, fn, stage, *args)
-            except BrokenProcessPool:  # a worker died (killed, out of memory): start afresh
+            except BrokenProcessPool:
                 self.pool.shutdown(wait=False, cancel_futures=True)
-                self._start_pool()
-                assert self.pool is not None
+                self.pool = self._new_pool(self.workers)
                 future = self.pool.submit(run_task, fn, stage, *args)
-            self.futures[future] = self.counter
-        return self.counter
+            self.futures[future] = handle
 
     def wait(self) -> list[tuple[int, Any]]:
         if self.pool is None:
             handle, fn, stage, args = self.queue.pop(0)
             return [(handle, run_task(fn, stage, *args))]
-        done, _ = wait(self.futures, return_when=FIRST_COMPLETED)
-        out = []
-        for future in done:
-            handle = self.futures.pop(future)
-            try:
-                out.append((handle, future.result()))
-            except Exception as exc:  # the worker process itself died under the task
-                cause = f"{type(exc).__name__}: {exc}"
-                if isinstance(exc, BrokenProcessPool):
-                    cause = ("BrokenProcessPool: a worker process died (killed, out of memory "
-                             "or crashed) while this task was running or queued on it")
-                out.append((handle, TaskFailure("worker", None, None, cause,
-                                                "".join(traceback.format_exception(exc)))))
-        return out
+        while True:
+            self._fill()
+            done, _ = wait([*self.futures, *self.alone], return_when=FIRST_COMPLETED)
+            out = []
+            for future in done:
+                if future in self.alone:
+                    handle, pool = self.alone.pop(future)
+                    pool.shutdown(wait=False)
+                elif future in self.futures:
+                    handle = self.futures.pop(future)
+                else:
+                    continue
+                try:
+                    out.append((handle, future.result()))
+                except BrokenProcessPool as exc:
+                    if not self._retry(handle):
+                        out.append((handle, TaskFailure(
+                            "worker", None, None,
+                            f"BrokenProcessPool: the task's worker process died each of the "
+                            f"{self.lost[handle]} times it ran, the last time alone in a pool "
+                            f"of its own (killed, out of memory or crashed)",
+                            "".join(traceback.format_exception(exc)))))
+                except Exception as exc:
+                    out.append((handle, TaskFailure("worker", None, None,
+                                                    f"{type(exc).__name__}: {exc}",
+                                                    "".join(traceback.format_exception(exc)))))
+                if out and out[-1][0] == handle:
+                    del self.tasks[handle]
+            if out:
+                return out
+
+    def _retry(self, handle: int) -> bool:
+        """Run a task lost with a dying worker again: on the shared pool the first time, then
+        alone; False when it was already lost alone (it is the one killing its worker)."""
+        self.lost[handle] = self.lost.get(handle, 0) + 1
+        if self.lost[handle] == 1:
+            self.backlog.appendleft(handle)
+        elif self.lost[handle] == 2:
+            fn, stage, args = self.tasks[handle]
+            pool = self._new_pool(1)
+            self.alone[pool.submit(run_task, fn, stage, *args)] = (handle, pool)
+        else:
+            return False
+        return True
 
     def close(self, cancel: bool = False) -> None:
+        for _, pool in self.alone.values():
+            pool.shutdown(wait=not cancel, cancel_futures=cancel)
+        self.alone.clear()
         if self.pool is not None:
             self.pool.shutdown(wait=not cancel, cancel_futures=cancel)
             self.pool = None

@@ -238,20 +238,23 @@ def test_cli_summarises_failed_cells_and_exits_1(broken_plugin, tmp_path):
     assert result.stdout.startswith(f"run 1: 8 cells, {stored} episodes run, 0 already stored")
 
 
-def test_a_dying_worker_fails_its_tasks_and_the_run_goes_on(broken_plugin, tmp_path):
-    """A worker process that dies takes the tasks it held down with it: they are reported
-    as failed (stage "worker"), a fresh pool runs the rest, and no cell is left
-    incomplete without being listed."""
+def test_a_dying_worker_fails_only_the_task_that_kills_it(broken_plugin, tmp_path):
+    """A worker process that dies breaks the pool and loses every task on it: the lost
+    tasks are retried, one lost twice runs alone, and only the task that kills even its own
+    worker is reported failed (stage "worker"); the oracle's episodes, which shared the pool
+    with it, are all stored."""
     matrix = tmp_path / "dies.yaml"
-    matrix.write_text(MATRIX.split("  - name: raises-at-10\n")[0]
-                      + "  - name: oracle\n  - name: dies\n")
+    matrix.write_text(MATRIX.split("  - name: raises-at-10\n")[0].replace(
+        "episodes_per_seed: 4", "episodes_per_seed: 2") + "  - name: oracle\n  - name: dies\n")
     db = tmp_path / "d.db"
     summary = run_matrix(matrix, db, workers=2, registry=broken_plugin)
-    failed = {f.cell.detector: f for f in summary.failed}
-    assert "dies" in failed and failed["dies"].stage == "worker"
-    assert "BrokenProcessPool" in failed["dies"].cause
+    assert {f.cell.detector for f in summary.failed} == {"dies"}
+    (failed,) = summary.failed
+    assert failed.stage == "worker" and failed.episode in (0, 1) and failed.count == 2
+    assert "BrokenProcessPool" in failed.cause and "alone in a pool of its own" in failed.cause
     store = sqlite_utils.Database(db)
-    for cell in store["cells"].rows:
-        stored = store.execute("select count(*) from episodes where cell_hash = ?",
-                               [cell["hash"]]).fetchone()[0]
-        assert (cell["status"] == "done" and stored == 4) or cell["detector"] in failed
+    status = {c["detector"]: c["status"] for c in store["cells"].rows}
+    assert status == {"no-detect": "done", "oracle": "done", "dies": "failed"}
+    for detector in ("no-detect", "oracle"):
+        assert store.execute("select count(*) from episodes e join cells c on c.hash = "
+                             "e.cell_hash where c.detector = ?", [detector]).fetchone()[0] == 2
