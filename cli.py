@@ -1185,6 +1185,14 @@ def bench_train(
     _print_figures(rows, format, "bench train (windows per CPU second)")
 
 
+# bench sweep and bench diagnose: which of a matrix's domains, and a smaller training set
+MatrixDomainOption = Annotated[str | None, typer.Option(
+    help="Domain label in the matrix (default: the first evaluated one).")]
+TrainOption = Annotated[int | None, typer.Option(min=1, help="Training episodes.")]
+ValOption = Annotated[int | None, typer.Option(min=1, help="Validation episodes.")]
+EpochsOption = Annotated[int | None, typer.Option(min=1)]
+
+
 @bench_app.command("sweep")
 def bench_sweep(
     matrix: Annotated[Path, typer.Argument(help="Matrix giving the domain, training settings, "
@@ -1192,12 +1200,11 @@ def bench_sweep(
     detector: Annotated[str, typer.Option(help="Detector plugin name.")],
     grid: Annotated[list[str], typer.Option("--grid", help="PARAM=V1,V2,... (repeatable; "
                                             "values are YAML scalars).")],
-    domain: Annotated[str | None, typer.Option(help="Domain label in the matrix (default: "
-                                               "the first evaluated one).")] = None,
+    domain: MatrixDomainOption = None,
     seed: Annotated[int, typer.Option()] = 0,
-    train: Annotated[int | None, typer.Option(min=1, help="Training episodes.")] = None,
-    val: Annotated[int | None, typer.Option(min=1, help="Validation episodes.")] = None,
-    epochs: Annotated[int | None, typer.Option(min=1)] = None,
+    train: TrainOption = None,
+    val: ValOption = None,
+    epochs: EpochsOption = None,
     format: Annotated[str, typer.Option("--format")] = "rich",
 ) -> None:
     """A hyper-parameter sweep selected on validation episodes only (calibrated switch F1)."""
@@ -1265,12 +1272,11 @@ def bench_diagnose(
                                            "detectors' parameters.")],
     detectors: Annotated[list[str], typer.Option("--detector", help="Learned detector "
                                                  "(repeatable).")],
-    domain: Annotated[str | None, typer.Option(help="Domain label in the matrix (default: "
-                                               "the first evaluated one).")] = None,
+    domain: MatrixDomainOption = None,
     seed: Annotated[int, typer.Option()] = 0,
-    train: Annotated[int | None, typer.Option(min=1, help="Training episodes.")] = None,
-    val: Annotated[int | None, typer.Option(min=1, help="Validation episodes.")] = None,
-    epochs: Annotated[int | None, typer.Option(min=1)] = None,
+    train: TrainOption = None,
+    val: ValOption = None,
+    epochs: EpochsOption = None,
     vary: Annotated[list[str] | None, typer.Option(
         "--vary", help="Variant families: pos-weight, pathways, train-on, select "
         "(repeatable; default all), or none.")] = None,
