@@ -17,25 +17,23 @@ import numpy as np
 import torch
 
 from regime.core.episode import truth_at
-from regime.core.factory import make_plugin
+from regime.core.factory import make_environment, make_plugin
 from regime.core.fitting import FitContext
 from regime.core.interfaces import DomainInfo, EpisodeContext
-from regime.core.matrix import Matrix, Training, chosen
+from regime.core.matrix import Matrix, Training, chosen, resolve_domain
 from regime.core.registry import Registry
 
 BUDGET_MS = 50.0  # paper Sec. "Metrics": a 50 ms control loop
 
 
-def resolve_info(registry: Registry, domain: str | DomainInfo,
-                 options: dict[str, Any] | None = None) -> DomainInfo:
-    """A domain's DomainInfo without starting its simulator; `options`: a matrix's domain
-    options (they may change its shapes)."""
+def resolve_info(registry: Registry, domain: str | DomainInfo) -> DomainInfo:
+    """A domain's DomainInfo without starting its simulator."""
     if isinstance(domain, DomainInfo):
         return domain
     cls = registry.get("domain", domain)
     partners = {p: registry.get("partner", p, domain=domain)()
                 for p in registry.names("partner", domain=domain)}
-    env = cls(cls.Config.model_validate(options) if options else None, partners)
+    env = cls(None, partners)
     try:
         return env.info
     finally:
@@ -141,11 +139,15 @@ def latency(
 def matrix_latency(registry: Registry, matrix: Matrix, steps: int = 500,
                    warmup: int = 50) -> list[dict[str, Any]]:
     """`latency` of each detector entry of `matrix` as the matrix runs it: the entry's params,
-    the matrix's backbone and window, its first evaluated domain's shapes (and options).
+    the matrix's backbone and window, its first evaluated domain as its cells resolve it.
     Rows are named by the entry's label; what differs from the defaults is recorded as
     `options`, so the inference table never shows such a row as the default's."""
-    domain = next(d for d in matrix.domains if d.evaluate)
-    info = resolve_info(registry, domain.name, domain.options)
+    entry = next(d for d in matrix.domains if d.evaluate)
+    env = make_environment(resolve_domain(matrix, entry, registry), registry)
+    try:  # the DomainInfo its cells get: the entry's options and partner types
+        info = env.info
+    finally:
+        env.close()
     backbone = chosen(matrix, "backbone", registry).model_dump()
     training = matrix.training.model_dump()
     setup: dict[str, Any] = {}
@@ -175,12 +177,12 @@ def _latency(registry: Registry, timed: list[tuple[str, str, dict[str, Any]]],
         with tempfile.TemporaryDirectory() as tmp:
             for label, name, params in timed:
                 options = dict(params)
-                chosen = (options.pop("mode"),) if "mode" in options else modes
+                run_modes = (options.pop("mode"),) if "mode" in options else modes
                 shown = {**options, **(setup or {})}
                 labelled = {"options": shown} if shown else {}
                 cls = registry.get("detector", name)
                 has_mode = "mode" in cls.Config.model_fields
-                for mode in chosen if has_mode else ("stream",):
+                for mode in run_modes if has_mode else ("stream",):
                     given = {**options, "mode": mode} if has_mode else options
                     try:
                         det = build_untrained(registry, name, info, given, Path(tmp),
@@ -305,7 +307,6 @@ def small_run(
     from regime.core.calibration import calibrate, stream_scores
     from regime.core.dataset import Splits, generate
     from regime.core.detection import alarm_onsets, score_episode, switch_f1
-    from regime.core.factory import make_environment
 
     env = make_environment(domain, registry)
     splits = Splits(generate(env, domain, seed, "train", train),
@@ -381,8 +382,6 @@ def sweep(
     from regime.core.calibration import choose_threshold, stream_scores
     from regime.core.dataset import Splits, cache_dir, generate
     from regime.core.detection import alarm_onsets, score_episode
-    from regime.core.factory import make_environment
-    from regime.core.matrix import resolve_domain
 
     entry = next(d for d in matrix.domains if d.key == domain_label)
     domain = resolve_domain(matrix, entry, registry)
@@ -450,7 +449,7 @@ def adaptation(
     the mean of each metric over all episodes (transition "all"), then per transition.
     Episodes are those of a matrix cell with the same domain and `seed`: tune on seeds no
     reported figure uses."""
-    from regime.core.matrix import DetectorEntry, DomainEntry, Matrix, expand
+    from regime.core.matrix import DetectorEntry, DomainEntry, expand
     from regime.core.runner import DEFAULT_THRESHOLD, episode_task
 
     if protocol is None:
