@@ -219,16 +219,19 @@ class Registry:
         """The one component of `kind` a plugin registered with `default=True`: what a
         matrix or command that names none uses, so core names no domain or method."""
         marked = self._defaults(kind)
-        if len(marked) == 1:
-            return marked[0].name
-        if not marked:
-            raise PluginError(f"no default {kind} is registered (known: "
-                              f"{', '.join(sorted(self.names(kind))) or 'none'})")
-        raise PluginError(f"{len(marked)} plugins register a default {kind}: "
-                          + ", ".join(sorted(f"{c.name} ({c.provider})" for c in marked)))
+        if len(marked) != 1:
+            raise PluginError(self._no_default(kind, marked))
+        return marked[0].name
 
     def _defaults(self, kind: str) -> list[Component]:
         return [c for c in self._index.values() if c.kind == kind and c.meta.get("default")]
+
+    def _no_default(self, kind: str, marked: list[Component]) -> str:
+        if not marked:
+            return (f"no default {kind} is registered (known: "
+                    f"{', '.join(sorted(self.names(kind))) or 'none'})")
+        return (f"{len(marked)} plugins register a default {kind}: "
+                + ", ".join(sorted(f"{c.name} ({c.provider})" for c in marked)))
 
     def with_role(self, role: str) -> list[str]:
         """Detectors whose class declares `role` ("oracle", "no-detection"): the controls,
@@ -252,12 +255,8 @@ class Registry:
             for c in self.components
             if c.status.startswith("error")
         ]
-        for kind in KINDS:
-            if len(self._defaults(kind)) > 1:
-                try:
-                    self.default(kind)
-                except PluginError as exc:
-                    lines.append(str(exc))
+        lines += [self._no_default(kind, marked) for kind in KINDS
+                  if len(marked := self._defaults(kind)) > 1]
         return lines
 
     def rows(self) -> list[dict[str, Any]]:

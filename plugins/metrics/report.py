@@ -507,7 +507,7 @@ def operating_section(tables: OurTables, paper: Paper) -> list[Block]:
 
 def paired_matrices(tables: OurTables, paper: Paper) -> dict[str, Table]:
     """Each other stored matrix whose cells face a paper matrix's stored episodes with the same
-    detector (the `paired` table), with that table."""
+    detector and params (the `paired` table), with that table."""
     sources = {tables.stored(m) for m in paper.protocols}
     found = {}
     for (matrix,) in tables.db.execute("select matrix from runs group by matrix order by "
@@ -528,7 +528,7 @@ def paired_section(paired: dict[str, Table]) -> list[Block]:
     for matrix, table in paired.items():
         header = [c.title for c in table.columns]
         body = [[format_value(r.get(c.name), c) for c in table.columns] for r in table.rows]
-        blocks += [Heading(f"{matrix}: {table.title.split(' beside ', 1)[-1]}", 3),
+        blocks += [Heading(table.title, 3),
                    Paragraph(f"Ours: `regime table --table paired --matrix {matrix} "
                              f"--tolerance {DEFAULT_TOLERANCE} --ci`."),
                    Grid(header, body, list(table.notes))]
@@ -537,7 +537,8 @@ def paired_section(paired: dict[str, Table]) -> list[Block]:
     return [Heading("Beyond the paper: the same episodes under another configuration"),
             Paragraph("Stored matrices whose cells face the very test episodes of a paper "
                       "matrix's cells (the same resolved domain and seed) with the same "
-                      "detector, each pair side by side with the options that differ.")] + blocks
+                      "detector and params, each pair side by side with the options that "
+                      "differ.")] + blocks
 
 
 def build(db: sqlite_utils.Database, registry: Registry, paper: Paper, claims: list[Claim],
