@@ -626,9 +626,15 @@ def paired(db: sqlite_utils.Database, tolerance: int = 3, ci: bool = False,
     the same number of open-loop episodes."""
     if matrix is None:
         raise EmptyResult("paired: name the matrix whose cells to pair (--matrix)")
-    mine = q.load_cells(db, matrix, superseded)
+    mine = sorted(q.load_cells(db, matrix, superseded),
+                  key=lambda c: (q.rank(c), c.method, c.seed))
     others = [c for c in q.load_cells(db, None, superseded) if c.matrix != matrix]
-    curves = {v.cell.hash: v.curve for v in q.openloop(db, mine + others, tolerance)}
+    pairs = [(cell, other) for cell in mine for other in others
+             if other.seed == cell.seed and other.detector == cell.detector
+             and other.spec.get("domain") == cell.spec.get("domain")
+             and other.spec["detector"]["params"] == cell.spec["detector"]["params"]]
+    paired_cells = list({c.hash: c for pair in pairs for c in pair}.values())
+    curves = {v.cell.hash: v.curve for v in q.openloop(db, paired_cells, tolerance)}
     rows: list[dict[str, Any]] = []
     rules: list[int] = []
 
@@ -641,22 +647,17 @@ def paired(db: sqlite_utils.Database, tolerance: int = 3, ci: bool = False,
                 "FA": float(np.mean([h.false_alarms for h in hits])),
                 "Episodes": len(view.episodes), "Differs": differs}
 
-    for cell in sorted(mine, key=lambda c: (q.rank(c), c.method, c.seed)):
-        partners = [o for o in others if o.seed == cell.seed and o.detector == cell.detector
-                    and o.spec.get("domain") == cell.spec.get("domain")
-                    and o.spec["detector"]["params"] == cell.spec["detector"]["params"]]
-        for other in partners:
-            shared = {e.idx for e in cell.episodes} & {e.idx for e in other.episodes}
-            if not shared:
-                continue
-            pair = [row(other, shared, None), row(cell, shared, _differences(other, cell))]
-            a, b = curves.get(other.hash), curves.get(cell.hash)
-            if a is not None and b is not None and a.episodes == b.episodes:
-                pair[0]["Area"], pair[1]["Area"] = (a.area(max_false_alarms),
-                                                    b.area(max_false_alarms))
-            if rows:
-                rules.append(len(rows))
-            rows += pair
+    for cell, other in pairs:
+        shared = {e.idx for e in cell.episodes} & {e.idx for e in other.episodes}
+        if not shared:
+            continue
+        pair = [row(other, shared, None), row(cell, shared, _differences(other, cell))]
+        a, b = curves.get(other.hash), curves.get(cell.hash)
+        if a is not None and b is not None and a.episodes == b.episodes:
+            pair[0]["Area"], pair[1]["Area"] = a.area(max_false_alarms), b.area(max_false_alarms)
+        if rows:
+            rules.append(len(rows))
+        rows += pair
     if not rows:
         raise EmptyResult(f"paired: no stored cell of another matrix faces the episodes of "
                           f"{matrix!r}'s cells with the same detector and params")
