@@ -582,24 +582,28 @@ class _Executor:
                     handle = self.futures.pop(future)
                 else:
                     continue
-                try:
-                    out.append((handle, future.result()))
-                except BrokenProcessPool as exc:
-                    if not self._retry(handle):
-                        out.append((handle, TaskFailure(
-                            "worker", None, None,
-                            f"BrokenProcessPool: the task's worker process died each of the "
-                            f"{self.lost[handle]} times it ran, the last time alone in a pool "
-                            f"of its own (killed, out of memory or crashed)",
-                            "".join(traceback.format_exception(exc)))))
-                except Exception as exc:
-                    out.append((handle, TaskFailure("worker", None, None,
-                                                    f"{type(exc).__name__}: {exc}",
-                                                    "".join(traceback.format_exception(exc)))))
-                if out and out[-1][0] == handle:
+                result = self._result(handle, future)
+                if result is not None:
                     del self.tasks[handle]
+                    out.append((handle, result))
             if out:
                 return out
+
+    def _result(self, handle: int, future: Future) -> Any:
+        """The task's result or TaskFailure; None when it was lost and is running again."""
+        try:
+            return future.result()
+        except BrokenProcessPool as exc:
+            if self._retry(handle):
+                return None
+            cause = (f"BrokenProcessPool: the task's worker process died each of the "
+                     f"{self.lost[handle]} times it ran, the last time alone in a pool of its "
+                     f"own (killed, out of memory or crashed)")
+            return TaskFailure("worker", None, None, cause,
+                               "".join(traceback.format_exception(exc)))
+        except Exception as exc:
+            return TaskFailure("worker", None, None, f"{type(exc).__name__}: {exc}",
+                               "".join(traceback.format_exception(exc)))
 
     def _retry(self, handle: int) -> bool:
         """Run a task lost with a dying worker again: on the shared pool the first time, then
