@@ -662,6 +662,12 @@ def report(
         if not path.parent.is_dir():
             fail(f"{option}: {path.parent} is not a folder")
     registry = _registry()
+    stored = {r[0] for r in store.db.execute("select distinct matrix from runs")} \
+        if "runs" in store.db.table_names() else set()
+    if not sources and not stored & set(paper.protocols) and \
+            {f"{name}{REDUCED}" for name in paper.protocols} & stored:
+        err.print(f"{db} holds no full-size paper matrix but their reduced copies: "
+                  "`regime report --scale reduced` reads those", markup=False, soft_wrap=True)
     blocks = rep.build(store.db, registry, paper, claims, sources, db_name=str(db),
                        full_cost=_full_cost(store.db, registry) if sources else None)
     markdown, page = rep.render(blocks)

@@ -394,3 +394,20 @@ def test_a_report_of_other_matrices_states_the_full_protocols_projected_cost(rep
                     tmp_path / "R.html", "--scale", "reduced")
     assert result.exit_code == 0, result.output
     assert "full protocol" not in out.read_text()
+
+
+def test_a_full_scale_report_of_a_reduced_db_points_to_scale_reduced(tmp_path):
+    """The committed db holds the reduced matrices only: a bare `regime report` says which
+    option reads them (it still writes the report it was asked for)."""
+    store = Store.open(tmp_path / "r.db")
+    store.db["runs"].insert({"matrix": "paper-main-r"})
+    args = ("report", "--db", tmp_path / "r.db", "--out", tmp_path / "R.md", "--html",
+            tmp_path / "R.html")
+    result = invoke(*args)
+    assert result.exit_code == 0, result.output
+    hint = "holds no full-size paper matrix but their reduced copies: `regime report --scale " \
+           "reduced` reads those"
+    assert hint in result.stderr
+    assert hint not in invoke(*args, "--scale", "reduced").stderr
+    store.db["runs"].insert({"matrix": "paper-main"})
+    assert hint not in invoke(*args).stderr
