@@ -34,6 +34,8 @@ class Numbers:
         v = self.cells[(row, column)]
         if v is None:
             return Missing("undefined")
+        if isinstance(v, tuple):  # (mean, low, high): one of our values with its CI
+            return Value(v[0], f"{v[0]:g} [{v[1]:g}, {v[2]:g}]", (v[1], v[2]))
         return Value(v, f"{v:g}") if isinstance(v, int | float) else Value(None, v)
 
     def rows(self):
@@ -115,6 +117,27 @@ def test_difference_inclusive_and_strict():
     assert verdict(below, {("u", "crt"): 4.8, ("o", "crt"): 5.3}) == HOLDS
     assert verdict(below, {("u", "crt"): 5.3, ("o", "crt"): 5.3}) == FAILS  # equal: not lower
     assert verdict(below, {("u", "crt"): 4.8}) == NOT_COMPARABLE
+
+
+def test_orderings_say_whether_the_cis_overlap():
+    """A rule that orders two of our values says whether their 95% CIs overlap (the verdict
+    is the rule's either way); values without a CI (the paper's) say nothing."""
+    def text(check, cells):
+        c = Claim(id="t", claim="t", section="s", quote="q", table="perseed",
+                  checks=[CHECK.validate_python(check)])
+        return judge(c, Numbers(cells), Numbers({}), PAPER, seeds=5).text
+
+    above = {"rule": "difference", "a": {"row": "c", "column": "m"},
+             "b": {"row": "u", "column": "m"}, "min": 0}
+    close = {("c", "m"): (50.4, 44.6, 56.7), ("u", "m"): (48.8, 42.5, 55.0)}
+    assert text(above, close).endswith("= +1.6 (95% CIs overlap)")
+    far = {("c", "m"): (80.0, 75.0, 85.0), ("u", "m"): (48.8, 42.5, 55.0)}
+    assert text(above, far).endswith("(95% CIs apart)")
+    assert "CIs" not in text(above, {("c", "m"): 50.4, ("u", "m"): 48.8})
+    high = {"rule": "extreme", "direction": "highest", "row": "u", "among": ["x"],
+            "columns": ["m"]}
+    assert text(high, {("u", "m"): (48.8, 42.5, 55.0), ("x", "m"): (53.8, 47.5, 60.0)}) \
+        .endswith("m: u 48.8 [42.5, 55] vs x 53.8 [47.5, 60] (95% CIs overlap)")
 
 
 def test_largest_change_in_each_direction():

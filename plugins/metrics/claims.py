@@ -86,6 +86,15 @@ def _fmt(x: float) -> str:
     return f"{x:.3g}" if abs(x) < 10 else f"{x:.1f}"
 
 
+def _apart(a: Value, b: Value) -> str:
+    """Whether two of our values' 95% CIs overlap, for a rule that orders them: a verdict
+    decided inside the CIs holds by the rule but not beyond sampling noise."""
+    if a.ci is None or b.ci is None:
+        return ""
+    overlap = a.ci[0] <= b.ci[1] and b.ci[0] <= a.ci[1]
+    return " (95% CIs overlap)" if overlap else " (95% CIs apart)"
+
+
 def _verdict(ok: bool, text: str) -> Outcome:
     return Outcome(HOLDS if ok else FAILS, text)
 
@@ -226,7 +235,8 @@ class Extreme(Strict):
             mine = ctx.value(self.row, column)
             others = {r: ctx.value(r, column) for r in self.among}
             best = max(others, key=lambda r: sign * others[r].number)
-            shown.append(f"{column}: {self.row} {mine.text} vs {best} {others[best].text}")
+            shown.append(f"{column}: {self.row} {mine.text} vs {best} {others[best].text}"
+                         + _apart(mine, others[best]))
             if sign * (others[best].number - mine.number) > self.tolerance:
                 problems.append(column)
         lead = f"not the {self.direction} in {', '.join(problems)}; " if problems else ""
@@ -260,7 +270,8 @@ class Difference(Strict):
             ok = (lo is None or d > lo) and (hi is None or d < hi)
         else:
             ok = (lo is None or d >= lo) and (hi is None or d <= hi)
-        return _verdict(ok, f"{self.a.row} {a.text} − {self.b.row} {b.text} = {d:+.3g}")
+        return _verdict(ok, f"{self.a.row} {a.text} − {self.b.row} {b.text} = {d:+.3g}"
+                        + _apart(a, b))
 
 
 class LargestChange(Strict):

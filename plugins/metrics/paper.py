@@ -46,6 +46,7 @@ class Value:
 
     number: float | None
     text: str
+    ci: tuple[float, float] | None = None  # ours: the 95% bootstrap CI, where the table has one
 
 
 @dataclass(frozen=True)

@@ -115,7 +115,9 @@ def our_value(value: Any, column: Any) -> Value | Missing:
     if isinstance(value, Stat):
         if not finite(value.mean):
             return Missing("undefined")
-        return Value(float(value.mean), format_value(value, column))
+        ci = (float(value.low), float(value.high)) if finite(value.low) and finite(
+            value.high) else None
+        return Value(float(value.mean), format_value(value, column), ci)
     if isinstance(value, str):
         return Value(parse_number(value), value)
     if finite(value):
