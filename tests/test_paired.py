@@ -9,12 +9,12 @@ import pytest
 import sqlite_utils
 
 import regime.core.runner as runner
-from regime import EmptyResult
+from regime import EmptyResult, stats
 from regime.core.registry import load_registry
 
 MATRIX = """\
 name: {name}
-seeds: [0]
+seeds: {seeds}
 episodes_per_seed: {episodes}
 horizon: 60
 switch_window: [20, 40]
@@ -37,12 +37,13 @@ def table(name, db, **options):
 def db(tmp_path_factory):
     folder = tmp_path_factory.mktemp("paired")
     path = folder / "r.db"
-    for name, episodes, epochs, layout, hidden in (
-            ("base", 2, 1, "cramped_room", 8), ("longer", 3, 2, "cramped_room", 8),
-            ("elsewhere", 2, 2, "asymmetric_advantages", 8), ("wider", 2, 1, "cramped_room", 16)):
+    for name, seeds, episodes, epochs, layout, hidden in (
+            ("base", [0, 1], 2, 1, "cramped_room", 8), ("longer", [0, 1], 3, 2, "cramped_room", 8),
+            ("elsewhere", [0], 2, 2, "asymmetric_advantages", 8),
+            ("wider", [0], 2, 1, "cramped_room", 16)):
         matrix = folder / f"{name}.yaml"
-        matrix.write_text(MATRIX.format(name=name, episodes=episodes, epochs=epochs,
-                                        layout=layout, hidden=hidden))
+        matrix.write_text(MATRIX.format(name=name, seeds=seeds, episodes=episodes,
+                                        epochs=epochs, layout=layout, hidden=hidden))
         runner.run_matrix(matrix, path, workers=1)
     return path
 
@@ -50,25 +51,36 @@ def db(tmp_path_factory):
 def test_pairs_compare_the_shared_episodes_and_name_what_differs(db):
     result = table("paired", db, matrix="longer")
     assert [(r["Matrix"], r["Seed"], r["Episodes"]) for r in result.rows] == [
-        ("base", 0, 2), ("longer", 0, 2)]  # longer played 3: only the 2 both played count
-    reference, changed = result.rows
+        ("base", 0, 2), ("longer", 0, 2), ("base", 1, 2), ("longer", 1, 2),
+        ("base", "all", 4), ("longer", "all", 4)]  # longer played 3: only the 2 shared count
+    reference, changed = result.rows[:2]
     assert reference["Differs"] is None
-    assert changed["Differs"] == "training.epochs 1 → 2"
-    # the reference row is exactly base's own figures (it played just those episodes)
-    assert reference["Det"].mean == table("perseed", db, matrix="base").rows[0]["S0"]
-    # the changed row is longer's first two episodes, not its three
+    assert changed["Differs"] == result.rows[-1]["Differs"] == "training.epochs 1 → 2"
+    # the reference rows are exactly base's own figures (it played just those episodes)
+    own = table("perseed", db, matrix="base").rows[0]
+    assert [r["Det"].mean for r in result.rows[:4:2]] == [own["S0"], own["S1"]]
+    # the changed rows are longer's first two episodes, not its three
     from regime.plugins.metrics import query as q
 
-    (longer,) = q.load_cells(sqlite_utils.Database(db), "longer")
-    (base,) = q.load_cells(sqlite_utils.Database(db), "base")
-    assert [(e.transition, e.switch_time) for e in base.episodes] == [
-        (e.transition, e.switch_time) for e in longer.episodes[:2]]  # the very same episodes
-    first_two = [e.detection(3).detected for e in longer.episodes if e.idx < 2]
+    longer = {c.seed: c for c in q.load_cells(sqlite_utils.Database(db), "longer")}
+    base = {c.seed: c for c in q.load_cells(sqlite_utils.Database(db), "base")}
+    for seed in (0, 1):
+        assert [(e.transition, e.switch_time) for e in base[seed].episodes] == [
+            (e.transition, e.switch_time) for e in longer[seed].episodes[:2]]  # the same
+    first_two = [e.detection(3).detected for e in longer[0].episodes if e.idx < 2]
     assert changed["Det"].mean == pytest.approx(100 * np.mean(first_two))
-    # both scored the same 3 open-loop episodes: their areas are the operating table's
-    for row in result.rows:
-        (own,) = table("operating", db, matrix=row["Matrix"]).rows
-        assert row["Area"] == pytest.approx(own["Area"].mean)
+    # 'all': the mean and sd over seeds of each side's per-seed figures
+    for mean_row, seed_rows in ((result.rows[4], result.rows[0:4:2]),
+                                (result.rows[5], result.rows[1:4:2])):
+        for column in ("Det", "Area"):
+            values = [getattr(r[column], "mean", r[column]) for r in seed_rows]
+            assert mean_row[column].mean == pytest.approx(np.mean(values))
+            assert mean_row[column].sd == pytest.approx(stats.spread(values))  # tables' sd
+    # both scored the same 3 open-loop episodes per seed: their areas are the operating table's
+    for row in result.rows[4:]:
+        (own_row,) = table("operating", db, matrix=row["Matrix"]).rows
+        assert row["Area"].mean == pytest.approx(own_row["Area"].mean)
+        assert row["Area"].sd == pytest.approx(own_row["Area"].sd)
 
 
 def test_a_different_domain_or_detector_configuration_never_pairs(db):

@@ -635,29 +635,55 @@ def paired(db: sqlite_utils.Database, tolerance: int = 3, ci: bool = False,
              and other.spec["detector"]["params"] == cell.spec["detector"]["params"]]
     paired_cells = list({c.hash: c for pair in pairs for c in pair}.values())
     curves = {v.cell.hash: v.curve for v in q.openloop(db, paired_cells, tolerance)}
-    rows: list[dict[str, Any]] = []
-    rules: list[int] = []
-
-    def row(cell: Cell, shared: set[int], differs: str | None) -> dict[str, Any]:
-        view = replace(cell, episodes=[e for e in cell.episodes if e.idx in shared])
-        hits = [e.detection(tolerance) for e in view.episodes]
-        return {"Method": cell.method, "Seed": cell.seed, "Matrix": cell.matrix,
-                "Det": q.detection_stat([view], tolerance, ci),
-                "F1": q.cell_f1(view, tolerance),
-                "FA": float(np.mean([h.false_alarms for h in hits])),
-                "Episodes": len(view.episodes), "Differs": differs}
-
+    groups: dict[tuple[str, str], list[tuple[Cell, Cell, set[int]]]] = {}
     for cell, other in pairs:
         shared = {e.idx for e in cell.episodes} & {e.idx for e in other.episodes}
-        if not shared:
-            continue
-        pair = [row(other, shared, None), row(cell, shared, _differences(other, cell))]
+        if shared:
+            groups.setdefault((cell.method, other.matrix), []).append((cell, other, shared))
+
+    def side(cells: list[Cell], shared: list[set[int]], seed: Any,
+             differs: str | None, areas: list[float] | None) -> dict[str, Any]:
+        """One row over `cells` (one per seed), each on its shared episodes."""
+        views = [replace(c, episodes=[e for e in c.episodes if e.idx in ep])
+                 for c, ep in zip(cells, shared, strict=True)]
+        fa = [float(np.mean([e.detection(tolerance).false_alarms for e in v.episodes]))
+              for v in views]
+        one = len(views) == 1
+        return {"Method": cells[0].method, "Seed": seed, "Matrix": cells[0].matrix,
+                "Det": q.detection_stat(views, tolerance, ci),
+                "F1": q.cell_f1(views[0], tolerance) if one else q.f1_stat(views, tolerance),
+                "FA": fa[0] if one else Stat(float(np.mean(fa)), stats.spread(fa)),
+                "Area": None if areas is None else areas[0] if one else Stat(
+                    float(np.mean(areas)), stats.spread(areas)),
+                "Episodes": sum(len(v.episodes) for v in views), "Differs": differs}
+
+    def area_pair(cell: Cell, other: Cell) -> tuple[float, float] | None:
         a, b = curves.get(other.hash), curves.get(cell.hash)
-        if a is not None and b is not None and a.episodes == b.episodes:
-            pair[0]["Area"], pair[1]["Area"] = a.area(max_false_alarms), b.area(max_false_alarms)
-        if rows:
+        if a is None or b is None or a.episodes != b.episodes:
+            return None
+        return a.area(max_false_alarms), b.area(max_false_alarms)
+
+    rows: list[dict[str, Any]] = []
+    rules: list[int] = []
+    for group in groups.values():
+        group.sort(key=lambda g: g[0].seed)
+        areas = [area_pair(cell, other) for cell, other, _ in group]
+        for (cell, other, shared), area in zip(group, areas, strict=True):
+            if rows:
+                rules.append(len(rows))
+            rows += [side([other], [shared], other.seed, None,
+                          None if area is None else [area[0]]),
+                     side([cell], [shared], cell.seed, _differences(other, cell),
+                          None if area is None else [area[1]])]
+        if len(group) > 1:  # the mean over seeds of each side
             rules.append(len(rows))
-        rows += pair
+            cells, others, shared = (list(x) for x in zip(*group, strict=True))
+            differs = {_differences(o, c) for c, o, _ in group}
+            both = None if None in areas else areas
+            rows += [side(others, shared, "all", None,
+                          None if both is None else [a[0] for a in both]),
+                     side(cells, shared, "all", differs.pop() if len(differs) == 1 else "varies",
+                          None if both is None else [a[1] for a in both])]
     if not rows:
         raise EmptyResult(f"paired: no stored cell of another matrix faces the episodes of "
                           f"{matrix!r}'s cells with the same detector and params")
@@ -679,7 +705,8 @@ def paired(db: sqlite_utils.Database, tolerance: int = 3, ci: bool = False,
                      + (" with 95% bootstrap CI over episodes" if ci else "")
                      + "; F1 and FA/ep at the calibrated threshold; Area: threshold-free, on the "
                      "shared open-loop scoring episodes (– where either has none). Differs: the "
-                     "options the second row's cell sets otherwise."),
+                     "options the second row's cell sets otherwise. Seed 'all': mean ± sd over "
+                     "the paired seeds of each side."),
     )
 
 
