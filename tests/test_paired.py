@@ -76,6 +76,8 @@ def test_pairs_compare_the_shared_episodes_and_name_what_differs(db):
             values = [getattr(r[column], "mean", r[column]) for r in seed_rows]
             assert mean_row[column].mean == pytest.approx(np.mean(values))
             assert mean_row[column].sd == pytest.approx(stats.spread(values))  # tables' sd
+    summary = table("paired", db, matrix="longer", seeds=False)
+    assert summary.rows == result.rows[4:]  # seeds=False: only the rows over all seeds
     # both scored the same 3 open-loop episodes per seed: their areas are the operating table's
     for row in result.rows[4:]:
         (own_row,) = table("operating", db, matrix=row["Matrix"]).rows
@@ -106,7 +108,9 @@ def test_the_report_sets_a_paired_matrix_beside_the_paper_matrix_it_shares_episo
     md = render({"paper-main": report.Source("base")})
     part = md[md.index("## Beyond the paper: the same episodes under another configuration"):]
     part = part[:part.index("\n## ", 3)]
-    assert "`regime table --table paired --matrix longer --tolerance 3 --ci`" in part
+    assert ("`regime table --table paired --matrix longer --tolerance 3 --ci --param "
+            "seeds=false`") in part
+    assert "| gru | all | base |" in part and "| gru | 0 |" not in part
     assert "training.epochs 1 → 2" in part
     assert "elsewhere" not in part  # shares no episodes with base
     runs = md[md.index("## Runs"):]

@@ -88,8 +88,9 @@ class OurTables:
             self._cells[source] = [c for c in cells if source.condition in (None, c.condition)]
         return self._cells[source]
 
-    def table(self, name: str, matrix: str | None, tolerance: int) -> Table | Missing:
-        key = (name, self.stored(matrix), tolerance)
+    def table(self, name: str, matrix: str | None, tolerance: int,
+              **params: Any) -> Table | Missing:
+        key = (name, self.stored(matrix), tolerance, tuple(sorted(params.items())))
         if key not in self._tables:
             if matrix is not None and not self.cells(matrix):
                 self._tables[key] = Missing(f"matrix {self.stored(matrix)!r} has no stored "
@@ -100,7 +101,7 @@ class OurTables:
                 try:
                     builder = self.registry.get("table", name)
                     self._tables[key] = builder(self.db, tolerance=tolerance, ci=True,
-                                                matrix=self.stored(matrix))
+                                                matrix=self.stored(matrix), **params)
                 except EmptyResult as exc:
                     self._tables[key] = Missing(str(exc))
         return self._tables[key]
@@ -516,7 +517,7 @@ def paired_matrices(tables: OurTables, paper: Paper) -> dict[str, Table]:
                                        "min(id)"):
         if matrix in sources or matrix is None:
             continue
-        table = tables.table("paired", matrix, DEFAULT_TOLERANCE)
+        table = tables.table("paired", matrix, DEFAULT_TOLERANCE, seeds=False)
         if isinstance(table, Table) and any(r["Matrix"] in sources for r in table.rows):
             found[matrix] = table
     return found
@@ -532,7 +533,8 @@ def paired_section(paired: dict[str, Table]) -> list[Block]:
         body = [[format_value(r.get(c.name), c) for c in table.columns] for r in table.rows]
         blocks += [Heading(table.title, 3),
                    Paragraph(f"Ours: `regime table --table paired --matrix {matrix} "
-                             f"--tolerance {DEFAULT_TOLERANCE} --ci`."),
+                             f"--tolerance {DEFAULT_TOLERANCE} --ci --param seeds=false` (each "
+                             "seed's pairs: without `--param`)."),
                    Grid(header, body, list(table.notes))]
     if not blocks:
         return []

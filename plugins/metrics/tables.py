@@ -618,12 +618,13 @@ def _differences(reference: Cell, cell: Cell) -> str:
 
 def paired(db: sqlite_utils.Database, tolerance: int = 3, ci: bool = False,
            matrix: str | None = None, superseded: bool = False,
-           max_false_alarms: float = MAX_FALSE_ALARMS) -> Table:
+           max_false_alarms: float = MAX_FALSE_ALARMS, seeds: bool = True) -> Table:
     """`matrix`'s cells beside every other stored cell that faces the very same episodes (the
     same resolved domain and seed) with the same detector and params: what a change of the
     rest (e.g. the reduced scale's epochs, the adapter) does, episode for episode. Each pair
     compares only the test episodes both played; the open-loop area only where both scored
-    the same number of open-loop episodes."""
+    the same number of open-loop episodes. `seeds=False`: where a method pairs on several
+    seeds, only its rows over all of them."""
     if matrix is None:
         raise EmptyResult("paired: name the matrix whose cells to pair (--matrix)")
     mine = sorted(q.load_cells(db, matrix, superseded),
@@ -669,6 +670,8 @@ def paired(db: sqlite_utils.Database, tolerance: int = 3, ci: bool = False,
         group.sort(key=lambda g: g[0].seed)
         areas = [area_pair(cell, other) for cell, other, _ in group]
         for (cell, other, shared), area in zip(group, areas, strict=True):
+            if len(group) > 1 and not seeds:
+                break
             if rows:
                 rules.append(len(rows))
             rows += [side([other], [shared], other.seed, None,
@@ -676,7 +679,8 @@ def paired(db: sqlite_utils.Database, tolerance: int = 3, ci: bool = False,
                      side([cell], [shared], cell.seed, _differences(other, cell),
                           None if area is None else [area[1]])]
         if len(group) > 1:  # the mean over seeds of each side
-            rules.append(len(rows))
+            if rows:
+                rules.append(len(rows))
             cells, others, shared = (list(x) for x in zip(*group, strict=True))
             differs = {_differences(o, c) for c, o, _ in group}
             both = None if None in areas else areas
