@@ -1,11 +1,12 @@
-# What the reduced scale's epoch cut costs (issue 13): paper-main-r's five seeds, UA-ToM and
-# two other methods trained at the paper's size (240 training episodes, 50 epochs) instead of
+# What the reduced scale's epoch cut costs (issue 13): every learned method of paper-main-r on
+# its five seeds, trained at the paper's size (240 training episodes, 50 epochs) instead of
 # 15 epochs, on the very test episodes paper-main-r plays (a paired comparison: `regime table
 # --table paired --matrix paper-main-fullfit` sets them side by side). The issue asks for
-# seed 0; all five make the difference a mean over seeds, not one draw. Seed 0 alone took
-# 5 min 44 s on 2 cores here (the runs table of the committed results.db).
+# seed 0 of UA-ToM and two others; all seeds make the difference a mean over seeds, all
+# methods say whether the ranking moves. The runs table of the committed results.db holds
+# each run's time (UA-ToM, Transformer, GRU first; the other five added after).
 name: paper-main-fullfit
-description: paper-main-r's UA-ToM, Transformer and GRU at the paper's training size (50 epochs)
+description: paper-main-r's learned methods at the paper's training size (50 epochs)
 seeds: [0, 1, 2, 3, 4]
 episodes_per_seed: 48
 horizon: 200
@@ -20,4 +21,9 @@ detectors:
   - name: ua-tom
   - name: transformer
   - name: gru
+  - name: context-conditioned
+  - name: mamba
+  - name: liam
+  - name: bocpd
+  - name: btom
 tolerances: [3, 5]
