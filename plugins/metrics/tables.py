@@ -627,9 +627,12 @@ def paired(db: sqlite_utils.Database, tolerance: int = 3, ci: bool = False,
     seeds, only its rows over all of them."""
     if matrix is None:
         raise EmptyResult("paired: name the matrix whose cells to pair (--matrix)")
-    mine = sorted(q.load_cells(db, matrix, superseded),
+    stored = q.load_cells(db, None, superseded)  # every matrix's episodes, read once
+    mine = sorted((c for c in stored if c.matrix == matrix),
                   key=lambda c: (q.rank(c), c.method, c.seed))
-    others = [c for c in q.load_cells(db, None, superseded) if c.matrix != matrix]
+    if not mine:
+        q.load_cells(db, matrix, superseded)  # raises its EmptyResult naming the matrix
+    others = [c for c in stored if c.matrix != matrix]
     pairs = [(cell, other) for cell in mine for other in others
              if other.seed == cell.seed and other.detector == cell.detector
              and other.spec.get("domain") == cell.spec.get("domain")
