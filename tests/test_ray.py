@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import importlib.util
 import os
+import secrets
 import shutil
 import subprocess
 import sys
@@ -74,7 +75,9 @@ def test_ray_executor_stores_the_rows_the_local_one_does(tmp_path):
             --address 127.0.0.1:6379
         """)
     # a fresh cache: Ray's workers generate the datasets and fit the detectors themselves
-    env = {**os.environ, "REGIME_CACHE": str(tmp_path / "ray-cache")}
+    # Ray >= 2.61 authenticates by token: one of the test's own, shared by head and driver
+    env = {**os.environ, "REGIME_CACHE": str(tmp_path / "ray-cache"),
+           "RAY_AUTH_TOKEN": secrets.token_hex(32)}
     try:
         proc = subprocess.run([*prefix, "sh", "-c", script], capture_output=True, text=True,
                               env=env, timeout=600)
