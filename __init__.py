@@ -13,6 +13,8 @@ from typing import TYPE_CHECKING, Any
 
 from regime.core.hookspecs import hookimpl
 from regime.core.interfaces import (
+    ActionChange,
+    ActionDistribution,
     Adapter,
     Backbone,
     Detector,
@@ -119,6 +121,8 @@ if TYPE_CHECKING:  # for type checkers and editors; at run time these load lazil
     )
 
 __all__ = [
+    "ActionChange",
+    "ActionDistribution",
     "Adapter",
     "Backbone",
     "CacheWarning",

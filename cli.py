@@ -918,6 +918,111 @@ def bench_adaptation(
                        "per transition", ["transition", *present])
 
 
+OBSERVABILITY_COLUMNS = ["transition", "episodes", "d<=1", "d<=2", "d<=3", "d<=5", "llr<=3",
+                         "pseudo/ep", "jump±3", "jump±5", "jump FA/ep", "acc w1", "acc w3",
+                         "acc w5", "acc w10"]
+
+
+def _observability_row(name: str, block: dict[str, Any]) -> dict[str, Any]:
+    d, llr, acc = block["diverged_within"], block["evidence_within"], block["window_accuracy"]
+    jump = block["jump_rule_detection"]
+    return {"transition": name, "episodes": block["episodes"],
+            **{f"d<={k}": d[k] for k in ("1", "2", "3", "5")}, "llr<=3": llr["3"],
+            "pseudo/ep": block["pseudo_switches_per_episode"], "jump±3": jump["3"],
+            "jump±5": jump["5"], "jump FA/ep": block["jump_rule_false_alarms"],
+            **{f"acc w{w}": acc[w] for w in ("1", "3", "5", "10")}}
+
+
+def _print_observability(result: dict[str, Any]) -> None:
+    title = (f"bench observability: {result['domain']} ({result['protocol']}), seed "
+             f"{result['seed']}, {result['episodes']} open-loop episodes")
+    rows = [_observability_row("all", result["overall"])]
+    rows += [_observability_row(t["transition"], t) for t in result["transitions"]]
+    _print_figures(rows, "rich", title, OBSERVABILITY_COLUMNS)
+    types = [{"type": t["type"], "steps": t["steps"],
+              "pseudo/200 steps": t["pseudo_switches_per_200_steps"],
+              "action change p99.5": t["action_change_p995"],
+              "mean change p99.5": t["mean_change_p995"], "acc w1": t["window_accuracy"]["1"],
+              "acc w1 by phase": ", ".join(f"{p} {v:.2f}" for p, v in t["phases"].items()
+                                           if v is not None)}
+             for t in result["types"]]
+    _print_figures(types, "rich", "per type (steps inside a segment)")
+    out.print(f"d: steps from t_s to mean actions {2:g} noise sd apart (1 = seen at once); "
+              f"llr: to a log-likelihood ratio of log 100; pseudo: within-segment changes above "
+              f"{result['pseudo_threshold']:.3g} (exceeded by 90% of switches); jump rule "
+              f"thresholds {result['jump_thresholds']}; accuracy: the better of logistic "
+              "regression and a random forest on the last w steps")
+
+
+@bench_app.command("observability")
+def bench_observability(
+    domain: Annotated[str | None, typer.Option(
+        help="Domain plugin name (with --matrix: a domain label of the matrix). Default: the "
+        "registered default domain, or every evaluated domain of the matrix.")] = None,
+    matrix: Annotated[Path | None, typer.Option(
+        help="Watch this matrix's domain entries as its cells run them (options, protocol, "
+        "horizon, switch window, transitions).")] = None,
+    protocol: Annotated[str | None, typer.Option(help="Default: the domain's first.")] = None,
+    episodes: Annotated[int, typer.Option(min=4, help="Open-loop episodes per domain.")] = 120,
+    seed: Annotated[int, typer.Option(help="Cell seed of the episodes (a matrix seed); tune "
+                                      "on seeds no reported figure uses.")] = 0,
+    workers: Annotated[int, typer.Option(min=1, help="Processes playing episodes.")] = 1,
+    format: Annotated[str, typer.Option("--format")] = "rich",
+    db: Annotated[Path | None, typer.Option(help="Also store the figures here.")] = None,
+) -> None:
+    """What a domain lets any detector see of a switch: per ordered transition, how soon the
+    new type's actions depart from a shadow of the old type's, pseudo-switches within types,
+    a jump rule's detection and how far a short window tells the type (open-loop episodes)."""
+    from regime.core import observability as obs
+    from regime.core.matrix import MatrixError, load_matrix
+    from regime.core.registry import PluginError
+    from regime.core.store import Store, StoreError
+
+    registry = _registry()
+    spec = None
+    if matrix is not None:
+        if protocol is not None:
+            fail("--protocol: the matrix gives each domain's protocol; expected no --protocol")
+        try:
+            spec = load_matrix(matrix, registry)
+        except MatrixError as exc:
+            fail(exc.problems)
+    else:
+        domain = domain or _default_of(registry, "domain", "--domain")
+    try:
+        domains = obs.watched_domains(registry, domain, protocol, spec)
+        problems = [p for d in domains if (p := obs.check_observable(registry, d))]
+    except (PluginError, ValueError) as exc:
+        fail(f"bench observability: {exc}")
+    if problems:
+        fail(problems)
+    try:
+        store = Store.open(db) if db is not None else None  # a bad db fails before the bench
+    except StoreError as exc:
+        fail(str(exc))
+    results = [obs.observability(registry, d, seed, episodes, workers) for d in domains]
+    if store is not None:
+        _store_observability(store, results, spec.name if spec is not None else None)
+    if format == "json":
+        print(json.dumps(results[0] if len(results) == 1 else results, indent=2))
+        return
+    for result in results:
+        _print_observability(result)
+
+
+def _store_observability(store: Any, results: list[dict[str, Any]], matrix: str | None
+                         ) -> None:
+    import socket
+
+    from regime.core.runner import git_state
+
+    state = git_state()
+    store.write_benchmarks(
+        {"kind": "observability", "name": r["domain"], "host": socket.gethostname(),
+         "mode": r["protocol"], "figures": json.dumps(r), "matrix": matrix, **state}
+        for r in results)
+
+
 @bench_app.command("latency")
 def bench_latency(
     detectors: Annotated[list[str] | None, typer.Option("--detector", help="Repeatable.")] = None,

@@ -142,6 +142,37 @@ class DetectorOutput:
     internals: dict[str, Any] = field(default_factory=dict)
 
 
+@dataclass(frozen=True)
+class ActionDistribution:
+    """What a partner policy does at one step before its random draw: the observability bench
+    (core/observability.py) compares it with what the previous type would have done.
+
+    Continuous: the action is clip(mean + sd * N(0, 1), *clip) per component (sd 0: that
+    component is deterministic). Discrete: `probs[i]` is the chance of action index i.
+    `phase` names the policy's stage at this step (e.g. "approach", "rest"), for per-phase
+    figures; None where the type has no phases.
+    """
+
+    mean: np.ndarray | None = None
+    sd: np.ndarray | None = None
+    probs: np.ndarray | None = None
+    clip: tuple[float, float] | None = None
+    phase: str | None = None
+
+
+@dataclass(frozen=True)
+class ActionChange:
+    """How the observability bench measures a change in the partner's actions: the distance
+    between the mean of the last `window` actions and the mean of the `window` before, over
+    `components` (continuous, Euclidean; None: every component) or over one-hot action
+    frequencies (discrete, total variation). Continuous domains name their motion components
+    (a gripper's open/close is not motion); discrete ones compare frequencies over a few steps,
+    since one sampled action carries little evidence."""
+
+    components: tuple[int, ...] | None = None
+    window: int = 1
+
+
 # --------------------------------------------------------------------------- plugins
 
 
@@ -150,6 +181,10 @@ class PartnerPolicy(ABC):
 
     A domain asks its partner policies for actions; `view` is whatever domain-specific state
     the domain passes (documented by the domain). Randomness comes only from `rng`.
+
+    Implement `act`, or, to support `regime bench observability`, `decide` (advance the
+    policy's state and return this step's ActionDistribution) and, where the default draw does
+    not fit the domain's action type, `draw`; `act` is then `draw(decide(view))`.
     """
 
     name: ClassVar[str]
@@ -163,9 +198,31 @@ class PartnerPolicy(ABC):
     def reset(self, rng: np.random.Generator) -> None:
         self.rng = rng
 
-    @abstractmethod
     def act(self, view: Any) -> Any:
         """The partner's action given the domain's view of the world."""
+        return self.draw(self.decide(view))
+
+    def decide(self, view: Any) -> ActionDistribution:
+        """This step's action distribution; advances the policy's state exactly as `act`."""
+        raise NotImplementedError(
+            f"partner {type(self).__name__} implements neither act nor decide")
+
+    def draw(self, dist: ActionDistribution) -> Any:
+        """One action from `dist`, from `self.rng`: a clipped Gaussian vector (continuous) or
+        an action index (discrete)."""
+        if dist.probs is not None:
+            return int(self.rng.choice(len(dist.probs), p=dist.probs))
+        action = np.array(dist.mean, dtype=float)
+        if dist.sd is not None:
+            noisy = np.asarray(dist.sd) > 0  # a deterministic component draws nothing
+            action[noisy] += np.asarray(dist.sd)[noisy] * self.rng.standard_normal(
+                int(noisy.sum()))
+        return action if dist.clip is None else np.clip(action, *dist.clip)
+
+    @classmethod
+    def observable(cls) -> bool:
+        """Whether the policy exposes its action distribution (implements `decide`)."""
+        return cls.decide is not PartnerPolicy.decide
 
 
 class Environment(ABC):
@@ -180,10 +237,22 @@ class Environment(ABC):
     Config: ClassVar[type[PluginConfig]] = EmptyConfig
     code_version: ClassVar[int] = 1  # bump when behaviour changes: part of every cell's identity
     info: DomainInfo
+    # how `regime bench observability` measures a change of the partner's actions
+    action_change: ClassVar[ActionChange] = ActionChange()
+    # set by the observability bench: sees every partner action (`partner_act`); None in runs
+    partner_watch: Any = None
 
     def __init__(self, config: PluginConfig | None, partners: Mapping[str, PartnerPolicy]):
         self.config = config or self.Config()
         self.partners = dict(partners)
+
+    def partner_act(self, policy: PartnerPolicy, view: Any) -> Any:
+        """The acting partner policy's action for `view`. Domains ask for every partner action
+        through here, so that `regime bench observability` can step a shadow of the previous
+        type beside the acting one on the very same views."""
+        if self.partner_watch is None:
+            return policy.act(view)
+        return self.partner_watch.act(policy, view)
 
     @abstractmethod
     def reset(self, seed: int, schedule: Schedule, horizon: int) -> StepRecord:

@@ -14,7 +14,15 @@ from typing import Any, ClassVar
 import numpy as np
 from pydantic import Field
 
-from regime import DomainInfo, Environment, PartnerPolicy, PluginConfig, Schedule, StepRecord
+from regime import (
+    ActionChange,
+    DomainInfo,
+    Environment,
+    PartnerPolicy,
+    PluginConfig,
+    Schedule,
+    StepRecord,
+)
 
 from .ego import STRATEGIES, EgoConfig, EgoController
 from .layout import OBS_DIM, SLICES
@@ -67,6 +75,7 @@ class SharedWorkspace(Environment):
     Config = SharedWorkspaceConfig
     # 2: type-independent initial strategy, partner-agnostic proceed, contact reflex (issue 9)
     code_version: ClassVar[int] = 2
+    action_change = ActionChange(components=(0, 1, 2))  # dx, dy, dz: the gripper is not motion
 
     def __init__(
         self, config: SharedWorkspaceConfig | None, partners: Mapping[str, PartnerPolicy]
@@ -198,7 +207,7 @@ class SharedWorkspace(Environment):
             area_x=AREA_X,
             area_y=AREA_Y,
         )
-        partner_action = np.asarray(self._partner().act(view), dtype=float)
+        partner_action = np.asarray(self.partner_act(self._partner(), view), dtype=float)
         self._sim.step(
             {
                 self._uids[0]: self._command(0, ego_action),

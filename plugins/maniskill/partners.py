@@ -12,7 +12,7 @@ from typing import ClassVar
 
 import numpy as np
 
-from regime import PartnerPolicy
+from regime import ActionDistribution, PartnerPolicy
 
 from .view import CLOSED, OPEN, PartnerView, to_action, toward
 
@@ -27,10 +27,10 @@ class _Scripted(PartnerPolicy):
         self.speed = float(rng.uniform(0.035, 0.06))
         self.offset = rng.normal(0.0, 0.02, size=3)
 
-    def _action(self, move: np.ndarray, gripper: float) -> np.ndarray:
-        action = to_action(move, gripper)
-        action[:3] = np.clip(action[:3] + self.rng.normal(0.0, self.noise, 3), -1.0, 1.0)
-        return action
+    def _action(self, move: np.ndarray, gripper: float, phase: str) -> ActionDistribution:
+        sd = np.array([self.noise, self.noise, self.noise, 0.0])
+        return ActionDistribution(mean=to_action(move, gripper), sd=sd, clip=(-1.0, 1.0),
+                                  phase=phase)
 
     def _home(self, view: PartnerView) -> np.ndarray:
         return view.partner_home + self.offset
@@ -95,18 +95,18 @@ class _Fetcher(_Scripted):
     def _speed(self, view: PartnerView) -> float:
         return self.speed
 
-    def act(self, view: PartnerView) -> np.ndarray:
+    def decide(self, view: PartnerView) -> ActionDistribution:
         go_home = toward(view.partner_tcp, self._home(view), self.speed)
         if self.stage == "home":
             self.rest -= 1
             if self.rest > 0 or not self._wants_cube(view):
-                return self._action(go_home, OPEN)
+                return self._action(go_home, OPEN, "home")
             self._go("approach")
         elif self.stage in ("approach", "descend") and not self._wants_cube(view):
             self._retreat()
-            return self._action(go_home, OPEN)
+            return self._action(go_home, OPEN, "home")
         move, gripper = self._fetch(view, self._speed(view))
-        return self._action(move, gripper)
+        return self._action(move, gripper, self.stage)
 
 
 class Helper(_Fetcher):
@@ -126,15 +126,15 @@ class Helper(_Fetcher):
     def _drop(self, view: PartnerView) -> np.ndarray:
         return np.array([view.cube[0], -0.06 + self.offset[1], 0.05])
 
-    def act(self, view: PartnerView) -> np.ndarray:
+    def decide(self, view: PartnerView) -> ActionDistribution:
         # yield: when the ego comes close, get out of its way (dropping the cube if carrying)
         near = float(np.linalg.norm(view.ego_tcp - view.partner_tcp)) < self.keep_away
         if near:
             if self.stage != "home":
                 self._retreat()
             away = view.partner_tcp + [0.0, 0.1, 0.05]
-            return self._action(toward(view.partner_tcp, away, self.speed), OPEN)
-        return super().act(view)
+            return self._action(toward(view.partner_tcp, away, self.speed), OPEN, "yield")
+        return super().decide(view)
 
 
 class Competitor(_Fetcher):
@@ -155,13 +155,15 @@ class Competitor(_Fetcher):
     def _speed(self, view: PartnerView) -> float:
         return self.speed * 1.6  # racing
 
-    def act(self, view: PartnerView) -> np.ndarray:
+    def decide(self, view: PartnerView) -> ActionDistribution:
         if view.ego_holding and self.stage in ("approach", "descend"):
             if float(np.linalg.norm(view.partner_tcp - view.cube)) < self.lunge_distance:
                 self._retreat()
-                return self._action(toward(view.partner_tcp, self._home(view), self.speed), OPEN)
-            return self._action(toward(view.partner_tcp, view.cube, self._speed(view)), OPEN)
-        return super().act(view)
+                return self._action(toward(view.partner_tcp, self._home(view), self.speed), OPEN,
+                                    "home")
+            return self._action(toward(view.partner_tcp, view.cube, self._speed(view)), OPEN,
+                                "lunge")
+        return super().decide(view)
 
 
 class Blocker(_Scripted):
@@ -183,14 +185,15 @@ class Blocker(_Scripted):
         self.left = int(rng.integers(*self.bout_range))
         self.pausing = False
 
-    def act(self, view: PartnerView) -> np.ndarray:
+    def decide(self, view: PartnerView) -> ActionDistribution:
         self.left -= 1
         if self.left <= 0:
             self.pausing = not self.pausing
             self.left = int(self.rng.integers(*(self.pause_range if self.pausing
                                                  else self.bout_range)))
         if self.pausing:
-            return self._action(toward(view.partner_tcp, self._home(view), self.speed), OPEN)
+            return self._action(toward(view.partner_tcp, self._home(view), self.speed), OPEN,
+                                "pause")
         path = view.ego_target - view.ego_tcp
         length = float(np.linalg.norm(path))
         ahead = path / max(length, 1e-6) * min(self.reach, length)
@@ -201,7 +204,7 @@ class Blocker(_Scripted):
         spot[0] = np.clip(spot[0], *view.area_x)
         spot[1] = np.clip(spot[1], *view.area_y)
         spot[2] = np.clip(view.ego_tcp[2], 0.04, 0.25)
-        return self._action(toward(view.partner_tcp, spot, self.speed), OPEN)
+        return self._action(toward(view.partner_tcp, spot, self.speed), OPEN, "bout")
 
 
 class Passive(_Scripted):
@@ -215,8 +218,9 @@ class Passive(_Scripted):
         super().reset(rng)
         self.speed = float(rng.uniform(0.02, 0.035))
 
-    def act(self, view: PartnerView) -> np.ndarray:
+    def decide(self, view: PartnerView) -> ActionDistribution:
         home = self._home(view)
         far = float(np.linalg.norm(view.partner_tcp - home)) > 0.05
         speed = self.speed if far else 0.002
-        return self._action(toward(view.partner_tcp, home, speed), OPEN)
+        return self._action(toward(view.partner_tcp, home, speed), OPEN,
+                            "withdraw" if far else "hold")
