@@ -698,12 +698,17 @@ def _full_cost(db: Any, registry: Any, workers: int = 2) -> dict[str, Any] | Non
 @app.command()
 def plugins(
     as_json: Annotated[bool, typer.Option("--json", help="Print JSON.")] = False,
+    check: Annotated[bool, typer.Option(
+        "--check", help="Import and check every component now (a lazy one is otherwise "
+        "checked only when first used).")] = False,
 ) -> None:
     """List every plugin component by kind and name, with its provider, version and status.
 
     Exits 1 when any plugin or component is broken (a component waiting for an optional
     extra that is not installed is listed as unavailable, not broken)."""
     registry = _registry()
+    if check:
+        registry.check_all()
     rows = registry.rows()
     if as_json:
         print(json.dumps(rows, indent=2))

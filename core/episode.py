@@ -67,6 +67,9 @@ class EpisodeTrace:
 def visible_step(t: int, delay: int | None) -> int:
     """The step whose partner type a privileged detector may know at t: t - delay (from 0),
     or always 0 (the episode's initial type) when delay is None."""
+    if delay is not None and delay < 0:
+        raise ValueError(f"truth delay must be None or >= 0; got {delay}: the type of a "
+                         "step still to come")
     return 0 if delay is None else max(t - delay, 0)
 
 

@@ -4,8 +4,8 @@ from __future__ import annotations
 
 from typing import Any
 
-from regime.core.interfaces import Adapter, DomainInfo, Environment
-from regime.core.registry import Registry
+from regime.core.interfaces import Adapter, DomainInfo, Environment, truth_delay_problem
+from regime.core.registry import PluginError, Registry
 
 
 def make_environment(domain: dict[str, Any], registry: Registry) -> Environment:
@@ -21,7 +21,10 @@ def make_environment(domain: dict[str, Any], registry: Registry) -> Environment:
 def make_plugin(kind: str, ref: dict[str, Any], registry: Registry, domain: DomainInfo) -> Any:
     """A detector, adapter or backbone from {"name", "params"} for a domain."""
     cls = registry.get(kind, ref["name"])
-    return cls(cls.Config.model_validate(ref.get("params", {})), domain)
+    plugin = cls(cls.Config.model_validate(ref.get("params", {})), domain)
+    if kind == "detector" and (problem := truth_delay_problem(plugin)) is not None:
+        raise PluginError(problem)
+    return plugin
 
 
 def make_adapter(ref: dict[str, Any], registry: Registry, domain: DomainInfo) -> Adapter:

@@ -344,7 +344,7 @@ class Detector(ABC):
     privileged: ClassVar[bool] = False  # receives Truth at step time (Oracle, Ctx-Cond.)
     # a privileged detector's Truth at t holds the type of step t - truth_delay; None: the
     # episode's initial type at every step
-    truth_delay: int | None = 0
+    truth_delay: int | None = 0  # checked by `truth_delay_problem`: never negative
     learned: ClassVar[bool] = False  # trains through regime.core.training on a Backbone
     calibrated: ClassVar[bool] = True  # alarm threshold chosen on validation episodes
     code_version: ClassVar[int] = 1  # bump when behaviour changes: part of every cell's identity
@@ -437,3 +437,14 @@ class Metric(ABC):
     @abstractmethod
     def episode(self, episode: Any) -> dict[str, float]:
         """Per-episode values; `episode` is a regime.core.episode.EpisodeTrace."""
+
+
+def truth_delay_problem(detector: Any) -> str | None:
+    """Why a detector's `truth_delay` is unusable (None when it is usable): a negative delay
+    would hand a privileged control the partner's type of a step still to come."""
+    delay = getattr(detector, "truth_delay", 0)
+    if delay is None or (isinstance(delay, int) and not isinstance(delay, bool) and delay >= 0):
+        return None
+    name = getattr(detector, "name", type(detector).__name__)
+    return (f"detector {name!r}: truth_delay must be None or an integer >= 0 (the type of "
+            f"step t - delay); got {delay!r}, which would show it the future")

@@ -30,7 +30,7 @@ from pydantic import (
 )
 from pydantic_core import PydanticCustomError
 
-from regime.core.interfaces import Environment
+from regime.core.interfaces import Environment, truth_delay_problem
 from regime.core.registry import PluginError, Registry
 from regime.core.versions import pipeline
 
@@ -83,6 +83,9 @@ class DomainEntry(Strict):
     @field_validator("partners")
     @classmethod
     def _distinct_partners(cls, value: list[str] | None) -> list[str] | None:
+        if value is not None and not value:
+            raise _invalid("expected at least two partner types, or leave the field out for "
+                           "every type the domain registers; got an empty list")
         return None if value is None else _distinct(value, "partner type")
 
     @field_validator("transitions")
@@ -576,7 +579,10 @@ def validate_plugins(matrix: Matrix, registry: Registry, path: Path, root) -> li
     for i, entry in enumerate(matrix.detectors):
         cls = get("detector", entry.name, ("detectors", i, "name"))
         if cls is not None:
-            problems += _check_config(cls, entry.params, path, root, ("detectors", i, "params"))
+            found = _check_config(cls, entry.params, path, root, ("detectors", i, "params"))
+            problems += found
+            if not found and cls.privileged:
+                _check_truth_delay(cls, entry.params, described, report, ("detectors", i))
         if entry.train_on is not None and entry.train_on not in domain_keys:
             report(("detectors", i, "train_on"), "expected the label of a domain in this "
                    f"matrix ({', '.join(sorted(domain_keys))}); got {entry.train_on!r}")
@@ -627,6 +633,20 @@ def validate_plugins(matrix: Matrix, registry: Registry, path: Path, root) -> li
                     problems.append(f"{where(loc)}: {format_loc(loc)}: {kind} {output.name!r} "
                                     f"takes no option {key!r}")
     return list(dict.fromkeys(problems))
+
+
+def _check_truth_delay(cls, params, described, report, loc) -> None:
+    """A privileged detector's `truth_delay` as built for each domain (it may derive from its
+    params): a negative one would let the control read the partner's future type."""
+    config = cls.Config.model_validate(params)
+    for info in {id(v): v for v in described.values() if v is not None}.values():
+        try:
+            problem = truth_delay_problem(cls(config, info))
+        except Exception as exc:  # a plugin's own constructor failing is the plugin's problem
+            problem = f"detector could not be built: {type(exc).__name__}: {exc}"
+        if problem is not None:
+            report((*loc, "params"), problem)
+            return
 
 
 def _check_adapter(cls, params, described, matrix, report, loc) -> None:

@@ -102,7 +102,7 @@ class Component:
                     obj = importlib.import_module(module_name)
                     for part in attr.split("."):
                         obj = getattr(obj, part)
-                except Exception as exc:  # report, do not crash the CLI
+                except (Exception, SystemExit) as exc:  # report, do not end the CLI
                     self.status = f"error: {type(exc).__name__}: {exc}"
                     raise PluginError(
                         f"{self.kind} {self.name!r} from {self.source} failed to load: "
@@ -246,6 +246,16 @@ class Registry:
                 continue
         return out
 
+    def check_all(self) -> None:
+        """Import and check every usable component now, so a lazy target that is not what
+        it was registered as shows in its status (as `load` would on first use)."""
+        for component in self.components:
+            if component.status == "ok":
+                try:
+                    component.load()
+                except PluginError:
+                    pass  # recorded in the component's status
+
     def problems(self) -> list[str]:
         """One line per broken plugin, broken component or duplicate name (a component
         waiting for an extra that is not installed is not a problem)."""
@@ -359,7 +369,7 @@ def load_registry(
         try:
             plugin = ep.load()
             pm.register(plugin, name=ep.name)
-        except Exception as exc:
+        except (Exception, SystemExit) as exc:  # a plugin that exits ends only itself
             registry.failures.append(
                 PluginFailure(ep.name, provider, _short_cause(exc), version=version)
             )
@@ -380,17 +390,22 @@ def load_registry(
             plugin_name = pm.get_name(impl.plugin) or "?"
             provider, version = providers.get(plugin_name, ("?", ""))
 
+            made: list[Component] = []  # added only once the whole hook succeeds
+
             def register(name: Any, target: Any = None, _kind=kind, _pn=plugin_name,
-                         _pv=provider, _v=version, **meta):
-                registry.add(_component(_kind, name, target, _pv, _v, _pn, meta,
+                         _pv=provider, _v=version, _made=made, **meta):
+                _made.append(_component(_kind, name, target, _pv, _v, _pn, meta,
                                         extras.setdefault(_pv, {})))
 
             try:
                 impl.function(**{arg: register for arg in impl.argnames})
-            except Exception as exc:
+            except (Exception, SystemExit) as exc:  # nothing half-registered stays usable
                 registry.failures.append(
                     PluginFailure(plugin_name, provider, _short_cause(exc), "register", version)
                 )
+                continue
+            for component in made:
+                registry.add(component)
     return registry
 
 

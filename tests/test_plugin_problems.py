@@ -5,10 +5,14 @@ import json
 import subprocess
 import sys
 
+import pytest
 from oneline import one_line_error
 from typer.testing import CliRunner
 
 from regime.cli import app
+from regime.core.episode import visible_step
+from regime.core.factory import make_plugin
+from regime.core.registry import PluginError, load_registry
 
 runner = CliRunner()
 
@@ -154,3 +158,125 @@ def test_a_matrix_without_adapter_or_backbone_uses_the_registered_defaults(fake_
                          "(regime-keep); expected adapter: {name: NAME}"), line
     path.write_text(path.read_text() + "adapter: {name: belief}\n")
     assert runner.invoke(app, ["validate", str(path)]).exit_code == 0
+
+
+FUTURE_SEER = """
+import numpy as np
+from regime import Detector, DetectorOutput, PluginConfig, hookimpl
+
+
+class Config(PluginConfig):
+    lead: int = 2
+
+
+class Seer(Detector):
+    name = "seer"
+    Config = Config
+    privileged = True
+    calibrated = False
+    role = "oracle"
+
+    def __init__(self, config, domain):
+        super().__init__(config, domain)
+        self.truth_delay = -config.lead  # reads the type of step t + lead
+
+    def reset(self, context):
+        self.types = context.domain.partner_types
+
+    def step(self, obs, partner_action, truth=None):
+        probs = np.zeros(len(self.types))
+        probs[self.types.index(truth.partner_type)] = 1.0
+        return DetectorOutput(type_probs=probs, switch_prob=0.0, predicted_action=None)
+
+
+@hookimpl
+def regime_register_detectors(register):
+    register("seer", Seer)
+"""
+
+
+def test_a_control_that_would_see_the_future_is_refused(fake_dist, tmp_path):
+    """A privileged detector whose truth_delay is negative would read the partner's type
+    before the switch (latency -2, 100% detected): validate names the field, and a run that
+    skips validation (an API caller) fails the cell instead of storing its rows."""
+    fake_dist("regime-seer", {"regime_seer": FUTURE_SEER}, {"seer": "regime_seer"})
+    path = matrix(tmp_path, "seer")
+    line = one_line_error(runner.invoke(app, ["validate", str(path)]))
+    assert "detectors[0].params: detector 'seer': truth_delay must be None or an integer >= 0" \
+        in line and "got -2" in line
+    with pytest.raises(PluginError, match="truth_delay must be None"):
+        make_plugin("detector", {"name": "seer"}, load_registry(), None)
+    with pytest.raises(ValueError, match="step still to come"):
+        visible_step(10, -2)
+
+
+EXITS = {"regime_quits": "import sys\n\nsys.exit('regime_quits needs a licence server')\n"}
+
+HALF_REGISTERED = """
+from regime import Detector, hookimpl
+
+
+class Half(Detector):
+    name = "half"
+
+
+@hookimpl
+def regime_register_detectors(register):
+    register("half", Half)
+    raise RuntimeError("second half missing")
+"""
+
+LAZY_WRONG_KIND = """
+from regime import hookimpl
+
+
+def not_a_detector():
+    return None
+
+
+@hookimpl
+def regime_register_detectors(register):
+    register("lazy", "regime_lazy:not_a_detector")
+"""
+
+
+def test_a_plugin_that_exits_at_import_ends_only_itself(fake_dist, tmp_path):
+    fake_dist("regime-quits", EXITS, {"quits": "regime_quits"})
+    result = runner.invoke(app, ["plugins", "--json"])
+    assert result.exit_code == 1, result.output  # broken, listed, and every other row shown
+    rows = json.loads(result.stdout)
+    (row,) = [r for r in rows if r["name"] == "quits"]
+    assert row["provider"] == "regime-quits"
+    assert row["status"].startswith("error: failed to import: SystemExit: regime_quits needs")
+    assert {"oracle", "no-detect"} <= {r["name"] for r in rows if r["status"] == "ok"}
+    path = matrix(tmp_path, "oracle")
+    assert runner.invoke(app, ["validate", str(path)]).exit_code == 0
+    db = tmp_path / "o.db"
+    result = runner.invoke(app, ["run", str(path), "--db", str(db)])
+    assert result.exit_code == 0, result.output
+    assert runner.invoke(app, ["table", "--db", str(db)]).exit_code == 0
+
+
+def test_a_registration_hook_that_raises_leaves_nothing_registered(fake_dist, tmp_path):
+    fake_dist("regime-half", {"regime_half": HALF_REGISTERED}, {"half": "regime_half"})
+    registry = load_registry()
+    assert "half" not in registry.names("detector")
+    assert any("second half missing" in p for p in registry.problems())
+    line = one_line_error(runner.invoke(app, ["validate", str(matrix(tmp_path, "half"))]))
+    assert "unknown detector 'half'" in line and "failed to register" in line
+
+
+LAZY = "lazy"
+
+
+def test_plugins_check_imports_every_lazy_target(fake_dist):
+    fake_dist("regime-lazy", {"regime_lazy": LAZY_WRONG_KIND}, {"lazy": "regime_lazy"})
+    listed = runner.invoke(app, ["plugins", "--json"])
+    (row,) = [r for r in json.loads(listed.stdout) if r["kind"] == "detector" and r["name"] == LAZY]
+    assert row["status"] == "ok" and listed.exit_code == 0  # lazy: not imported yet
+    checked = runner.invoke(app, ["plugins", "--json", "--check"])
+    assert checked.exit_code == 1
+    rows = json.loads(checked.stdout)
+    (row,) = [r for r in rows if r["kind"] == "detector" and r["name"] == LAZY]
+    assert row["status"] == ("error: regime_lazy:not_a_detector is not a Detector subclass "
+                             "(registered as a detector)")
