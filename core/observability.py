@@ -203,7 +203,10 @@ def play(domain: dict[str, Any], seed: int, episodes: int, workers: int = 1
     else:
         import multiprocessing as mp
 
-        with ProcessPoolExecutor(len(jobs), mp_context=mp.get_context("spawn")) as pool:
+        from regime.core.runner import exit_with_parent
+
+        with ProcessPoolExecutor(len(jobs), mp_context=mp.get_context("spawn"),
+                                 initializer=exit_with_parent) as pool:
             parts = list(pool.map(_play, jobs))
     played = sorted((ep for _, part in parts for ep in part), key=lambda ep: ep.index)
     return parts[0][0], played

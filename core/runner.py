@@ -18,6 +18,7 @@ import platform
 import socket
 import subprocess
 import sys
+import tempfile
 import threading
 import time
 import traceback
@@ -26,7 +27,8 @@ from collections.abc import Callable, Iterator
 from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
 from concurrent.futures.process import BrokenProcessPool
 from dataclasses import dataclass, field
-from multiprocessing import get_context
+from multiprocessing import get_context, parent_process
+from multiprocessing.managers import SyncManager
 from pathlib import Path
 from typing import Any
 
@@ -54,9 +56,25 @@ _cells: dict[str, dict[str, Any]] = {}
 _report: Callable[[tuple], None] | None = None  # (cell label, stage, done, total) -> parent
 
 
+def exit_with_parent(poll_s: float = 1.0) -> None:
+    """End this worker process soon after the process that started it dies (a `kill -9` of
+    `regime run` must not leave workers computing for nobody). Workers never write the db,
+    so ending them at any point loses nothing that is stored."""
+    parent = os.getppid()
+
+    def watch() -> None:
+        while os.getppid() == parent:
+            time.sleep(poll_s)
+        os._exit(1)
+
+    threading.Thread(target=watch, daemon=True, name="exit-with-parent").start()
+
+
 def _init_worker(report: Callable[[tuple], None] | None = None) -> None:
     global _registry, _report
     _report = report
+    if parent_process() is not None:  # a pool worker (not Ray's, not this process)
+        exit_with_parent()
     try:
         import torch
 
@@ -530,7 +548,8 @@ class _Executor:
         if workers > 1:
             context = get_context("spawn")
             if on_report is not None:
-                self.manager = context.Manager()
+                self.manager = SyncManager(ctx=context)
+                self.manager.start(initializer=exit_with_parent)
                 queue = self.manager.Queue()
                 self.report = _QueueReport(queue)
                 threading.Thread(target=_drain, args=(queue.get, on_report), daemon=True).start()
@@ -655,12 +674,10 @@ class _RayExecutor:
             raise RunError(f"--address {address}: cannot start or reach a Ray cluster: "
                            f"{unreachable}")
         env = {k: os.environ[k] for k in ("REGIME_CACHE",) if k in os.environ}
-        try:
-            ray.init(address=address, include_dashboard=False, logging_level=logging.WARNING,
-                     runtime_env={"env_vars": env} if env else None)
-        except (ConnectionError, RuntimeError, ValueError) as exc:
-            raise RunError(f"--address {address or '(default)'}: cannot start or reach a Ray "
-                           f"cluster: {_one_line(str(exc), 200)}") from None
+        _connect(lambda: ray.init(address=address, include_dashboard=False,
+                                  logging_level=logging.WARNING,
+                                  runtime_env={"env_vars": env} if env else None),
+                 address)
         self.remote = ray.remote(num_cpus=1)(_ray_task)
         self.refs: dict[Any, int] = {}
         self.counter = 0
@@ -714,6 +731,54 @@ class _RayExecutor:
             with contextlib.suppress(Exception):
                 self.queue.shutdown()
         self.ray.shutdown()
+
+
+def ray_timeout() -> float:
+    """Seconds to wait for a Ray cluster to accept this driver: $REGIME_RAY_TIMEOUT, else 30."""
+    value = os.environ.get("REGIME_RAY_TIMEOUT", "")
+    try:
+        return max(float(value), 1.0) if value else 30.0
+    except ValueError:
+        return 30.0
+
+
+def _connect(init: Callable[[], Any], address: str | None) -> None:
+    """Run `ray.init` with a bounded wait and its own log: where something listens that is
+    not Ray, or a cluster never answers, Ray retries for many minutes and prints its
+    reconnect lines to the terminal. Ray writes those from native code to stderr, so
+    stderr (fd 2) points at a log file while it connects; the log is named on failure."""
+    where = f"--address {address or '(default)'}: cannot start or reach a Ray cluster"
+    log = Path(tempfile.gettempdir()) / f"regime-ray-connect-{os.getpid()}.log"
+    outcome: dict[str, BaseException | None] = {}
+
+    def attempt() -> None:
+        try:
+            init()
+            outcome["error"] = None
+        except BaseException as exc:  # reported below, in this thread
+            outcome["error"] = exc
+
+    sys.stderr.flush()
+    saved = os.dup(2)
+    with open(log, "ab") as sink:
+        os.dup2(sink.fileno(), 2)
+    thread = threading.Thread(target=attempt, daemon=True, name="ray-connect")
+    try:
+        thread.start()
+        thread.join(ray_timeout())
+    finally:
+        if "error" in outcome or not thread.is_alive():
+            os.dup2(saved, 2)
+            os.close(saved)
+        else:  # Ray goes on retrying until exit: its lines stay in the log, ours do not
+            sys.stderr = open(saved, "w", buffering=1)  # noqa: SIM115 (lives until exit)
+    if "error" not in outcome:
+        raise RunError(f"{where}: no answer within {ray_timeout():g} s (is it a Ray head's "
+                       f"GCS port? set REGIME_RAY_TIMEOUT to wait longer; Ray's log: {log})")
+    exc = outcome["error"]
+    if exc is not None:
+        raise RunError(f"{where}: {_one_line(str(exc), 200)} (Ray's log: {log})") from None
+    log.unlink(missing_ok=True)
 
 
 def _unreachable(address: str | None) -> str | None:

@@ -4,6 +4,7 @@ never loaded, and nothing planted in the Overcooked planner cache can run code."
 from __future__ import annotations
 
 import hashlib
+import io
 import os
 import pickle
 import sys
@@ -72,6 +73,32 @@ def test_an_altered_checkpoint_is_retrained(tmp_path):
     assert all(torch.equal(state[k], weights[k]) for k in weights)  # retrained, not zeros
     assert hashlib.sha256(path.read_bytes()).hexdigest() == \
         (path.parent / (path.name + ".sha256")).read_text().strip()
+
+
+@pytest.mark.parametrize("content", ["pickled-object", "wrong-shapes"])
+def test_a_verified_checkpoint_that_does_not_load_is_retrained(tmp_path, content):
+    """Its sha256 matches (regime wrote it), yet it does not load: the warning names the file,
+    never passes on PyTorch's advice to load it unsafely, and the fit is redone exactly."""
+    info = domain()
+    trained, _ = fit_gru(info, tmp_path)
+    path = Path(trained.checkpoint)
+    weights = {k: v.clone() for k, v in trained.model.state_dict().items()}
+    buffer = io.BytesIO()
+    if content == "pickled-object":
+        torch.save({"weights": weights, "extra": _Planted(tmp_path / "ran")}, buffer)
+    else:
+        torch.save({k: v[..., :1] for k, v in weights.items()}, buffer)
+    write_verified(path, buffer.getvalue())
+    with pytest.warns(CacheWarning) as caught:
+        refit, _ = fit_gru(info, tmp_path)
+    (message,) = [str(w.message) for w in caught if "does not load" in str(w.message)]
+    assert message.startswith(f"{path}: does not load as a checkpoint")
+    assert message.endswith("recomputing it") and "weights_only" not in message
+    assert not (tmp_path / "ran").exists()
+    state = refit.model.state_dict()
+    assert all(torch.equal(state[k], weights[k]) for k in weights)  # the same fit again
+    again, _ = fit_gru(info, tmp_path)  # and the rewritten checkpoint loads from now on
+    assert again.fit_cached
 
 
 class _Planted:

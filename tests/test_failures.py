@@ -2,9 +2,15 @@
 as a third party's would be) fail at a known stage, episode and step; every other cell runs
 to the same rows as without them, with one worker or two; a rerun retries the failed ones."""
 
+import os
+import subprocess
+import sys
+import time
+from pathlib import Path
+
 import pytest
 import sqlite_utils
-from runs import stored_rows
+from runs import SMALL_MATRIX, stored_rows
 from typer.testing import CliRunner
 
 from regime.cli import app
@@ -258,3 +264,47 @@ def test_a_dying_worker_fails_only_the_task_that_kills_it(broken_plugin, tmp_pat
     for detector in ("no-detect", "oracle"):
         assert store.execute("select count(*) from episodes e join cells c on c.hash = "
                              "e.cell_hash where c.detector = ?", [detector]).fetchone()[0] == 2
+
+
+def _children(pid: int) -> set[int]:
+    found = set()
+    for task in Path(f"/proc/{pid}/task").glob("*"):
+        found |= {int(c) for c in (task / "children").read_text().split()}
+    return found
+
+
+def _alive(pid: int) -> bool:
+    try:
+        return Path(f"/proc/{pid}/stat").read_text().split(")")[-1].split()[0] != "Z"
+    except (FileNotFoundError, ProcessLookupError):
+        return False
+
+
+@pytest.mark.skipif(not Path("/proc/self/task").exists(), reason="needs Linux /proc")
+def test_workers_exit_when_regime_run_is_killed(tmp_path):
+    """kill -9 of the parent alone: its pool workers (and the manager) end within seconds
+    instead of computing for nobody."""
+    matrix = tmp_path / "m.yaml"
+    matrix.write_text(SMALL_MATRIX.replace("episodes_per_seed: 3", "episodes_per_seed: 400"))
+    proc = subprocess.Popen([sys.executable, "-m", "regime.cli", "run", str(matrix), "--db",
+                             str(tmp_path / "m.db"), "--workers", "2"],
+                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    try:
+        deadline = time.monotonic() + 120
+        workers: set[int] = set()
+        while len(workers) < 3 and time.monotonic() < deadline:  # the manager and two workers
+            time.sleep(0.5)
+            workers = _children(proc.pid)
+        assert len(workers) >= 3, "the run never started its workers"
+        time.sleep(2)
+    finally:
+        proc.kill()
+        proc.wait()
+    deadline = time.monotonic() + 20
+    while any(_alive(w) for w in workers) and time.monotonic() < deadline:
+        time.sleep(0.5)
+    left = [w for w in workers if _alive(w)]
+    cmds = [Path(f"/proc/{w}/cmdline").read_bytes()[-120:] for w in left]
+    for w in left:
+        os.kill(w, 9)
+    assert not left, f"workers {left} outlived their parent: {cmds}"

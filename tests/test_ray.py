@@ -107,3 +107,35 @@ def test_no_cluster_at_the_address_is_one_line(tmp_path):
     assert lines and "cannot start or reach a Ray cluster" in lines[0]
     assert "Traceback" not in proc.stderr
     assert not db.exists()
+
+
+NOT_RAY = """
+import socket, sys
+server = socket.create_server(("127.0.0.1", 0))
+print(server.getsockname()[1], flush=True)
+held = []
+while True:
+    held.append(server.accept()[0])  # accepts and never answers, as a stray service might
+"""
+
+
+def test_something_that_is_not_ray_at_the_address_is_one_line_in_bounded_time(tmp_path):
+    """Ray would retry for many minutes, printing reconnect lines; regime waits
+    $REGIME_RAY_TIMEOUT seconds, says so in one line, keeps Ray's lines in a log file."""
+    prefix = isolated()
+    matrix = tmp_path / "ray.yaml"
+    matrix.write_text(MATRIX)
+    db = tmp_path / "none.db"
+    script = (f"{sys.executable} -c '{NOT_RAY}' > {tmp_path}/port & sleep 1; "
+              f"{sys.executable} -m regime.cli run {matrix} --db {db} --executor ray "
+              f"--address 127.0.0.1:$(cat {tmp_path}/port)")
+    env = {**os.environ, "REGIME_RAY_TIMEOUT": "5", "RAY_AUTH_TOKEN": secrets.token_hex(32)}
+    proc = subprocess.run([*prefix, "sh", "-c", f"ip link set lo up; {script}"],
+                          capture_output=True, text=True, env=env, timeout=120)
+    assert proc.returncode == 2, proc.stderr
+    lines = proc.stderr.strip().splitlines()
+    assert len(lines) == 1, lines  # none of Ray's own lines
+    assert "cannot start or reach a Ray cluster: no answer within 5 s" in lines[0]
+    log = Path(lines[0].rsplit("Ray's log: ", 1)[1].rstrip(")"))
+    assert log.exists()
+    assert not db.exists()

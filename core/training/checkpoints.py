@@ -7,6 +7,9 @@ from __future__ import annotations
 import hashlib
 import io
 import json
+import pickle
+import re
+import warnings
 from pathlib import Path
 from typing import Any
 
@@ -14,7 +17,7 @@ import numpy as np
 import torch
 from torch import nn
 
-from regime.core.cache import read_verified, write_verified
+from regime.core.cache import CacheWarning, read_verified, write_verified
 from regime.core.dataset import EpisodeSet
 from regime.core.fitting import FitContext
 from regime.core.interfaces import Backbone
@@ -38,12 +41,34 @@ def save_state(module: nn.Module, path: Path) -> None:
 
 
 def load_state(module: nn.Module, path: Path) -> bool:
-    """Load a checkpoint; False (nothing loaded) when it is missing or fails its hash."""
+    """Load a checkpoint; False (nothing loaded, the module as it was) when it is missing,
+    fails its hash, or does not load as this module's plain state_dict: the caller then
+    recomputes it. Only the safe loader is ever used (never `weights_only=False`)."""
     data = read_verified(path)
     if data is None:
         return False
-    module.load_state_dict(torch.load(io.BytesIO(data), weights_only=True))
+    before = {k: v.clone() for k, v in module.state_dict().items()}
+    try:
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", UserWarning)  # the unpickler's protocol notes
+            module.load_state_dict(torch.load(io.BytesIO(data), weights_only=True))
+    except Exception as exc:  # any unreadable checkpoint: the same remedy, recompute
+        module.load_state_dict(before)  # a failed load may have copied some tensors
+        warnings.warn(f"{path}: does not load as a checkpoint ({_load_failure(exc)}); "
+                      "recomputing it", CacheWarning, stacklevel=2)
+        return False
     return True
+
+
+def _load_failure(exc: Exception) -> str:
+    """Why a checkpoint did not load, without PyTorch's advice to retry with the unsafe
+    loader (`weights_only=False` would run whatever the file's pickle says)."""
+    text = str(exc)
+    if isinstance(exc, pickle.UnpicklingError):
+        found = re.search(r"WeightsUnpickler error:\s*(.+?)(?:\n\s*\n|$)", text, re.S)
+        detail = f": {found.group(1).strip()}" if found else ""
+        return f"it holds more than tensors, which the safe loader refuses{detail}"
+    return f"{type(exc).__name__}: {text.strip().splitlines()[0] if text.strip() else ''}"
 
 
 def save_history(history: dict[str, Any], path: Path) -> None:
