@@ -39,6 +39,8 @@ app = typer.Typer(
 )
 bench_app = typer.Typer(help="Benchmarks that print their figures.", no_args_is_help=True)
 app.add_typer(bench_app, name="bench")
+docs_app = typer.Typer(help="Reference docs generated from the code.", no_args_is_help=True)
+app.add_typer(docs_app, name="docs")
 
 # Wide tables stay whole when piped (rich would wrap them at 80 columns).
 out = Console(width=None if sys.stdout.isatty() else 200)
@@ -725,6 +727,15 @@ def plugins(
         out.print(grid)
     if registry.problems():
         raise typer.Exit(1)
+
+
+@docs_app.command("matrix")
+def docs_matrix() -> None:
+    """Print docs/matrix.md: every field of a matrix, from its schema, and an example."""
+    from regime.core.matrixdoc import reference
+
+    example = _experiments() / "showcase.yaml"
+    sys.stdout.write(reference(f"experiments/{example.name}", example.read_text()))
 
 
 DomainOption = Annotated[str | None, typer.Option(

@@ -34,12 +34,14 @@ FILES = files()
 PACKAGES = ("regime-cusum", "regime-lstm")
 LSTM_INIT = FILES["regime-lstm/regime_lstm/__init__.py"]
 LSTM = FILES["regime-lstm/regime_lstm/detector.py"]
+CONTEXT = FILES["regime-lstm/regime_lstm/context.py"]  # the privileged example
 
 
 def test_the_doc_holds_both_complete_packages():
     for package, module in (("regime-cusum", "regime_cusum"), ("regime-lstm", "regime_lstm")):
         for name in ("pyproject.toml", f"{module}/__init__.py", f"{module}/detector.py"):
             assert f"{package}/{name}" in FILES, f"docs/plugins.md lost {package}/{name}"
+    assert "regime-lstm/regime_lstm/context.py" in FILES
     assert "regime-lstm/tests/test_lstm.py" in FILES
 
 
@@ -74,7 +76,8 @@ def test_examples_are_discovered_with_their_providers(plugin_env):
     result = regime(python, "plugins", "--json")
     assert result.returncode == 0, result.stderr
     rows = {(r["kind"], r["name"]): r for r in json.loads(result.stdout)}
-    for name, provider in (("cusum", "regime-cusum"), ("lstm", "regime-lstm")):
+    for name, provider in (("cusum", "regime-cusum"), ("lstm", "regime-lstm"),
+                           ("lstm-context", "regime-lstm")):
         assert rows["detector", name]["provider"] == provider
         assert rows["detector", name]["version"] == "0.1.0"
         assert rows["detector", name]["status"] == "ok"
@@ -84,7 +87,8 @@ def test_examples_are_discovered_with_their_providers(plugin_env):
 def test_example_hooks_import_neither_their_classes_nor_torch(plugin_env):
     python, _ = plugin_env
     code = ("import sys\nfrom regime.core.registry import load_registry\nload_registry()\n"
-            "loaded = {'regime_cusum.detector', 'regime_lstm.detector', 'torch'} & "
+            "loaded = {'regime_cusum.detector', 'regime_lstm.detector', "
+            "'regime_lstm.context', 'torch'} & "
             "set(sys.modules)\nassert not loaded, loaded\n")
     result = subprocess.run([str(python), "-c", code], capture_output=True, text=True)
     assert result.returncode == 0, result.stderr
@@ -104,7 +108,8 @@ def test_examples_run_in_a_matrix(plugin_env, tmp_path):
         "switch_window: [30, 45]\ntraining: {train_episodes: 4, val_episodes: 4, epochs: 1}\n"
         "domains:\n  - {name: overcooked, protocol: v1, options: {layout: cramped_room}}\n"
         "detectors:\n  - {name: cusum, params: {drift: 0.5}}\n"
-        "  - {name: lstm, params: {hidden: 16}}\n  - name: oracle\n"
+        "  - {name: lstm, params: {hidden: 16}}\n  - {name: lstm-context, params: {hidden: 16}}\n"
+        "  - name: oracle\n"
     )
     db = tmp_path / "examples.db"
     result = regime(python, "run", str(matrix), "--db", str(db), cwd=tmp_path)
@@ -112,18 +117,24 @@ def test_examples_run_in_a_matrix(plugin_env, tmp_path):
     result = regime(python, "table", "--db", str(db), "--format", "json")
     assert result.returncode == 0, result.stderr
     methods = {row["Method"] for row in json.loads(result.stdout)}
-    assert {"cusum", "lstm", "oracle"} <= methods
+    assert {"cusum", "lstm", "lstm-context†", "oracle"} <= methods  # †: privileged
 
 
-def test_the_lstm_passes_the_conformance_kit_through_pytest(plugin_env):
+# two synthetic domains x untrained and fitted x six probes; a privileged detector's
+# label-access probe is n/a (it receives Truth by design), a skipped test
+@pytest.mark.parametrize("case, summary", [
+    ("TestLSTM", r"\b24 passed in\b"),
+    ("TestContextLSTM", r"\b20 passed, 4 skipped in\b"),
+])
+def test_the_examples_pass_the_conformance_kit_through_pytest(plugin_env, case, summary):
     python, root = plugin_env
     result = subprocess.run(
-        [str(python), "-m", "pytest", "-q", "-p", "no:cacheprovider", "tests/test_lstm.py"],
+        [str(python), "-m", "pytest", "-q", "-p", "no:cacheprovider",
+         f"tests/test_lstm.py::{case}"],
         capture_output=True, text=True, cwd=root / "regime-lstm",
     )
     assert result.returncode == 0, result.stdout[-3000:]
-    # two synthetic domains x untrained and fitted x six probes, none skipped
-    assert re.search(r"\b24 passed\b", result.stdout), result.stdout[-2000:]
+    assert re.search(summary, result.stdout), result.stdout[-2000:]
 
 
 def doc_table(title: str) -> list[list[str]]:
@@ -156,8 +167,10 @@ def test_option_tables_list_every_field_with_its_default(model, title):
         assert rows[name] == shown, name
 
 
-def install_lstm(fake_dist, detector: str = LSTM, init: str = LSTM_INIT):
-    fake_dist("regime-lstm", {"regime_lstm/__init__": init, "regime_lstm/detector": detector},
+def install_lstm(fake_dist, detector: str = LSTM, init: str = LSTM_INIT,
+                 context: str = CONTEXT):
+    fake_dist("regime-lstm", {"regime_lstm/__init__": init, "regime_lstm/detector": detector,
+                              "regime_lstm/context": context},
               {"lstm": "regime_lstm"}, version="0.1.0")
 
 
@@ -226,3 +239,16 @@ def test_when_it_breaks_audit(fake_dist, old, new, probe, shown):
               if r["probe"] == probe and r["state"] == "untrained"]
     assert row["result"] == "fail" and row["detail"] == shown
     assert quoted(shown)
+
+
+def test_when_it_breaks_a_privileged_model_without_context(fake_dist):
+    install_lstm(fake_dist, context=mistake(CONTEXT, "types=None, context=None", "types=None"))
+    result = runner.invoke(app, ["audit", "lstm-context", "--domain", "discrete", "--format",
+                                 "json"])
+    assert result.exit_code == 1
+    rows = {(r["probe"], r["state"]): r for r in json.loads(result.stdout)}
+    shown = ("raised TypeError: ContextLSTMHead.forward() got an unexpected keyword argument "
+             "'context'")
+    assert rows["shapes", "untrained"]["detail"] == shown and quoted(shown)
+    fitted = [r for (_, state), r in rows.items() if state == "fitted" and r["result"] != "n/a"]
+    assert fitted and all(r["result"] == "fail" and r["detail"] == shown for r in fitted)
