@@ -181,6 +181,10 @@ class ExecutorName(StrEnum):
 
 ExecutorOption = Annotated[ExecutorName, typer.Option(
     "--executor", help="local: --workers processes here; ray: tasks on a Ray cluster.")]
+SetOption = Annotated[list[str] | None, typer.Option(
+    "--set", help="PATH=VALUE: change the matrix file's value at PATH before it is validated, "
+    "e.g. seeds=[0], training.epochs=5, 'detectors\\[ua-tom].params.lr=1e-4' (a list entry by "
+    "label or index; VALUE is YAML). Repeatable, applied in order.")]
 AddressOption = Annotated[str | None, typer.Option(
     "--address", help="Ray cluster: auto (the one this machine belongs to) or HOST:PORT; "
     "default: the running one, else a new local one.")]
@@ -188,7 +192,7 @@ AddressOption = Annotated[str | None, typer.Option(
 
 def _run_one(
     matrix: Path, db: Path | None, workers: int, registry: Any, max_episodes: int | None,
-    executor: str = "local", address: str | None = None,
+    executor: str = "local", address: str | None = None, overrides: list[str] | None = None,
 ) -> Any:
     """run_matrix with progress bars; user errors become one-line messages and exit 2."""
     from regime.core.matrix import MatrixError
@@ -199,7 +203,8 @@ def _run_one(
     try:
         with _progress() as progress:
             return run_matrix(matrix, db, workers, registry, progress, " ".join(sys.argv),
-                              max_episodes=max_episodes, executor=executor, address=address)
+                              max_episodes=max_episodes, executor=executor, address=address,
+                              overrides=overrides or [])
     except MatrixError as exc:
         fail(exc.problems)
     except PluginError as exc:
@@ -232,12 +237,13 @@ def run(
     address: AddressOption = None,
     profile: Annotated[bool, typer.Option(
         "--profile", help="Then print where the time went, per stage and detector.")] = False,
+    overrides: SetOption = None,
 ) -> None:
     """Run every cell of MATRIX (skipping stored work) and store the results. Exit code 1
     when some cells failed (the others are stored)."""
     registry = _registry()
     summary = _run_one(matrix, db, workers, registry, _budget(yes, max_episodes),
-                       executor.value, address)
+                       executor.value, address, overrides)
     out.print(
         f"run {summary.run_id}: {summary.cells} cells, {summary.episodes_run} episodes run, "
         f"{summary.episodes_skipped} already stored -> {summary.db}"
@@ -298,18 +304,26 @@ def validate(
     matrix: Annotated[Path, typer.Argument(help="Experiment matrix (YAML).")],
     yes: YesOption = False,
     max_episodes: BudgetOption = EPISODE_BUDGET,
+    overrides: SetOption = None,
+    show: Annotated[bool, typer.Option(
+        "--print", help="Print the matrix with the --set overrides applied, as YAML (the "
+        "summary line becomes its first comment).")] = False,
 ) -> None:
     """Check MATRIX and the plugins it names without running anything."""
-    from regime.core.matrix import MatrixError, expand, load_matrix
+    from regime.core.matrix import MatrixError, dump_yaml, expand, load_matrix, read_matrix
 
     registry = _registry()
     try:
-        spec = load_matrix(matrix, registry, _budget(yes, max_episodes))
+        spec = load_matrix(matrix, registry, _budget(yes, max_episodes), overrides or [])
         cells = expand(spec, registry)
     except MatrixError as exc:
         fail(exc.problems)
     episodes = sum(c.episodes for c in cells)
-    out.print(f"{matrix}: ok, {len(cells)} cells, {episodes} test episodes")
+    summary = f"{matrix}: ok, {len(cells)} cells, {episodes} test episodes"
+    if show:
+        sys.stdout.write(f"# {summary}\n{dump_yaml(read_matrix(matrix, overrides or [])[0])}")
+    else:
+        out.print(summary)
 
 
 class Format(StrEnum):
@@ -1165,11 +1179,12 @@ def _cost_row(name: str, cost: dict[str, Any]) -> dict[str, Any]:
     return row
 
 
-def _load_matrices(paths: list[Path], registry: Any) -> list[tuple[Path, Any]]:
+def _load_matrices(paths: list[Path], registry: Any, overrides: list[str] | None = None
+                   ) -> list[tuple[Path, Any]]:
     from regime.core.matrix import MatrixError, load_matrix
 
     try:
-        return [(p, load_matrix(p, registry, None)) for p in paths]
+        return [(p, load_matrix(p, registry, None, overrides or [])) for p in paths]
     except MatrixError as exc:
         fail(exc.problems)
 
@@ -1205,13 +1220,14 @@ def bench_cost(
                    f"schedule on N workers, {cores} per machine; an estimate)")
 
 
-def _matrix_domain(matrix: Path, domain: str | None, registry: Any) -> tuple[Any, str]:
-    """A bench command's matrix and the evaluated domain (label) it names, the first by
-    default; one-line errors for either."""
+def _matrix_domain(matrix: Path, domain: str | None, registry: Any,
+                   overrides: list[str] | None) -> tuple[Any, str]:
+    """A bench command's matrix (--set overrides applied) and the evaluated domain (label)
+    it names, the first by default; one-line errors for either."""
     from regime.core.matrix import MatrixError, load_matrix
 
     try:
-        spec = load_matrix(matrix, registry)
+        spec = load_matrix(matrix, registry, overrides=overrides or [])
     except MatrixError as exc:
         fail(exc.problems)
     labels = [d.key for d in spec.domains if d.evaluate]
@@ -1234,6 +1250,7 @@ def bench_matrix(
         "--project", min=1, help="Project onto this many workers (repeatable).")] = None,
     scale: ScaleOption = Scale.full,
     format: Annotated[str, typer.Option("--format")] = "rich",
+    overrides: SetOption = None,
 ) -> None:
     """Profile each MATRIX on a short sample (its first seed, a few test episodes per cell,
     short fits, in a throwaway db and cache: every stage of the real runner) and project the
@@ -1244,7 +1261,7 @@ def bench_matrix(
     from regime.core.matrix import expand
 
     registry = _registry()
-    specs = _load_matrices(matrices or _paper_matrices(scale), registry)
+    specs = _load_matrices(matrices or _paper_matrices(scale), registry, overrides)
     targets = project or [2]
     rows, detector_rows, all_prices, all_floors = [], [], [], {}
     for path, matrix in specs:
@@ -1333,6 +1350,7 @@ def bench_sweep(
     val: ValOption = None,
     epochs: EpochsOption = None,
     format: Annotated[str, typer.Option("--format")] = "rich",
+    overrides: SetOption = None,
 ) -> None:
     """A hyper-parameter sweep selected on validation episodes only (calibrated switch F1)."""
     import yaml
@@ -1342,7 +1360,7 @@ def bench_sweep(
     from regime.core.registry import PluginError
 
     registry = _registry()
-    spec, label = _matrix_domain(matrix, domain, registry)
+    spec, label = _matrix_domain(matrix, domain, registry, overrides)
     try:
         cls = registry.get("detector", detector)
     except PluginError as exc:
@@ -1411,6 +1429,7 @@ def bench_diagnose(
         "--pos-weight", min=0.0, help="Fixed switch weights (repeatable; default 1, 4, 16).")]
     = None,
     format: Annotated[str, typer.Option("--format")] = "rich",
+    overrides: SetOption = None,
 ) -> None:
     """Why a detector detects what it does, on training and validation episodes only:
     learning curves per loss term, the switch head's calibration, and variants (switch
@@ -1418,7 +1437,7 @@ def bench_diagnose(
     from regime.core import diagnose
 
     registry = _registry()
-    spec, label = _matrix_domain(matrix, domain, registry)
+    spec, label = _matrix_domain(matrix, domain, registry, overrides)
     families = list(diagnose.FAMILIES) if not vary else [] if vary == ["none"] else vary
     unknown = [f for f in families if f not in diagnose.FAMILIES]
     if unknown:

@@ -8,12 +8,14 @@ deep nesting, alias bombs) are refused in milliseconds, before any value is buil
 
 from __future__ import annotations
 
+import copy
 import hashlib
 import importlib.metadata as md
 import inspect
 import json
 import re
 import stat
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from itertools import permutations
 from pathlib import Path
@@ -350,8 +352,7 @@ def _field_path(loc: tuple[Any, ...], data: Any) -> tuple[Any, ...]:
     return tuple(out)
 
 
-def _problems(path: Path, root: yaml.Node | None, exc: ValidationError, prefix=(),
-              data: Any = None) -> list[str]:
+def _problems(source: Source, exc: ValidationError, prefix=(), data: Any = None) -> list[str]:
     """One line per field: the alternatives of a union are joined by "or"."""
     messages: dict[tuple[Any, ...], list[str]] = {}
     for err in exc.errors():
@@ -359,12 +360,8 @@ def _problems(path: Path, root: yaml.Node | None, exc: ValidationError, prefix=(
         messages.setdefault(loc, [])
         if _describe(err) not in messages[loc]:
             messages[loc].append(_describe(err))
-    lines = []
-    for loc, found in messages.items():
-        line = _line_of(root, loc)
-        where = f"{path}:{line}" if line else str(path)
-        lines.append(f"{where}: {format_loc(loc)}: {'; or '.join(found)}")
-    return lines
+    return [f"{source.where(loc)}: {format_loc(loc)}: {'; or '.join(found)}"
+            for loc, found in messages.items()]
 
 
 class _Loader(getattr(yaml, "CSafeLoader", yaml.SafeLoader)):  # type: ignore[misc]
@@ -415,7 +412,7 @@ _PLAIN_TAGS = {f"tag:yaml.org,2002:{t}" for t in ("str", "int", "float", "bool",
                                                   "seq", "merge")}
 
 
-def _check_tree(path: Path, root: yaml.Node) -> None:
+def _check_tree(at: Callable[[int | None], str], root: yaml.Node) -> None:
     """Depth, size after alias expansion, recursive aliases and duplicate keys, checked on
     the node graph without recursion (aliases share nodes, so the graph stays small)."""
     problems: list[tuple[int, str]] = []
@@ -432,17 +429,17 @@ def _check_tree(path: Path, root: yaml.Node) -> None:
             sizes[id(node)] = 1 + sum(sizes[id(c)] for c in children)
             heights[id(node)] = 1 + max((heights[id(c)] for c in children), default=0)
             if sizes[id(node)] > MAX_NODES:
-                raise MatrixError([f"{path}:{line}: more than {MAX_NODES} values (aliases "
+                raise MatrixError([f"{at(line)}: more than {MAX_NODES} values (aliases "
                                    "expanded); a matrix is far smaller"])
             if heights[id(node)] > MAX_DEPTH:  # aliases can nest deeper than the text
-                raise MatrixError([f"{path}:{line}: nested more than {MAX_DEPTH} levels deep"])
+                raise MatrixError([f"{at(line)}: nested more than {MAX_DEPTH} levels deep"])
             continue
         if id(node) in sizes:
             continue
         if id(node) in open_nodes:
-            raise MatrixError([f"{path}:{line}: recursive alias (a value contains itself)"])
+            raise MatrixError([f"{at(line)}: recursive alias (a value contains itself)"])
         if depth > MAX_DEPTH:
-            raise MatrixError([f"{path}:{line}: nested more than {MAX_DEPTH} levels deep"])
+            raise MatrixError([f"{at(line)}: nested more than {MAX_DEPTH} levels deep"])
         open_nodes.add(id(node))
         stack.append((node, depth, True))
         if node.tag not in _PLAIN_TAGS:
@@ -461,7 +458,7 @@ def _check_tree(path: Path, root: yaml.Node) -> None:
         for child in _children(node):
             stack.append((child, depth + 1, False))
     if problems:
-        raise MatrixError([f"{path}:{line}: {message}" for line, message in sorted(problems)])
+        raise MatrixError([f"{at(line)}: {message}" for line, message in sorted(problems)])
 
 
 def _children(node: yaml.Node) -> list[yaml.Node]:
@@ -472,36 +469,190 @@ def _children(node: yaml.Node) -> list[yaml.Node]:
     return []
 
 
-def read_yaml(path: Path) -> tuple[Any, yaml.Node | None]:
-    """Parse with the safe loader only; also return the node tree for line numbers."""
-    text = _read_text(path)
+def _parse(text: str, at: Callable[[int | None], str]) -> tuple[Any, yaml.Node | None]:
+    """YAML text to plain values with the safe loader only, and the node tree for line
+    numbers; `at(line)` (None: no line) starts each problem's line."""
     try:
         root = yaml.compose(text, Loader=_Loader)
-        if root is not None:
-            _check_tree(path, root)
-            loader = _Loader("")
-            try:
-                data = loader.construct_document(root)
-            finally:
-                loader.dispose()
-        else:
-            data = None
+        if root is None:
+            return None, None
+        _check_tree(at, root)
+        loader = _Loader("")
+        try:
+            return loader.construct_document(root), root
+        finally:
+            loader.dispose()
     except yaml.YAMLError as exc:
         mark = getattr(exc, "problem_mark", None)
         position = getattr(exc, "position", None)  # the reader's errors (control characters)
         if mark is not None:
-            where = f"{path}:{mark.line + 1}"
+            where = at(mark.line + 1)
         elif isinstance(position, int):
-            where = f"{path}:{text.count(chr(10), 0, position) + 1}"
+            where = at(text.count(chr(10), 0, position) + 1)
         else:
-            where = str(path)
+            where = at(None)
         problem = getattr(exc, "problem", None) or str(exc)
         raise MatrixError([f"{where}: not valid YAML: {' '.join(str(problem).split())}"]) from None
     except RecursionError:  # the pure-Python parser, where libyaml is missing
-        raise MatrixError([f"{path}: nested too deeply to parse"]) from None
+        raise MatrixError([f"{at(None)}: nested too deeply to parse"]) from None
+
+
+def read_yaml(path: Path) -> tuple[Any, yaml.Node | None]:
+    """Parse with the safe loader only; also return the node tree for line numbers."""
+    data, root = _parse(_read_text(path), lambda line: f"{path}:{line}" if line else str(path))
     if not isinstance(data, dict):
         raise MatrixError([f"{path}: expected a mapping of matrix fields at the top level"])
     return data, root
+
+
+# ----------------------------------------------------------------------------- overrides
+
+_KEY, _PICK = r"[^.\[\]]+", r"\[[^\[\]]+\]"
+_PATH = re.compile(rf"{_KEY}(?:{_PICK})*(?:\.{_KEY}(?:{_PICK})*)*")
+_STEP = re.compile(r"([^.\[\]]+)|\[([^\[\]]+)\]")
+_OVERRIDE_SYNTAX = ("keys joined by '.', a list entry as [LABEL] (its label, else its name) or "
+                   "[INDEX]; e.g. detectors[oracle].params.delay")
+
+
+@dataclass(frozen=True)
+class Override:
+    """One `--set PATH=VALUE`: `steps` are ("key", name), ("index", i) or ("label", text)."""
+
+    text: str
+    steps: tuple[tuple[str, Any], ...]
+    value: Any
+
+
+def parse_override(text: str) -> Override:
+    """PATH=VALUE (split at the first `=`), VALUE read as YAML 1.2 like the file is."""
+    path, sep, raw = text.partition("=")
+    if not sep:
+        raise MatrixError([f"--set: expected PATH=VALUE (e.g. training.epochs=5); got {text!r}"])
+    if not _PATH.fullmatch(path):
+        raise MatrixError([f"--set {text}: {path!r} is not a path; expected {_OVERRIDE_SYNTAX}"])
+    steps = []
+    for key, pick in _STEP.findall(path):
+        if key:
+            steps.append(("key", key))
+        elif pick.isascii() and pick.isdigit():
+            steps.append(("index", int(pick)))
+        else:
+            steps.append(("label", pick))
+    value, _ = _parse(raw, lambda line: f"--set {text}")
+    return Override(text, tuple(steps), value)
+
+
+def _held(value: Any) -> str:
+    if isinstance(value, dict | list):
+        return "a mapping" if isinstance(value, dict) else f"a list of {len(value)}"
+    shown = "null" if value is None else json.dumps(value)
+    return shown if len(shown) <= 40 else shown[:37] + "..."
+
+
+def _apply(data: dict[str, Any], override: Override) -> tuple[Any, ...]:
+    """Set `override` in `data` (changed in place), creating absent (or null) keys of
+    mappings on its way; return the field path, labels resolved to indices, of the first
+    part it created, else of what it set: every value under that came from it."""
+    node: Any = data
+    loc: list[Any] = []
+    origin: tuple[Any, ...] | None = None
+    for n, (kind, part) in enumerate(override.steps):
+        here, last = format_loc(tuple(loc)), n == len(override.steps) - 1
+        if kind == "key":
+            if not isinstance(node, dict):
+                raise ValueError(f"{here} holds {_held(node)}; .{part} needs a mapping")
+            if node.get(part) is None and origin is None:
+                origin = (*loc, part)
+            if last:
+                node[part] = override.value
+            elif node.get(part) is None:
+                node[part] = {}
+        else:
+            if not isinstance(node, list):
+                raise ValueError(f"{here} holds {_held(node)}; [{part}] needs a list")
+            if kind == "index" and part >= len(node):
+                raise ValueError(f"{here} has {len(node)} entries; there is no {here}[{part}]")
+            if kind == "label":
+                found = [i for i, e in enumerate(node)
+                         if isinstance(e, dict) and (e.get("label") or e.get("name")) == part]
+                if len(found) != 1:
+                    keys = [str(e.get("label") or e.get("name")) for e in node
+                            if isinstance(e, dict)]
+                    which = (f"no entry of {here} is" if not found
+                             else f"{len(found)} entries of {here} are")
+                    raise ValueError(f"{which} labelled {part!r} (an entry's label, else its "
+                                     f"name: {', '.join(keys) or 'none'}); or address it as "
+                                     f"{here}[INDEX]")
+                part = found[0]
+            if last:
+                node[part] = override.value
+        loc.append(part)
+        if not last:
+            node = node[part]
+    return origin or tuple(loc)
+
+
+@dataclass(frozen=True)
+class Source:
+    """Where a matrix's values came from, for its problem lines: the file's YAML line, or
+    the `--set` that gave the value (the file's line would point at what it replaced).
+    `overrides` pairs each applied `--set` text with the field path it originates."""
+
+    path: Path
+    root: yaml.Node | None
+    overrides: tuple[tuple[tuple[Any, ...], str], ...] = ()
+
+    def where(self, loc: tuple[Any, ...]) -> str:
+        for origin, text in reversed(self.overrides):  # the last one to set it wins
+            if loc[:len(origin)] == origin:
+                return f"{self.path}: --set {text}"
+        line = _line_of(self.root, loc)
+        return f"{self.path}:{line}" if line else str(self.path)
+
+
+def read_matrix(path: str | Path, overrides: Sequence[str] = ()) -> tuple[dict[str, Any], Source]:
+    """A matrix file's mapping with `overrides` (`--set PATH=VALUE` texts) applied in
+    order, before any validation, so the result is validated exactly as a file would be;
+    and the Source its problem lines are placed by."""
+    parsed, problems = [], []
+    for text in overrides:
+        try:
+            parsed.append(parse_override(text))
+        except MatrixError as exc:
+            problems += exc.problems
+    if problems:
+        raise MatrixError(problems)
+    path = Path(path)
+    data, root = read_yaml(path)
+    original = copy.deepcopy(data)
+    origins = []
+    for override in parsed:
+        try:
+            origins.append((_apply(data, override), override.text))
+        except ValueError as exc:
+            problems.append(f"{path}: --set {override.text}: {exc}")
+    if problems:
+        raise MatrixError(problems)
+    if data != original and data.get("name") == original.get("name") and \
+            isinstance(data.get("name"), str):
+        # a matrix's latest run defines its current cells: a variant run under the file's
+        # own name would mark the file's cells superseded (and `regime prune` would delete
+        # them), so a variant is a matrix of its own, named by what it changes
+        data["name"] = f"{data['name']}+set-{content_hash(data, length=7)}"
+    return data, Source(path, root, tuple(origins))
+
+
+class _Dumper(yaml.SafeDumper):
+    """Quotes exactly the strings `_Loader` would read as something else (YAML 1.2)."""
+
+
+_Dumper.yaml_implicit_resolvers = {k: list(v) for k, v in _Loader.yaml_implicit_resolvers.items()}
+
+
+def dump_yaml(data: Any) -> str:
+    """`data` as YAML that `read_yaml` reads back to the same values."""
+    return yaml.dump(data, Dumper=_Dumper, sort_keys=False, allow_unicode=True,
+                     default_flow_style=None)
 
 
 def _validated(model: type[BaseModel], data: Any) -> BaseModel:
@@ -511,27 +662,27 @@ def _validated(model: type[BaseModel], data: Any) -> BaseModel:
 
 
 def load_matrix(
-    path: str | Path, registry: Registry, max_episodes: int | None = EPISODE_BUDGET
+    path: str | Path, registry: Registry, max_episodes: int | None = EPISODE_BUDGET,
+    overrides: Sequence[str] = (),
 ) -> Matrix:
-    """Read and validate a matrix, including every plugin's options and the rules that span
-    fields; refuse one that would run more than `max_episodes` episodes (None: no limit).
-    Raise MatrixError with every problem."""
-    path = Path(path)
-    data, root = read_yaml(path)
+    """Read and validate a matrix, `overrides` (`--set PATH=VALUE`) applied first, including
+    every plugin's options and the rules that span fields; refuse one that would run more
+    than `max_episodes` episodes (None: no limit). Raise MatrixError with every problem."""
+    data, source = read_matrix(path, overrides)
     try:
         matrix = _validated(Matrix, data)
     except ValidationError as exc:
-        raise MatrixError(_problems(path, root, exc, data=data)) from None
+        raise MatrixError(_problems(source, exc, data=data)) from None
     assert isinstance(matrix, Matrix)
-    problems = validate_plugins(matrix, registry, path, root)
+    problems = validate_plugins(matrix, registry, source)
     if not problems:
-        problems = transfer_problems(matrix, registry, path, root)
+        problems = transfer_problems(matrix, registry, source)
     if not problems and max_episodes is not None:
         test, open_loop = episode_count(matrix, registry)
         if test + open_loop > max_episodes:
             loc = ("episodes_per_seed",)
             problems.append(
-                f"{path}:{_line_of(root, loc)}: episodes_per_seed: the matrix would run "
+                f"{source.where(loc)}: episodes_per_seed: the matrix would run "
                 f"{test + open_loop} episodes ({test} test, {open_loop} open-loop), "
                 f"more than the budget of {max_episodes}; pass --yes to run it anyway"
             )
@@ -561,25 +712,21 @@ def episode_count(matrix: Matrix, registry: Registry) -> tuple[int, int]:
     return test, per_seed * seeds
 
 
-def _check_config(cls: Any, params: dict, path, root, loc) -> list[str]:
+def _check_config(cls: Any, params: dict, source: Source, loc) -> list[str]:
     try:
         _validated(cls.Config, params)
     except ValidationError as exc:
-        return _problems(path, root, exc, prefix=loc, data=params)
+        return _problems(source, exc, prefix=loc, data=params)
     return []
 
 
-def validate_plugins(matrix: Matrix, registry: Registry, path: Path, root) -> list[str]:
+def validate_plugins(matrix: Matrix, registry: Registry, source: Source) -> list[str]:
     """Every plugin a matrix names exists, loads and accepts its options, and the rules that
     span fields hold (labels, transitions, schedules within the horizon, adapter mappings)."""
     problems: list[str] = []
 
-    def where(loc: tuple) -> str:
-        line = _line_of(root, loc)
-        return f"{path}:{line}" if line else str(path)
-
     def report(loc: tuple, message: str) -> None:
-        problems.append(f"{where(loc)}: {format_loc(loc)}: {message}")
+        problems.append(f"{source.where(loc)}: {format_loc(loc)}: {message}")
 
     def get(kind: str, name: str, loc: tuple, domain: str | None = None):
         try:
@@ -605,7 +752,7 @@ def validate_plugins(matrix: Matrix, registry: Registry, path: Path, root) -> li
         cls = get("domain", entry.name, ("domains", i, "name"))
         if cls is None:
             continue
-        config_problems = _check_config(cls, entry.options, path, root, ("domains", i, "options"))
+        config_problems = _check_config(cls, entry.options, source, ("domains", i, "options"))
         problems += config_problems
         known = registry.names("partner", domain=entry.name)
         for j, partner in enumerate(entry.partners or []):
@@ -647,7 +794,7 @@ def validate_plugins(matrix: Matrix, registry: Registry, path: Path, root) -> li
     for i, entry in enumerate(matrix.detectors):
         cls = get("detector", entry.name, ("detectors", i, "name"))
         if cls is not None:
-            found = _check_config(cls, entry.params, path, root, ("detectors", i, "params"))
+            found = _check_config(cls, entry.params, source, ("detectors", i, "params"))
             problems += found
             if not found and cls.privileged:
                 _check_truth_delay(cls, entry.params, described, report, ("detectors", i))
@@ -658,7 +805,7 @@ def validate_plugins(matrix: Matrix, registry: Registry, path: Path, root) -> li
             acls = get("adapter", entry.adapter.name, ("detectors", i, "adapter", "name"))
             if acls is not None:
                 loc = ("detectors", i, "adapter", "params")
-                found = _check_config(acls, entry.adapter.params, path, root, loc)
+                found = _check_config(acls, entry.adapter.params, source, loc)
                 problems += found
                 if not found:
                     _check_adapter(acls, entry.adapter.params, described, matrix, report, loc)
@@ -670,7 +817,7 @@ def validate_plugins(matrix: Matrix, registry: Registry, path: Path, root) -> li
             continue
         cls = get(field_name, ref.name, (field_name, "name"))
         if cls is not None:
-            found = _check_config(cls, ref.params, path, root, (field_name, "params"))
+            found = _check_config(cls, ref.params, source, (field_name, "params"))
             problems += found
             used = any(d.adapter is None for d in matrix.detectors)
             if field_name == "adapter" and used and not found:
@@ -682,7 +829,7 @@ def validate_plugins(matrix: Matrix, registry: Registry, path: Path, root) -> li
         acls = get("adapter", entry.adapter.name, ("domains", i, "adapter", "name"))
         if acls is not None:
             loc = ("domains", i, "adapter", "params")
-            found = _check_config(acls, entry.adapter.params, path, root, loc)
+            found = _check_config(acls, entry.adapter.params, source, loc)
             problems += found
             if not found and i in described:
                 _check_adapter(acls, entry.adapter.params, {i: described[i]}, matrix, report,
@@ -697,9 +844,8 @@ def validate_plugins(matrix: Matrix, registry: Registry, path: Path, root) -> li
                 continue
             for key in output.params:
                 if key not in accepted:
-                    loc = (field_name, i, "params", key)
-                    problems.append(f"{where(loc)}: {format_loc(loc)}: {kind} {output.name!r} "
-                                    f"takes no option {key!r}")
+                    report((field_name, i, "params", key),
+                           f"{kind} {output.name!r} takes no option {key!r}")
     return list(dict.fromkeys(problems))
 
 
@@ -732,7 +878,7 @@ def _check_adapter(cls, params, described, matrix, report, loc) -> None:
             report((*loc, *sub), f"{message} (domain {matrix.domains[i].key!r})")
 
 
-def transfer_problems(matrix: Matrix, registry: Registry, path: Path, root) -> list[str]:
+def transfer_problems(matrix: Matrix, registry: Registry, source: Source) -> list[str]:
     """Each cross-domain cell (`train_on` another domain) that its detector refuses
     (`Detector.transfer_problem`, e.g. heads that would be freshly initialised). Builds the
     domains involved for their DomainInfo, so it runs only where `train_on` is used."""
@@ -760,9 +906,7 @@ def transfer_problems(matrix: Matrix, registry: Registry, path: Path, root) -> l
             problem = cls.transfer_problem(config, info(det.train_on), info(domain.key))
             if problem is not None:
                 loc = ("detectors", i, "train_on")
-                line = _line_of(root, loc)
-                where = f"{path}:{line}" if line else str(path)
-                problems.append(f"{where}: {format_loc(loc)}: {problem}")
+                problems.append(f"{source.where(loc)}: {format_loc(loc)}: {problem}")
     return problems
 
 

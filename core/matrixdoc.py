@@ -22,7 +22,10 @@ exit code 2. YAML 1.2 scalars: only `true`/`false` are booleans (`yes` is a stri
 is a number. Lists stand for pairs (`switch_window: [30, 100]`). The options of a plugin
 (`params`, a domain's `options`) are checked by the plugin's own `Config`; `regime plugins`
 lists the plugins, and [plugins.md](plugins.md) shows how one declares its options and lists
-those every learned detector shares."""
+those every learned detector shares. `--set PATH=VALUE` changes a value of the file before it is
+validated (`--set 'detectors[ua-tom].params.epochs=5'`; README, [Changing a matrix on the
+command line](../README.md#changing-a-matrix-on-the-command-line)); a problem in it names the
+`--set` instead of a line."""
 
 _BOUNDS = {"minimum": ">= {}", "exclusiveMinimum": "> {}", "maximum": "<= {}",
            "exclusiveMaximum": "< {}", "minItems": "at least {} entries", "maxItems":

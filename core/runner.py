@@ -23,7 +23,7 @@ import threading
 import time
 import traceback
 from collections import deque
-from collections.abc import Callable, Iterator
+from collections.abc import Callable, Iterator, Sequence
 from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
 from concurrent.futures.process import BrokenProcessPool
 from dataclasses import dataclass, field
@@ -474,7 +474,10 @@ def git_state(root: Path | None = None) -> dict[str, Any]:
     }
 
 
-def provenance(matrix_path: Path, matrix: Matrix, command: str) -> dict[str, Any]:
+def provenance(matrix_path: Path, matrix: Matrix, command: str,
+               overrides: Sequence[str] = ()) -> dict[str, Any]:
+    """What a run's results come from: the matrix as validated (`overrides` applied) and the
+    overrides themselves, the command, the source tree, host and package versions."""
     versions = {}
     for dist in ("regime", "torch", "numpy", "mani-skill", "sapien", "overcooked-ai", "pluggy",
                  "pydantic", "sqlite-utils", "mambapy"):
@@ -489,6 +492,7 @@ def provenance(matrix_path: Path, matrix: Matrix, command: str) -> dict[str, Any
         "matrix": matrix.name,
         "matrix_path": str(matrix_path),
         "matrix_json": to_json(matrix.model_dump(mode="json")),
+        "overrides_json": to_json(list(overrides)),
         "command": command,
         **git_state(),
         "host": socket.gethostname(),
@@ -810,10 +814,12 @@ def run_matrix(
     max_episodes: int | None = EPISODE_BUDGET,
     executor: str = "local",
     address: str | None = None,
+    overrides: Sequence[str] = (),
 ) -> RunSummary:
     """Validate, expand and run a matrix. `progress` is a rich Progress (or None);
     `max_episodes` refuses larger matrices (None: no limit); `executor` "local" runs
-    `workers` processes here, "ray" runs tasks on the Ray cluster at `address`.
+    `workers` processes here, "ray" runs tasks on the Ray cluster at `address`;
+    `overrides` are `--set PATH=VALUE` texts applied to the file before validation.
 
     Tasks flow as their inputs are ready: datasets, then each cell's fit and calibration,
     then its test episodes. A task that fails marks its cell `failed` (with the stage,
@@ -823,7 +829,7 @@ def run_matrix(
     matrix_path = Path(matrix_path)
     registry = registry or load_registry()
     # raises MatrixError before anything is written
-    matrix = load_matrix(matrix_path, registry, max_episodes)
+    matrix = load_matrix(matrix_path, registry, max_episodes, overrides)
     cells = expand(matrix, registry)
     db_path = Path(db or matrix.db)
     if not db_path.is_absolute() and db is None:
@@ -848,7 +854,7 @@ def run_matrix(
     try:
         store = Store.open(db_path)
         run_id = store.start_run(**provenance(matrix_path, matrix,
-                                              command or " ".join(sys.argv)))
+                                              command or " ".join(sys.argv), overrides))
     except BaseException:
         pool.close(cancel=True)
         raise

@@ -736,6 +736,13 @@ def m004_openloop_scores(db: sqlite_utils.Database) -> None:
     )
 
 
+@MIGRATIONS()
+def m005_run_overrides(db: sqlite_utils.Database) -> None:
+    """Runs keep the `--set PATH=VALUE` overrides applied to their matrix file, as given
+    (JSON list); `matrix_json` is the matrix they produced, as validated."""
+    db["runs"].add_column("overrides_json", str)
+
+
 def openloop_row(cell_hash: str, idx: int, seed: int, transition: str, switch_time: int,
                  change_times: list[int], scores: np.ndarray) -> dict[str, Any]:
     """The `openloop` row of one episode's switch scores."""

@@ -25,7 +25,7 @@ from regime.core.store import (
 EXPECTED = {
     "runs": ["id", "matrix", "matrix_path", "matrix_json", "command", "started_at", "ended_at",
              "status", "git_commit", "git_dirty", "host", "python", "versions_json",
-             "git_diff_hash", "pid"],
+             "git_diff_hash", "pid", "overrides_json"],
     "cells": ["hash", "matrix", "domain", "domain_label", "detector", "detector_label", "seed",
               "episodes", "spec", "threshold", "warmup", "params", "privileged", "fit_info",
               "status", "run_id", "updated_at", "config", "role", "adapts"],
@@ -43,7 +43,7 @@ EXPECTED = {
                  "horizon", "scores"],
 }
 LATEST = ("m002_identity_provenance_traces", "m003_failures_and_run_pids",
-          "m004_openloop_scores")
+          "m004_openloop_scores", "m005_run_overrides")
 
 
 def test_blank_db_migrates_to_the_exact_schema(tmp_path):
