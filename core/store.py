@@ -438,10 +438,11 @@ class Store:
                 conn = sqlite3.connect(uri, uri=True, timeout=timeout, isolation_level=None)
                 conn.execute("select name from sqlite_master limit 1").fetchall()
             except sqlite3.OperationalError as exc:
-                if "unable to open" not in str(exc):
+                if not any(m in str(exc) for m in ("unable to open", "readonly database")):
                     raise
-                # a WAL file on read-only media: SQLite cannot create its -shm; read the
-                # file as it is, which is exact only when no -wal holds newer transactions
+                # a WAL file on read-only media or in a folder regime may not write to:
+                # SQLite cannot create its -shm; read the file as it is, which is exact
+                # only when no -wal holds newer transactions
                 wal = path.with_name(path.name + "-wal")
                 if wal.exists() and wal.stat().st_size > 0:
                     raise StoreError(f"{path}: read-only, and {wal.name} holds transactions "

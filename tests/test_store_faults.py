@@ -259,6 +259,35 @@ def test_read_only_db_runs_nothing_and_its_tables_work(stored, tmp_path):
     assert read("before") == read("after")
 
 
+WITHOUT_OVERRIDE = ["setpriv", "--bounding-set", "-dac_override,-dac_read_search,-fowner",
+                    "--inh-caps", "-dac_override,-dac_read_search,-fowner"]
+
+
+def test_a_db_in_a_folder_regime_may_not_write_to_is_read(stored, tmp_path):
+    """A WAL-mode db in a read-only folder (as an ordinary user meets a shared results
+    folder): SQLite cannot create its -shm there, yet `regime table` and `cells` show it."""
+    if os.geteuid() != 0 or shutil.which("setpriv") is None:
+        pytest.skip("needs root and setpriv(1) to give up root's right to write anywhere")
+    _, db = stored
+    folder = tmp_path / "shared"
+    folder.mkdir()
+    target = folder / "r.db"
+    shutil.copy(db, target)
+    assert target.read_bytes()[18:20] == b"\x02\x02"  # the header's WAL mode
+    target.chmod(0o444)
+    folder.chmod(0o555)
+    try:
+        for command in (["table", "--db", str(target), "--format", "csv"],
+                        ["cells", "--db", str(target)]):
+            proc = subprocess.run([*WITHOUT_OVERRIDE, sys.executable, "-m", "regime.cli",
+                                   *command], capture_output=True, text=True, timeout=120)
+            assert proc.returncode == 0, proc.stderr
+            assert "oracle" in proc.stdout
+        assert sorted(p.name for p in folder.iterdir()) == ["r.db"]  # nothing written
+    finally:
+        folder.chmod(0o755)
+
+
 def test_full_disk_is_one_line_and_the_db_untouched(stored, tmp_path):
     matrix, db = stored
     mount = tmp_path / "full"
