@@ -41,6 +41,9 @@ bench_app = typer.Typer(help="Benchmarks that print their figures.", no_args_is_
 app.add_typer(bench_app, name="bench")
 docs_app = typer.Typer(help="Reference docs generated from the code.", no_args_is_help=True)
 app.add_typer(docs_app, name="docs")
+new_app = typer.Typer(help="Start a plugin package that installs and passes its tests.",
+                      no_args_is_help=True)
+app.add_typer(new_app, name="new")
 
 # Wide tables stay whole when piped (rich would wrap them at 80 columns).
 out = Console(width=None if sys.stdout.isatty() else 200)
@@ -752,6 +755,40 @@ def docs_matrix() -> None:
     sys.stdout.write(reference(f"experiments/{example.name}", example.read_text()))
 
 
+NameArgument = Annotated[str, typer.Argument(
+    help="Component name: lowercase letters, digits, hyphens; the package is regime-NAME.")]
+IntoOption = Annotated[Path, typer.Option("--into", help="Folder to write regime-NAME/ into.")]
+
+
+def _new(kind: str, name: str, into: Path) -> None:
+    from regime.core.scaffold import scaffold
+
+    try:
+        root = scaffold(kind, name, into)
+    except ValueError as exc:
+        fail(str(exc))
+    out.print(f"wrote {root}/: pip install -e {root} && pytest {root}", markup=False,
+              highlight=False, soft_wrap=True)
+
+
+@new_app.command("detector")
+def new_detector(name: NameArgument, into: IntoOption = Path(".")) -> None:
+    """Write regime-NAME/: a detector plugin that passes `regime audit NAME`."""
+    _new("detector", name, into)
+
+
+@new_app.command("domain")
+def new_domain(name: NameArgument, into: IntoOption = Path(".")) -> None:
+    """Write regime-NAME/: a tiny domain plugin with two partner types."""
+    _new("domain", name, into)
+
+
+@new_app.command("metric")
+def new_metric(name: NameArgument, into: IntoOption = Path(".")) -> None:
+    """Write regime-NAME/: a metric plugin computed on every stored episode."""
+    _new("metric", name, into)
+
+
 DomainOption = Annotated[str | None, typer.Option(
     help="Domain plugin name. Default: the registered default domain (`regime plugins`).")]
 
@@ -810,10 +847,13 @@ def audit(
     domain: Annotated[list[str] | None, typer.Option(
         "--domain", help="A registered domain whose shapes to use, or 'continuous' / "
         "'discrete' (repeatable). Default: both synthetic domains.")] = None,
+    horizon: Annotated[int | None, typer.Option(
+        "--horizon", help="Steps per random episode. Default: a matrix's default horizon "
+        "(200), past every switch window.")] = None,
     format: Annotated[str, typer.Option("--format", help="rich or json.")] = "rich",
 ) -> None:
-    """Run the conformance probes on DETECTOR, untrained and briefly fitted, on random
-    episodes; exit 1 on any violation."""
+    """Run the conformance probes on DETECTOR, untrained and briefly fitted on random
+    episodes, probing it on fresh ones; exit 1 on any violation."""
     import tempfile
 
     from regime.core import conformance
@@ -822,6 +862,8 @@ def audit(
     registry = _registry()
     params = _params(param)
     cls = _detector_class(registry, detector, params, "audit")
+    if horizon is not None and horizon < conformance.MIN_HORIZON:
+        fail(f"--horizon: expected at least {conformance.MIN_HORIZON} steps; got {horizon}")
     infos = {}
     for name in domain or list(conformance.SYNTHETIC):
         if name in conformance.SYNTHETIC:
@@ -839,7 +881,8 @@ def audit(
         for name, info in infos.items():
             for state in states:
                 workdir = Path(tmp) / f"{name}-{state}"
-                subject = conformance.Subject(registry, detector, params, info, state, workdir)
+                subject = conformance.Subject(registry, detector, params, info, state, workdir,
+                                              horizon=horizon)
                 for result in conformance.run_probes(subject):
                     dev = result.deviation
                     rows.append({"probe": result.probe, "domain": name, "state": state,

@@ -12,11 +12,12 @@ run where regime is installed. To give a detector plugin the conformance suite, 
 
 Every probe of `regime audit` (regime/core/conformance.py) becomes a test for each domain in
 `domains` (the synthetic "continuous" and "discrete" ones, or a registered domain, whose
-DomainInfo shapes the random episodes) and each state in `states` ("untrained": a learned
-detector's seeded random weights; "fitted": a brief fit). Override `splits(domain)` to fit
-on and probe with real episodes. A probe that does not apply (save-load for a detector that
-is not learned) is skipped with its reason. Fixture: `regime_registry`, the installed
-plugins, loaded once per session.
+DomainInfo shapes the random episodes, `horizon` steps long) and each state in `states`
+("untrained": a learned detector's seeded random weights; "fitted": a brief fit). The
+detector is fitted on one set of episodes and probed on fresh ones it never saw; override
+`splits(domain)` and `fresh(domain)` to do both with real episodes. A probe that does not
+apply (save-load for a detector that is not learned) is skipped with its reason. Fixture:
+`regime_registry`, the installed plugins, loaded once per session.
 """
 
 from __future__ import annotations
@@ -28,7 +29,7 @@ import pytest
 
 if TYPE_CHECKING:
     from regime.core.conformance import Subject
-    from regime.core.dataset import Splits
+    from regime.core.dataset import EpisodeSet, Splits
     from regime.core.registry import Registry
 
 
@@ -40,10 +41,16 @@ class DetectorConformance:
     domains: ClassVar[Sequence[str]] = ("continuous", "discrete")
     states: ClassVar[Sequence[str]] = ("untrained", "fitted")
     probes: ClassVar[Sequence[str] | None] = None  # None: every probe
+    horizon: ClassVar[int | None] = None  # of synthetic episodes; None: a matrix's default
 
     def splits(self, domain: str) -> Splits | None:
-        """Episodes for `domain` (fit on train/val, probe on the first validation episodes);
-        None: synthetic episodes of the domain's shapes."""
+        """Episodes for `domain` to fit on (train/val); None: synthetic episodes of the
+        domain's shapes. Real splits need `fresh` episodes too."""
+        return None
+
+    def fresh(self, domain: str) -> EpisodeSet | None:
+        """Episodes for `domain` drawn as `splits` were but from other seeds, which the fit
+        never sees: the probes run on them (None with synthetic splits)."""
         return None
 
     def test_shapes(self, regime_subject: Subject) -> None:
@@ -63,6 +70,9 @@ class DetectorConformance:
 
     def test_save_load(self, regime_subject: Subject) -> None:
         self._check(regime_subject, "save-load")
+
+    def test_generalisation(self, regime_subject: Subject) -> None:
+        self._check(regime_subject, "generalisation")
 
     def _check(self, subject: Subject, probe: str) -> None:
         from regime.core.conformance import run_probe
@@ -107,7 +117,8 @@ def _regime_subjects() -> dict[tuple, Subject]:
 def regime_subject(request: pytest.FixtureRequest, regime_registry: Registry,
                    _regime_subjects: dict, tmp_path_factory: pytest.TempPathFactory) -> Subject:
     """One (detector, domain, state) of a DetectorConformance class, shared by its probes
-    (a fitted detector is trained once; later builds load its checkpoint)."""
+    (a fitted detector is trained once for the probes that share its checkpoint; determinism
+    and save-load fit afresh)."""
     from regime.core.conformance import SYNTHETIC, Subject
 
     name, domain, state = request.param
@@ -125,5 +136,7 @@ def regime_subject(request: pytest.FixtureRequest, regime_registry: Registry,
             info = resolve_info(regime_registry, domain)
         workdir = tmp_path_factory.mktemp(f"conformance-{name}-{domain}-{state}")
         _regime_subjects[key] = Subject(regime_registry, name, dict(cls.params), info, state,
-                                        workdir, splits=splits)
+                                        workdir, splits=splits,
+                                        fresh=request.instance.fresh(domain),
+                                        horizon=cls.horizon)
     return _regime_subjects[key]

@@ -12,22 +12,31 @@
   what it gives with None, and a learned one's model in eval mode gives the same with random
   types as without.
 - stream-vs-full: a learned detector's streaming outputs equal `forward_episodes`.
-- determinism: two fresh instances (two fits, for a fitted one) agree, and an instance gives
-  an episode's outputs again after streaming another.
-- save-load: a learned detector saved and loaded into a differently seeded instance
+- determinism: two fits that each train (two fresh instances, untrained) agree, and an
+  instance gives an episode's outputs again after streaming another.
+- save-load: a learned detector, fresh from a fit that trained (state a checkpoint would not
+  hold is then there to lose), saved and loaded into a differently seeded instance
   reproduces its outputs; fitted, a second fit from the same cache loads its checkpoint
   (no training) and reproduces them too.
+- generalisation: a fitted detector's score peaks at the switch of the episodes it was
+  fitted on not far more often than at fresh ones' (a memoriser peaks at every switch it
+  was fitted on and at no fresh one).
 
 Probes use only the public interfaces (Detector, LearnedDetector's fit / init_untrained /
 forward_episodes / save / load, SequenceModel.forward) and report the largest deviation they
-saw. Inputs are synthetic episodes of a DomainInfo's shapes unless real episodes are given.
+saw. A detector is fitted on one set of episodes and probed on `fresh` ones it never saw:
+synthetic episodes of a DomainInfo's shapes (other seeds), HORIZON steps long unless told,
+or real episodes given. Causality and label-access compare copies of one instance, so a
+detector whose fits or runs differ fails determinism alone.
 """
 
 from __future__ import annotations
 
+import copy
+import itertools
 import json
 import math
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
@@ -39,10 +48,12 @@ from regime.core.dataset import EpisodeSet, Splits
 from regime.core.episode import SUM_TOLERANCE, truth_at
 from regime.core.fitting import FitContext
 from regime.core.interfaces import Detector, DetectorOutput, DomainInfo, EpisodeContext, Truth
+from regime.core.matrix import Matrix
 from regime.core.registry import Registry
 from regime.core.training import visible_types
 
-PROBES = ("shapes", "causality", "label-access", "stream-vs-full", "determinism", "save-load")
+PROBES = ("shapes", "causality", "label-access", "stream-vs-full", "determinism", "save-load",
+          "generalisation")
 STATES = ("untrained", "fitted")
 
 # Synthetic domains of both action kinds; the discrete one, like Overcooked, has a shared
@@ -60,7 +71,17 @@ SYNTHETIC = {
          "erratic": "solo"}, 0.2,
     ),
 }
-HORIZON = 32
+# A matrix's default horizon: probe episodes run past every step a switch window holds, where a
+# detector may act otherwise (one that reads labels only late in an episode)
+HORIZON = Matrix.model_fields["horizon"].default
+MIN_HORIZON = 8  # room for a switch in the middle half, with cut points either side of it
+EPISODES = 8  # per synthetic training set, and fit or fresh episodes generalisation compares
+FRESH_SEED = 0  # synthetic_set's seed for fresh episodes: synthetic_splits draws 2s + 1, 2s + 2
+PEAK_WINDOW = 3  # a score peak up to this many steps after a switch is at it (a matrix's ±3)
+# How much larger a share of fitted-on episodes than of fresh ones may peak at the switch
+# before generalisation fails: brief fits of the built-in detectors on synthetic episodes,
+# where only memory finds a switch, reach half; a memoriser reaches all.
+MEMORISED = 0.75
 # a brief fit: the matrix's `training` keys at toy size (window T = 16 < HORIZON, so window
 # mode slides)
 TRAINING = {"epochs": 1, "batch_size": 8, "lr": 1e-3, "weight_decay": 1e-4,
@@ -117,7 +138,7 @@ def synthetic_set(domain: DomainInfo, n: int, horizon: int = HORIZON, seed: int 
                       [f"{names[b]}->{names[a]}" for b, a in zip(before, after, strict=True)])
 
 
-def synthetic_splits(domain: DomainInfo, n: int = 8, horizon: int = HORIZON,
+def synthetic_splits(domain: DomainInfo, n: int = EPISODES, horizon: int = HORIZON,
                      seed: int = 0) -> Splits:
     """Training and validation sets from disjoint seeds."""
     return Splits(synthetic_set(domain, n, horizon, 2 * seed + 1),
@@ -253,7 +274,8 @@ class Subject:
 
     `state` "untrained": a learned detector with seeded random weights (`init_untrained`);
     "fitted": `fit` on `splits` with the brief `training`. A fit caches its checkpoint under
-    `workdir/<tag>`, so building again with the same tag loads instead of training.
+    `workdir/<tag>`, so building again with the same tag loads instead of training; a
+    `fresh_tag()` fit trains. Probes run on `fresh` episodes, which no fit sees.
     """
 
     registry: Registry
@@ -262,20 +284,30 @@ class Subject:
     domain: DomainInfo
     state: str
     workdir: Path
-    splits: Splits | None = None  # default: synthetic episodes of the domain's shapes
-    episodes: list[Episode] | None = None  # probe inputs (>= 2); default: validation ones
+    splits: Splits | None = None  # fitted on; default: synthetic episodes of the domain's shapes
+    fresh: EpisodeSet | None = None  # probed on (>= 2): drawn as `splits` were, other seeds
+    horizon: int | None = None  # of synthetic episodes (given ones keep theirs); None: HORIZON
     backbone: str | None = None  # None: the registered default backbone
     training: dict[str, Any] = field(default_factory=lambda: dict(TRAINING))
+    _tags: Iterator[int] = field(default_factory=itertools.count, init=False, repr=False,
+                                 compare=False)
 
     def __post_init__(self) -> None:
         if self.state not in STATES:
             raise ValueError(f"state: expected one of {list(STATES)}; got {self.state!r}")
+        if (self.splits is None) != (self.fresh is None):
+            raise ValueError("splits and fresh: give both (episodes to fit on, and episodes "
+                             "drawn alike that the fit never sees) or neither")
         self.cls = self.registry.get("detector", self.name)
         self.config = self.cls.Config.model_validate(self.params)
         if self.splits is None:
-            self.splits = synthetic_splits(self.domain)
-        if self.episodes is None:
-            self.episodes = episodes_of(self.splits.val, 2)
+            self.horizon = HORIZON if self.horizon is None else self.horizon
+            if self.horizon < MIN_HORIZON:
+                raise ValueError(f"horizon: expected at least {MIN_HORIZON} steps; "
+                                 f"got {self.horizon}")
+            self.splits = synthetic_splits(self.domain, horizon=self.horizon)
+            self.fresh = synthetic_set(self.domain, EPISODES, self.horizon, FRESH_SEED)
+        self.episodes = episodes_of(self.fresh, 2)
 
     @property
     def learned(self) -> bool:
@@ -307,14 +339,38 @@ class Subject:
             det.init_untrained(ctx)
         return det
 
+    def fresh_tag(self) -> str:
+        """A cache directory no build has used: a fit there trains rather than loading the
+        checkpoint most probes share, with whatever state training leaves."""
+        return f"fresh-{next(self._tags)}"
+
 
 # --------------------------------------------------------------------------- probes
 
 
-def _verdict(probe: str, dev: Deviation, note: str = "") -> ProbeResult:
+def _verdict(probe: str, dev: Deviation) -> ProbeResult:
     if dev.over:
-        return ProbeResult(probe, "fail", dev.value, f"at {dev.where}{note}")
-    return ProbeResult(probe, "pass", dev.value, note.lstrip("; "))
+        return ProbeResult(probe, "fail", dev.value, f"at {dev.where}")
+    return ProbeResult(probe, "pass", dev.value)
+
+
+def _replay(pristine: Detector, episode: Episode, truths: Sequence[Truth | None] | None = None
+            ) -> list[DetectorOutput]:
+    """The episode streamed by a copy of `pristine`, an instance that has streamed nothing:
+    copies start alike even where two builds differ or an instance keeps state across
+    episodes (determinism's findings, not this probe's)."""
+    return stream(copy.deepcopy(pristine), episode, truths)
+
+
+def _unsteady(probe: str, pristine: Detector, episode: Episode,
+              base: Sequence[DetectorOutput]) -> ProbeResult | None:
+    """n/a when another copy gives other outputs for the same inputs: then no comparison of
+    this probe's can be read, and determinism reports why."""
+    dev = compare_outputs(base, _replay(pristine, episode), range(len(episode)))
+    if not dev.over:
+        return None
+    return ProbeResult(probe, "n/a", dev.value, f"the same inputs gave other outputs at "
+                       f"{dev.where}: see determinism")
 
 
 def _model_inputs(det: Any, episodes: Sequence[Episode]) -> tuple[Any, Any, Any]:
@@ -432,16 +488,18 @@ def cut_points(horizon: int) -> list[int]:
 
 
 def probe_causality(subject: Subject) -> ProbeResult:
-    det = subject.build()
+    pristine = subject.build()
     episode = subject.episodes[0]
+    det = copy.deepcopy(pristine)
     base = stream(det, episode)
+    if unsteady := _unsteady("causality", pristine, episode, base):
+        return unsteady
     full_base = _full(det, episode) if subject.learned else None
     model_base = _forward(det, [episode]) if subject.learned else None
     dev, responds = Deviation(), False
     for i, cut in enumerate(cut_points(len(episode))):
         changed = perturb(episode, subject.domain, cut, seed=i)
-        outs = stream(subject.build(), changed)  # a fresh instance: state kept across
-        # episodes is the determinism probe's finding, not this one's
+        outs = _replay(pristine, changed)
         dev = dev | compare_outputs(base, outs, range(cut + 1))
         responds |= compare_outputs(base, outs, range(cut + 1, len(episode))).value > 0
         if subject.learned:
@@ -460,13 +518,16 @@ def probe_causality(subject: Subject) -> ProbeResult:
 def probe_label_access(subject: Subject) -> ProbeResult:
     if subject.privileged:
         return ProbeResult("label-access", "n/a", None, "privileged: receives Truth by design")
-    det = subject.build()
+    pristine = subject.build()
     episode = subject.episodes[0]
+    det = copy.deepcopy(pristine)
+    base = stream(det, episode)  # unprivileged: no Truth at any step
+    if unsteady := _unsteady("label-access", pristine, episode, base):
+        return unsteady
     r = np.random.default_rng(7)
     names = subject.domain.partner_types
     random_truths = [Truth(names[int(r.integers(len(names)))], t) for t in range(len(episode))]
-    dev = compare_outputs(stream(det, episode, [None] * len(episode)),
-                          stream(subject.build(), episode, random_truths), range(len(episode)))
+    dev = compare_outputs(base, _replay(pristine, episode, random_truths), range(len(episode)))
     if subject.learned:
         k = len(names)
         shape = (1, len(episode))
@@ -511,41 +572,86 @@ def probe_stream_vs_full(subject: Subject) -> ProbeResult:
 
 
 def probe_determinism(subject: Subject) -> ProbeResult:
-    first, other = subject.build(tag="a"), subject.build(tag="b")
+    builds = "two fits" if subject.state == "fitted" else "two instances"
+    first = subject.build(tag=subject.fresh_tag())
+    other = subject.build(tag=subject.fresh_tag())
     one, two = subject.episodes[0], subject.episodes[1]
-    a = stream(first, one)
+    steps = range(len(one))
     b = stream(other, one)
-    dev = compare_outputs(a, b, range(len(one)))
-    note = "two fits agree" if subject.state == "fitted" else "two instances agree"
+    dev = compare_outputs(stream(first, one), b, steps)
+    if dev.over:
+        return ProbeResult("determinism", "fail", dev.value, f"{builds} differ at {dev.where}")
     stream(other, two)
-    again = stream(other, one)
-    dev = dev | compare_outputs(b, again, range(len(one)))
-    return _verdict("determinism", dev, f"; {note}, and an episode repeats after another")
+    again = compare_outputs(b, stream(other, one), steps)
+    if again.over:
+        return ProbeResult("determinism", "fail", again.value,
+                           f"an episode's outputs changed after another was streamed, at "
+                           f"{again.where}: state kept across episodes?")
+    return ProbeResult("determinism", "pass", (dev | again).value,
+                       f"{builds} agree, and an episode repeats after another")
 
 
 def probe_save_load(subject: Subject) -> ProbeResult:
     if not subject.learned:
         return ProbeResult("save-load", "n/a", None, "not learned: nothing to save")
-    det = subject.build()
+    tag = subject.fresh_tag()
+    det = subject.build(tag=tag)
     episode = subject.episodes[0]
+    steps = range(len(episode))
     base = stream(det, episode)
-    path = subject.workdir / "saved.pt"
+    path = subject.workdir / f"{tag}.pt"
     det.save(path)
     other = subject.cls(subject.config, subject.domain)
     other.init_untrained(subject.context(seed=1, tag="c"))  # other weights before the load
-    differs = compare_outputs(base, stream(other, episode), range(len(episode))).value > 0
+    differs = compare_outputs(base, stream(other, episode), steps).value > 0
     other.load(path)
-    dev = compare_outputs(base, stream(other, episode), range(len(episode)))
-    note = "" if differs else "; an instance seeded otherwise already gave the same outputs"
+    dev = compare_outputs(base, stream(other, episode), steps)
+    if dev.over:
+        return ProbeResult("save-load", "fail", dev.value,
+                           f"an instance loaded from the save differs at {dev.where}: state "
+                           f"kept outside the saved weights?")
     if subject.state == "fitted":  # a second fit from the same cache loads the checkpoint
         trained: list[str] = []
-        again = subject.build(progress=lambda stage, done, total: trained.append(stage))
+        again = subject.build(tag=tag, progress=lambda stage, done, total: trained.append(stage))
         if trained:
             return ProbeResult("save-load", "fail", None,
                                f"a second fit from the same cache trained again ({trained[0]}): "
                                "its checkpoint was not found (is checkpoint_key stable?)")
-        dev = dev | compare_outputs(base, stream(again, episode), range(len(episode)))
-    return _verdict("save-load", dev, note)
+        cached = compare_outputs(base, stream(again, episode), steps)
+        if cached.over:
+            return ProbeResult("save-load", "fail", cached.value,
+                               f"a second fit, loading the first one's checkpoint, differs at "
+                               f"{cached.where}: state a fit keeps outside its checkpoint?")
+        dev = dev | cached
+    note = "" if differs else "an instance seeded otherwise already gave the same outputs"
+    return ProbeResult("save-load", "pass", dev.value, note)
+
+
+def peak_share(det: Detector, episodes: Sequence[Episode]) -> float:
+    """The share of episodes whose highest score lies at the switch (up to PEAK_WINDOW steps
+    after it), above every other step's: what a memoriser gets right on its training
+    episodes only."""
+    peaks = 0
+    for episode in episodes:
+        scores = np.array([float(out.switch_prob) for out in stream(det, episode)])
+        near = np.zeros(len(scores), dtype=bool)
+        near[episode.switch_time:episode.switch_time + PEAK_WINDOW + 1] = True
+        peaks += bool(scores[near].max() > scores[~near].max())
+    return peaks / len(episodes)
+
+
+def probe_generalisation(subject: Subject) -> ProbeResult:
+    if subject.state != "fitted":
+        return ProbeResult("generalisation", "n/a", None, "untrained: fitted on nothing")
+    det = subject.build()
+    seen = peak_share(det, episodes_of(subject.splits.train, EPISODES))
+    fresh = peak_share(det, episodes_of(subject.fresh, EPISODES))
+    found = (f"its score peaks at the switch on {seen:.0%} of the episodes it was fitted on "
+             f"and {fresh:.0%} of fresh ones")
+    if seen - fresh >= MEMORISED:
+        return ProbeResult("generalisation", "fail", seen - fresh,
+                           f"{found}: it did not generalise (it looks memorised)")
+    return ProbeResult("generalisation", "pass", seen - fresh, found)
 
 
 RUNNERS: dict[str, Callable[[Subject], ProbeResult]] = {
@@ -555,6 +661,7 @@ RUNNERS: dict[str, Callable[[Subject], ProbeResult]] = {
     "stream-vs-full": probe_stream_vs_full,
     "determinism": probe_determinism,
     "save-load": probe_save_load,
+    "generalisation": probe_generalisation,
 }
 
 

@@ -1,14 +1,17 @@
-"""`regime audit` catches each contract breach in a small bad plugin registered here, and
-passes a sound detector."""
+"""`regime audit` and the regime.testing kit catch each contract breach in a small bad plugin
+registered here, and pass a sound detector."""
 
 import json
+import re
 
 import pytest
 from oneline import one_line_error
 from typer.testing import CliRunner
 
 from regime.cli import app
+from regime.core.registry import load_registry
 
+pytest_plugins = ("pytester",)
 runner = CliRunner()
 
 BAD = """
@@ -31,6 +34,53 @@ class Peek(Detector):
     def step(self, obs, partner_action, truth=None):
         score = 0.0 if truth is None else float(truth.t >= 1)  # alarms whenever told
         return DetectorOutput(score, np.full(self.k, 1.0 / self.k))
+
+
+class LatePeek(Detector):
+    '''Unprivileged, yet reads Truth after step 40, beyond a short probe episode.'''
+
+    name = "late-peek"
+
+    def reset(self, context):
+        self.k = len(context.domain.partner_types)
+
+    def step(self, obs, partner_action, truth=None):
+        score = 0.0 if truth is None or truth.t <= 40 else 1.0
+        return DetectorOutput(score, np.full(self.k, 1.0 / self.k))
+
+
+class Memoriser(Detector):
+    '''Learns only its training episodes' change times (by episode seed) and gives
+    switch_prob 1 exactly there: perfect on those episodes, blind on any other.'''
+
+    name = "memoriser"
+
+    def fit(self, data, fit):
+        self.times = dict(zip(data.train.seeds.tolist(), data.train.switch_times.tolist()))
+
+    def reset(self, context):
+        self.k = len(context.domain.partner_types)
+        self.at, self.t = self.times.get(context.seed), 0
+
+    def step(self, obs, partner_action, truth=None):
+        score = float(self.t == self.at)
+        self.t += 1
+        return DetectorOutput(score, np.full(self.k, 1.0 / self.k))
+
+
+class Unseeded(Detector):
+    '''Fits a bias from an unseeded generator, so no two fits agree.'''
+
+    name = "unseeded"
+
+    def fit(self, data, fit):
+        self.bias = float(np.random.default_rng().random())
+
+    def reset(self, context):
+        self.k = len(context.domain.partner_types)
+
+    def step(self, obs, partner_action, truth=None):
+        return DetectorOutput(self.bias, np.full(self.k, 1.0 / self.k))
 
 
 class Alias(Detector):
@@ -93,6 +143,27 @@ class Head(SequenceModel):
         return self._out(self.core(torch.cat([z, self.io.embed_action(prev)], -1))), None
 
 
+class ScaledHead(Head):
+    '''Scales its switch logits by a statistic of the last training batch, kept as a plain
+    attribute rather than a buffer: training sets it, a saved or cached state_dict lacks it.'''
+
+    scale = 1.0
+
+    def _out(self, x):
+        out = super()._out(x)
+        if self.training:
+            self.scale = 1.0 + float(out.switch_logits.detach().abs().mean())
+        out.switch_logits = out.switch_logits * self.scale
+        return out
+
+
+class Scaled(LearnedDetector):
+    name = "scaled"
+
+    def build_model(self, domain, d_z):
+        return ScaledHead(DomainIO(domain, 8, 16, 16), d_z)
+
+
 class Ahead(LearnedDetector):
     name = "ahead"
 
@@ -141,7 +212,8 @@ class Sound(LearnedDetector):
 
 @hookimpl
 def regime_register_detectors(register):
-    for cls in (Peek, Alias, Leaky, Ahead, Typed, Forgetful, Sound):
+    for cls in (Peek, LatePeek, Memoriser, Unseeded, Alias, Leaky, Scaled, Ahead, Typed,
+                Forgetful, Sound):
         register(cls)
 """
 
@@ -176,7 +248,7 @@ def test_catches_a_model_that_looks_one_step_ahead_through_its_window(bad_plugin
     failed = failures(rows)
     assert set(failed) == {("causality", "continuous", s) for s in ("untrained", "fitted")}
     detail = failed["causality", "continuous", "untrained"]["detail"]
-    assert "forward" in detail and "cut 8: t=8 " in detail  # the step at the cut sees t + 1
+    assert "forward" in detail and re.search(r"cut (\d+): t=\1 ", detail)  # t sees t + 1
     assert failed["causality", "continuous", "untrained"]["deviation"] > 1e-3
     # in stream mode the streamed steps cannot see ahead, but the full forward differs
     result, rows = audit("ahead", "--domain", "discrete")
@@ -192,6 +264,47 @@ def test_catches_an_eval_mode_forward_that_reads_types(bad_plugins):
         failed["label-access", "discrete", "untrained"]["detail"]
 
 
+def test_probes_reach_past_every_switch_window(bad_plugins):
+    result, rows = audit("late-peek")
+    assert result.exit_code == 1
+    failed = set(failures(rows))
+    assert failed == {("label-access", d, "fitted") for d in ("continuous", "discrete")}
+    result, rows = audit("late-peek", "--horizon", "32")  # short episodes never reach step 40
+    assert result.exit_code == 0, result.output
+
+
+def test_catches_a_detector_that_memorised_its_training_episodes(bad_plugins):
+    result, rows = audit("memoriser")
+    assert result.exit_code == 1
+    failed = failures(rows)
+    assert set(failed) == {("generalisation", d, "fitted") for d in ("continuous", "discrete")}
+    detail = failed["generalisation", "continuous", "fitted"]["detail"]
+    assert "100% of the episodes it was fitted on and 0% of fresh ones" in detail
+    assert "did not generalise" in detail and "memorised" in detail
+
+
+@pytest.fixture
+def bad_plugins_loaded(bad_plugins):
+    """The bad plugins, imported (torch with them) before `pytester` snapshots sys.modules:
+    it forgets every module imported later, and torch cannot be imported twice."""
+    load_registry()
+
+
+def test_the_pytest_kit_catches_a_memoriser(bad_plugins_loaded, pytester):
+    pytester.makepyfile(test_memoriser="""
+        from regime.testing import DetectorConformance
+
+
+        class TestMemoriser(DetectorConformance):
+            detector = "memoriser"
+            domains = ("continuous",)
+            states = ("fitted",)
+    """)
+    result = pytester.runpytest_inprocess("-p", "no:cacheprovider")
+    result.assert_outcomes(passed=4, failed=1, skipped=2)  # not learned: two probes n/a
+    result.stdout.fnmatch_lines(["*test_generalisation*", "*looks memorised*"])
+
+
 def test_catches_an_output_changed_after_it_was_returned(bad_plugins):
     result, rows = audit("alias", "--domain", "continuous")
     assert result.exit_code == 1
@@ -204,6 +317,24 @@ def test_catches_state_kept_across_episodes(bad_plugins):
     assert result.exit_code == 1
     (failed,) = failures(rows).values()
     assert failed["probe"] == "determinism" and "switch_prob" in failed["detail"]
+    assert "changed after another" in failed["detail"] and "repeats" not in failed["detail"]
+
+
+def test_fits_that_differ_fail_determinism_alone(bad_plugins):
+    result, rows = audit("unseeded", "--domain", "discrete")
+    assert result.exit_code == 1
+    (failed,) = failures(rows).values()  # not causality or label-access too
+    assert failed["probe"] == "determinism"
+    assert "two fits differ" in failed["detail"] and "agree" not in failed["detail"]
+
+
+def test_catches_state_a_fit_keeps_outside_the_saved_weights(bad_plugins):
+    # a checkpoint lacks the attribute training set, so only a fresh fit shows the loss
+    result, rows = audit("scaled", "--domain", "continuous")
+    assert result.exit_code == 1
+    (failed,) = failures(rows).values()
+    assert (failed["probe"], failed["state"]) == ("save-load", "fitted")
+    assert "outside the saved weights" in failed["detail"]
 
 
 def test_catches_fitted_state_that_save_load_loses(bad_plugins):
@@ -212,12 +343,14 @@ def test_catches_fitted_state_that_save_load_loses(bad_plugins):
     assert set(failures(rows)) == {("save-load", "continuous", s) for s in ("untrained", "fitted")}
 
 
-def test_a_sound_detector_passes_every_probe(bad_plugins):
+def test_a_sound_detector_passes_every_probe_that_applies(bad_plugins):
     result, rows = audit("sound")
     assert result.exit_code == 0, result.output
-    assert {r["result"] for r in rows} == {"pass"}
-    assert len(rows) == 2 * 2 * 6  # two domains, untrained and fitted, six probes
-    table = runner.invoke(app, ["audit", "sound", "--domain", "discrete"])
+    assert {r["result"] for r in rows} == {"pass", "n/a"}
+    assert [r["state"] for r in rows if r["result"] == "n/a"] == ["untrained"] * 2
+    # two domains, untrained and fitted, seven probes (generalisation: fitted only)
+    assert len(rows) == 2 * 2 * 7
+    table = runner.invoke(app, ["audit", "sound", "--domain", "discrete", "--horizon", "16"])
     assert table.exit_code == 0 and "largest deviation" in table.stdout
 
 
@@ -229,6 +362,7 @@ def test_user_errors_are_one_line_exit_2(bad_plugins):
                                            "equal to 2; got 1"),
         (["sound", "--param", "color=red"], "--param color: Extra inputs are not permitted"),
         (["sound", "--domain", "mars"], "--domain: unknown domain 'mars'"),
+        (["sound", "--horizon", "4"], "--horizon: expected at least 8 steps; got 4"),
     ]:
         line = one_line_error(runner.invoke(app, ["audit", *args]))
         assert line.startswith(expected), (args, line)

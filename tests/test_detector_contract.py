@@ -1,6 +1,7 @@
 """The contract every registered detector meets, through regime.testing (the kit a third
 party runs on its own plugin): untrained on the synthetic continuous and discrete domains, and
-fitted on a tiny real Overcooked dataset (8 training, 4 validation episodes of 60 steps)."""
+fitted on a tiny real Overcooked dataset (8 training, 4 validation episodes of 60 steps),
+probed on 8 fresh ones of another seed."""
 
 from __future__ import annotations
 
@@ -8,7 +9,7 @@ import functools
 
 import pytest
 
-from regime.core.dataset import Splits, generate
+from regime.core.dataset import EpisodeSet, Splits, generate
 from regime.core.factory import make_environment
 from regime.core.matrix import DetectorEntry, DomainEntry, Matrix, resolve_domain
 from regime.core.registry import load_registry
@@ -24,7 +25,8 @@ class TestUntrained(DetectorConformance):
 
 
 @functools.cache
-def real_splits() -> Splits:
+def real_episodes() -> tuple[Splits, EpisodeSet]:
+    """Episodes to fit on, and fresh ones (seed 1) the fit never sees."""
     matrix = Matrix(
         name="contract", seeds=[0], episodes_per_seed=1, horizon=60,
         domains=[DomainEntry(name="overcooked", protocol="v1")],
@@ -33,7 +35,8 @@ def real_splits() -> Splits:
     spec = resolve_domain(matrix, matrix.domains[0], REGISTRY)
     env = make_environment(spec, REGISTRY)
     try:
-        return Splits(generate(env, spec, 0, "train", 8), generate(env, spec, 0, "val", 4))
+        return (Splits(generate(env, spec, 0, "train", 8), generate(env, spec, 0, "val", 4)),
+                generate(env, spec, 1, "train", 8))
     finally:
         env.close()
 
@@ -45,4 +48,7 @@ class TestFittedOnRealEpisodes(DetectorConformance):
     states = ("fitted",)
 
     def splits(self, domain: str) -> Splits:
-        return real_splits()
+        return real_episodes()[0]
+
+    def fresh(self, domain: str) -> EpisodeSet:
+        return real_episodes()[1]

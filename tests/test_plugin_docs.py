@@ -47,11 +47,17 @@ def test_the_doc_holds_both_complete_packages():
 
 @pytest.fixture(scope="module")
 def plugin_env(tmp_path_factory):
-    """A fresh venv that sees regime (through a .pth) and has only the examples installed."""
+    """A fresh venv with only the examples installed, and the folder holding them."""
     root = tmp_path_factory.mktemp("plugin-env")
     for path, text in FILES.items():
         (root / path).parent.mkdir(parents=True, exist_ok=True)
         (root / path).write_text(text)
+    return venv_with(root, *(str(root / p) for p in PACKAGES)), root
+
+
+def venv_with(root: Path, *packages: str) -> Path:
+    """The python of a fresh venv in `root` that sees regime (through a .pth) and has only
+    `packages` (pip arguments) installed."""
     env = root / "env"
     subprocess.run([sys.executable, "-m", "venv", "--without-pip", str(env)], check=True)
     site = next((env / "lib").glob("python3*/site-packages"))
@@ -60,10 +66,10 @@ def plugin_env(tmp_path_factory):
     (site / "regime-parent.pth").write_text(f"import site; site.addsitedir({parent!r})\n")
     subprocess.run(
         [sys.executable, "-m", "pip", "--python", str(env / "bin" / "python"), "install", "-q",
-         "--no-deps", "--no-build-isolation", "--no-index", *(str(root / p) for p in PACKAGES)],
+         "--no-deps", "--no-build-isolation", "--no-index", *packages],
         check=True, capture_output=True,
     )
-    return env / "bin" / "python", root
+    return env / "bin" / "python"
 
 
 def regime(python: Path, *args: str, cwd: Path | None = None) -> subprocess.CompletedProcess:
@@ -120,11 +126,12 @@ def test_examples_run_in_a_matrix(plugin_env, tmp_path):
     assert {"cusum", "lstm", "lstm-context†", "oracle"} <= methods  # †: privileged
 
 
-# two synthetic domains x untrained and fitted x six probes; a privileged detector's
-# label-access probe is n/a (it receives Truth by design), a skipped test
+# two synthetic domains x untrained and fitted x seven probes; generalisation is n/a (a
+# skipped test) untrained, and so is a privileged detector's label-access probe (it receives
+# Truth by design)
 @pytest.mark.parametrize("case, summary", [
-    ("TestLSTM", r"\b24 passed in\b"),
-    ("TestContextLSTM", r"\b20 passed, 4 skipped in\b"),
+    ("TestLSTM", r"\b26 passed, 2 skipped in\b"),
+    ("TestContextLSTM", r"\b22 passed, 6 skipped in\b"),
 ])
 def test_the_examples_pass_the_conformance_kit_through_pytest(plugin_env, case, summary):
     python, root = plugin_env
@@ -226,7 +233,7 @@ def test_when_it_breaks_a_typo_in_params(fake_dist, tmp_path):
 
 @pytest.mark.parametrize("old, new, probe, shown", [
     (".squeeze(-1)", "", "shapes",
-     "model forward: switch_logits has shape (2, 32, 1); expected (2, 32)"),
+     "model forward: switch_logits has shape (2, 200, 1); expected (2, 200)"),
     ("        super().__init__(io)  # keeps self.io, the domain's input embedding and output "
      "heads\n", "", "shapes",
      "raised AttributeError: cannot assign module before Module.__init__() call"),
