@@ -754,6 +754,7 @@ def _connect(init: Callable[[], Any], address: str | None) -> None:
     where = f"--address {address or '(default)'}: cannot start or reach a Ray cluster"
     log = Path(tempfile.gettempdir()) / f"regime-ray-connect-{os.getpid()}.log"
     outcome: dict[str, BaseException | None] = {}
+    timeout = ray_timeout()
 
     def attempt() -> None:
         try:
@@ -769,15 +770,15 @@ def _connect(init: Callable[[], Any], address: str | None) -> None:
     thread = threading.Thread(target=attempt, daemon=True, name="ray-connect")
     try:
         thread.start()
-        thread.join(ray_timeout())
+        thread.join(timeout)
     finally:
         if "error" in outcome or not thread.is_alive():
             os.dup2(saved, 2)
             os.close(saved)
         else:  # Ray goes on retrying until exit: its lines stay in the log, ours do not
-            sys.stderr = open(saved, "w", buffering=1)  # noqa: SIM115 (lives until exit)
+            sys.stderr = open(saved, "w", buffering=1)  # lives until this process exits
     if "error" not in outcome:
-        raise RunError(f"{where}: no answer within {ray_timeout():g} s (is it a Ray head's "
+        raise RunError(f"{where}: no answer within {timeout:g} s (is it a Ray head's "
                        f"GCS port? set REGIME_RAY_TIMEOUT to wait longer; Ray's log: {log})")
     exc = outcome["error"]
     if exc is not None:
