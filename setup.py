@@ -5,6 +5,6 @@ from setuptools import find_packages, setup
 setup(
     packages=["regime"]
     + [f"regime.{name}" for name in find_packages(include=["core*", "plugins*"])],
-    package_data={"regime": ["py.typed"], "regime.core": ["migrations/*.sql"],
+    package_data={"regime": ["py.typed"],
                   "regime.plugins.metrics": ["*.yaml"]},  # the paper's numbers and claims
 )

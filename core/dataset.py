@@ -10,7 +10,6 @@ from __future__ import annotations
 
 import io
 import os
-from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -159,7 +158,6 @@ def generate(
     seed: int,
     split: str,
     n: int,
-    on_episode: Callable[[], None] | None = None,
     code: dict[str, Any] | None = None,
 ) -> EpisodeSet:
     """n open-loop episodes of split 'train' or 'val' for a resolved domain spec, cached.
@@ -178,8 +176,6 @@ def generate(
     for i in range(n):
         schedule = episode_schedule(env, domain, base, i)
         traces.append(run_episode(env, schedule, derive_seed(base, i), domain["horizon"], i))
-        if on_episode:
-            on_episode()
     data = EpisodeSet.from_traces(env.info, traces)
     data.key = path.stem
     data.save(path)

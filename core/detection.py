@@ -197,11 +197,6 @@ def switch_f1(
     }
 
 
-def hard_detection_rate(detections: Sequence[Detection]) -> float:
-    """Fraction of episodes hard-detected (NaN for none)."""
-    return float(np.mean([d.detected for d in detections])) if detections else float("nan")
-
-
 # ----------------------------------------------------------------------------- threshold-free
 
 

@@ -17,6 +17,7 @@ import importlib
 import importlib.metadata as md
 import importlib.util
 import inspect
+import os
 import traceback
 from collections.abc import Iterable
 from dataclasses import dataclass, field
@@ -338,6 +339,21 @@ def _short_cause(exc: BaseException) -> str:
     return f"{type(exc).__name__}: {exc}{where}"
 
 
+def _names_from_env(variable: str) -> set[str] | None:
+    value = os.environ.get(variable)
+    return None if value is None else {n.strip() for n in value.split(",") if n.strip()}
+
+
+def _selected(eps: Iterable[md.EntryPoint]) -> list[md.EntryPoint]:
+    """The installed plugins this process loads: $REGIME_LOAD_PLUGINS (comma-separated
+    entry-point names; empty: none) keeps only those, $REGIME_DISABLE_PLUGINS drops those,
+    as llm and datasette do, e.g. to rule a broken or slow plugin out of a run. Pool
+    workers inherit the environment, so they load the same set."""
+    keep = _names_from_env("REGIME_LOAD_PLUGINS")
+    drop = _names_from_env("REGIME_DISABLE_PLUGINS") or set()
+    return [ep for ep in eps if (keep is None or ep.name in keep) and ep.name not in drop]
+
+
 def load_registry(
     pm: pluggy.PluginManager | None = None,
     entry_points: Iterable[md.EntryPoint] | None = None,
@@ -351,7 +367,8 @@ def load_registry(
     pm = pm or get_plugin_manager()
     registry = Registry()
     providers: dict[str, tuple[str, str]] = {}
-    eps = entry_points if entry_points is not None else md.entry_points(group=ENTRY_POINT_GROUP)
+    eps = entry_points if entry_points is not None else _selected(
+        md.entry_points(group=ENTRY_POINT_GROUP))
     seen: dict[str, str] = {}
     for ep in sorted(eps, key=lambda e: e.name):
         provider, version = _provider_of(ep)

@@ -319,3 +319,31 @@ def test_two_defaults_of_one_kind_are_a_problem_naming_both(fake_dist):
     with pytest.raises(PluginError, match=re.escape(message)):
         registry.default("adapter")
     assert message in registry.problems()
+
+
+def test_load_and_disable_plugins_choose_entry_points_by_name(monkeypatch):
+    monkeypatch.setenv("REGIME_LOAD_PLUGINS", "control-detectors, adapters")
+    registry = load_registry()
+    assert set(registry.names("detector")) == {"oracle", "no-detect"}
+    assert registry.names("domain") == []
+    monkeypatch.setenv("REGIME_LOAD_PLUGINS", "")
+    assert load_registry().components == []  # empty: none
+    monkeypatch.delenv("REGIME_LOAD_PLUGINS")
+    monkeypatch.setenv("REGIME_DISABLE_PLUGINS", "sequence-detectors")
+    names = load_registry().names("detector")
+    assert "gru" not in names and "oracle" in names and "ua-tom" in names
+
+
+def test_hookspecs_kinds_and_the_docs_table_of_hooks_agree():
+    """Every hookspec is a kind the registry collects and a row of docs/plugins.md's table
+    of hooks, and the other way round."""
+    from pathlib import Path
+
+    from regime.core import hookspecs
+    from regime.core.registry import KINDS
+
+    specs = {name for name in dir(hookspecs) if name.startswith("regime_")}
+    assert specs == set(KINDS.values())
+    docs = (Path(__file__).resolve().parents[1] / "docs" / "plugins.md").read_text()
+    rows = dict(re.findall(r"^\| (\w+) \| `(regime_\w+)`", docs, re.M))
+    assert rows == KINDS
