@@ -659,8 +659,13 @@ def report(
     scale: Annotated[Scale, typer.Option(
         "--scale", help="reduced: read each paper matrix from its reduced copy "
         "(paper-main from paper-main-r, ...), unless --matrix names another.")] = Scale.full,
+    figures: Annotated[Path | None, typer.Option(
+        "--figures", help="Folder the figures go to, which the Markdown links (the HTML "
+        "inlines them). Default: reproduction/ beside --out.")] = None,
+    show: Annotated[bool, typer.Option("--open", help="Open the HTML in a browser.")] = False,
 ) -> None:
-    """Write the paper's tables beside ours, the scale run at and a verdict per claim."""
+    """Write the paper's tables and figures beside ours, the scale run at and a verdict per
+    claim."""
     from regime.core.store import Store, StoreError
     from regime.plugins.metrics import report as rep
     from regime.plugins.metrics.claims import load_claims
@@ -687,14 +692,21 @@ def report(
             {f"{name}{REDUCED}" for name in paper.protocols} & stored:
         err.print(f"{db} holds no full-size paper matrix but their reduced copies: "
                   "`regime report --scale reduced` reads those", markup=False, soft_wrap=True)
-    blocks = rep.build(store.db, registry, paper, claims, sources, db_name=str(db),
-                       full_cost=_full_cost(store.db, registry) if sources else None)
-    markdown, page = rep.render(blocks)
+    folder = figures if figures is not None else out_path.parent / "reproduction"
+    link = Path(os.path.relpath(folder.resolve(), out_path.parent.resolve())).as_posix()
     try:
+        blocks = rep.build(store.db, registry, paper, claims, sources, db_name=str(db),
+                           full_cost=_full_cost(store.db, registry) if sources else None,
+                           figures=folder, link=link)
+        markdown, page = rep.render(blocks)
         rep.write_atomic({out_path: markdown, html: page})
     except OSError as exc:
         fail(f"{exc.filename or out_path}: cannot write: {exc.strerror}")
-    out.print(f"{out_path}, {html}")
+    out.print(f"{out_path}, {html}, figures in {folder}")
+    if show:
+        import webbrowser
+
+        webbrowser.open(html.resolve().as_uri())
 
 
 def _full_cost(db: Any, registry: Any, workers: int = 2) -> dict[str, Any] | None:

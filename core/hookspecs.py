@@ -58,4 +58,5 @@ def regime_register_tables(register):
 @hookspec
 def regime_register_plots(register):
     """Register figure builders for `regime plot NAME`: callables
-    ``build(results, out_dir, **options) -> list[pathlib.Path]``."""
+    ``build(results, out_dir, **options) -> list[pathlib.Path]``; one that takes
+    ``formats`` gives `regime report` SVG (``formats=["svg"]``), else its PNG is used."""

@@ -2,7 +2,7 @@
 # One setup path for README, CI and newcomers: a venv in .venv with regime installed
 # editable with every domain extra, the dev and the ray extras, and on CPU-only Debian 12
 # Mesa's lavapipe Vulkan driver from bookworm-backports, which SAPIEN needs even for
-# state-only simulation.
+# state-only simulation, and Debian's chromium for the report's headless-browser test.
 # Idempotent: a second run checks and returns in seconds.
 set -euo pipefail
 cd "$(dirname "$0")/.."
@@ -55,6 +55,22 @@ SRC
   DEBIAN_FRONTEND=noninteractive apt-get install -y -qq -t bookworm-backports mesa-vulkan-drivers libvulkan1 >/dev/null
 }
 
+install_chromium() {
+  # Only the browser test of REPRODUCTION.html needs it (it skips without one).
+  if command -v chromium >/dev/null 2>&1; then return 0; fi
+  if ! grep -qs 'ID=debian' /etc/os-release; then
+    say "not Debian: install Chromium yourself for the report's browser test (it skips without)"
+    return 1
+  fi
+  if [ "$(id -u)" != 0 ]; then
+    say "need root to install chromium (the report's browser test skips without it); run: sudo $0"
+    return 1
+  fi
+  say "installing chromium (headless browser for the report's browser test)"
+  apt-get update -qq
+  DEBIAN_FRONTEND=noninteractive apt-get install -y -qq --no-install-recommends chromium >/dev/null
+}
+
 if [ ! -x "$VENV/bin/python" ]; then
   say "creating $VENV with $PY"
   "$PY" -m venv "$VENV"
@@ -71,6 +87,7 @@ if ! "$VENV/bin/python" -c "import regime, sapien, overcooked_ai_py" 2>/dev/null
   touch "$VENV/.regime-installed"
 fi
 install_lavapipe || true
+install_chromium || true
 if vulkan_ok; then
   say "ok: $("$VENV/bin/python" -c 'import sapien; print(sapien.render.get_device_summary().strip().splitlines()[0])' 2>/dev/null)"
 else

@@ -62,4 +62,9 @@ def test_reproduction_md_is_the_report_of_the_committed_db(tmp_path, monkeypatch
         "REPRODUCTION.md differs from `regime report --scale reduced` on results.db: "
         "regenerate it with that command")
     assert html.read_text() == (ROOT / "REPRODUCTION.html").read_text()
+    drawn = tmp_path / "reproduction"  # the figures REPRODUCTION.md links
+    for path in (p for p in drawn.rglob("*") if p.is_file()):
+        committed = ROOT / "reproduction" / path.relative_to(drawn)
+        assert committed.exists() and committed.read_bytes() == path.read_bytes(), (
+            f"{committed}: not the figure `regime report --scale reduced` draws: regenerate it")
     assert _digest(ROOT / "results.db") == before

@@ -188,8 +188,9 @@ def test_the_report_states_the_scale_against_the_papers_protocol(reported):
 def test_html_is_the_same_report_on_one_self_contained_page(reported):
     _, md, html = reported
     assert html.startswith("<!DOCTYPE html>") and "<style>" in html
+    inline = re.sub(r'src="data:[^"]+"', "", html)  # figures are data URIs
     for external in ("<script", "src=", "href=", "http"):
-        assert external not in html
+        assert external not in inline
     md_cells = {c for ln in md.splitlines() if ln.startswith("| ") for c in
                 (x.strip() for x in ln.split(" | ")) if c and "|" not in c and "`" not in c}
     text = re.sub(r"<[^>]+>", "\n", html).replace("&amp;", "&").replace("&lt;", "<") \

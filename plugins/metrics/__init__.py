@@ -23,6 +23,7 @@ def regime_register_metrics(register):
 def regime_register_tables(register):
     for name in (
         "perseed",
+        "transitions",
         "benefit",
         "full",
         "adaptation",

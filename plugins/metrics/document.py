@@ -36,7 +36,17 @@ class Grid:
     notes: list[str] = field(default_factory=list)
 
 
-Block = Heading | Paragraph | Bullets | Grid
+@dataclass
+class Figure:
+    """An image: `link` is the file the Markdown points to, `uri` the same image as a data
+    URI, inlined in the HTML."""
+
+    link: str
+    uri: str
+    caption: str
+
+
+Block = Heading | Paragraph | Bullets | Grid | Figure
 
 
 # ----------------------------------------------------------------------------- markdown
@@ -44,6 +54,10 @@ Block = Heading | Paragraph | Bullets | Grid
 
 def _md_cell(text: str) -> str:
     return text.replace("|", "\\|").replace("\n", " ")
+
+
+def _md_alt(text: str) -> str:
+    return re.sub(r"[`*\[\]]", "", text)
 
 
 def to_markdown(blocks: list[Block]) -> str:
@@ -55,6 +69,8 @@ def to_markdown(blocks: list[Block]) -> str:
             out += [block.text, ""]
         elif isinstance(block, Bullets):
             out += [f"- {item}" for item in block.items] + [""]
+        elif isinstance(block, Figure):
+            out += [f"![{_md_alt(block.caption)}]({block.link})", "", f"_{block.caption}_", ""]
         else:
             out.append("| " + " | ".join(_md_cell(h) for h in block.header) + " |")
             out.append("|" + "---|" * len(block.header))
@@ -83,6 +99,10 @@ code { background: #f3f3f3; padding: 0 0.2rem; }
 .fails { background: #f8dcdc; }
 .na { background: #eeeeee; }
 .note { font-size: 0.8rem; color: #555; }
+.wide { overflow-x: auto; }
+figure { margin: 0.5rem 0 1.5rem; }
+figure img { max-width: 100%; height: auto; }
+figcaption { font-size: 0.8rem; color: #555; }
 """
 
 
@@ -108,11 +128,16 @@ def to_html(blocks: list[Block], title: str) -> str:
         elif isinstance(block, Bullets):
             body.append("<ul>" + "".join(f"<li>{_inline(i)}</li>" for i in block.items)
                         + "</ul>")
+        elif isinstance(block, Figure):
+            alt = html.escape(_md_alt(block.caption))
+            body.append(f'<figure><img src="{block.uri}" alt="{alt}">'
+                        f"<figcaption>{_inline(block.caption)}</figcaption></figure>")
         else:
             head = "".join(_td(h, "th") for h in block.header)
             rows = "".join("<tr>" + "".join(_td(c) for c in row) + "</tr>"
                            for row in block.rows)
-            body.append(f"<table><thead><tr>{head}</tr></thead><tbody>{rows}</tbody></table>")
+            body.append(f'<div class="wide"><table><thead><tr>{head}</tr></thead>'
+                        f"<tbody>{rows}</tbody></table></div>")
             body += [f'<p class="note">{_inline(n)}</p>' for n in block.notes]
     return (
         "<!DOCTYPE html>\n<html lang=\"en\">\n<head>\n<meta charset=\"utf-8\">\n"

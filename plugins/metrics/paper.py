@@ -143,6 +143,22 @@ class Protocol(Strict):
     epochs: int | None = None
 
 
+OUR_SECTIONS = ("transitions", "operating")  # report sections of ours a figure can sit beside
+
+
+class PaperFigure(Strict):
+    label: str
+    title: str
+
+
+class Plot(Strict):
+    """Where the report draws one of our figures, and the paper's own figure of the same
+    content per paper matrix."""
+
+    beside: str
+    paper: dict[str, PaperFigure] = Field(default_factory=dict)
+
+
 class Paper(Strict):
     source: str
     methods: dict[str, str]
@@ -150,6 +166,7 @@ class Paper(Strict):
     tables: dict[str, PaperTable]
     figures: dict[str, Figure]
     figure_tables: dict[str, PaperTable] = Field(default_factory=dict)
+    plots: dict[str, Plot] = Field(default_factory=dict)
 
     @model_validator(mode="after")
     def _references(self) -> Paper:
@@ -159,6 +176,12 @@ class Paper(Strict):
         for name, fig in self.figures.items():
             if fig.cell is not None and fig.cell.table not in self.all_tables():
                 raise ValueError(f"figure {name!r}: unknown table {fig.cell.table!r}")
+        for name, plot in self.plots.items():
+            if plot.beside not in (*self.all_tables(), *OUR_SECTIONS):
+                raise ValueError(f"plot {name!r}: unknown section {plot.beside!r}")
+            unknown = sorted(set(plot.paper) - set(self.protocols))
+            if unknown:
+                raise ValueError(f"plot {name!r}: unknown matrices {unknown}")
         return self
 
     def all_tables(self) -> dict[str, PaperTable]:

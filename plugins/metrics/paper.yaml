@@ -315,3 +315,27 @@ figure_tables:
     title: Internal dynamics around the switch (24 episodes, ManiSkill)
     columns: [Δ_t, Update baseline, Update peak, Spike ×, Decay, Overshoot, Pred. error ×]
     ours: {table: dynamics, matrix: paper-main, key: Method}
+
+# Our figures (the plot a paper matrix lists under `figures:`): `beside` the report section they
+# are drawn in (a table above, or one of ours: `transitions`, per-transition detection, and
+# `operating`, threshold-free detection), and per paper matrix the paper's figure of the same
+# content (label and the first sentence of its caption). A listed plot not here is drawn at the
+# end of the report, under "Other figures".
+plots:
+  teaser:
+    beside: benefit
+    paper: {paper-main: {label: fig:teaser, title: Shared-workspace regime-switch detection}}
+  heatmap:
+    beside: transitions
+    paper: {paper-main: {label: fig:heatmap, title: Detection reliability heatmap at ±3 step tolerance}}
+  dynamics:
+    beside: dynamics
+    paper: {paper-main: {label: fig:dynamics, title: Internal dynamics around the regime switch}}
+  crt:
+    beside: adaptation
+    paper: {paper-extended: {label: fig:crt, title: Close-range time (CRT) under extended episodes}}
+  adaptation:
+    beside: adaptation
+    paper: {paper-extended: {label: fig:adaptation, title: Post-switch adaptation dynamics}}
+  operating:
+    beside: operating

@@ -1,5 +1,5 @@
-"""The paper's figures from the store: build(db, out_dir, tolerance, matrix, superseded)
--> [PNG, PDF paths].
+"""The paper's figures from the store: build(db, out_dir, tolerance, matrix, superseded,
+formats) -> [paths], PNG and PDF unless `formats` names others (svg).
 
 Cells are chosen as for tables (plugins/metrics/query.py: the matrices' current definitions,
 one matrix's with `matrix`). Episode-level figures (heatmap, crt, teaser) read every episode
@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import re
 import warnings
-from collections.abc import Iterable
+from collections.abc import Iterable, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -31,6 +31,7 @@ PRED_ERROR_KEYS = ("pred_error",)  # e_t = ||a^c_t prediction - a^c_t||
 WINDOW = (-20, 40)  # steps around t_s shown in the time-resolved figures
 SETTLED = (20, 40)  # steps after t_s whose mean belief change is "settled" (normalises to 1)
 RATE_SMOOTHING = 5  # moving-average width (steps) of the instantaneous collision rate
+FORMATS = ("png", "pdf", "svg")  # what a figure can be written as; png and pdf by default
 
 
 def _pyplot():
@@ -46,14 +47,23 @@ def _slug(text: str) -> str:
     return re.sub(r"[^A-Za-z0-9]+", "-", text).strip("-").lower() or "all"
 
 
-def _save(fig: Any, out_dir: Path, stem: str) -> list[Path]:
+def _save(fig: Any, out_dir: Path, stem: str, formats: Sequence[str]) -> list[Path]:
+    """The figure in each of `formats`; an SVG is byte-stable (fixed ids, no date) and keeps
+    its text as text, so it stays small enough to commit."""
+    unknown = sorted(set(formats) - set(FORMATS))
+    if unknown or not formats:
+        _pyplot().close(fig)
+        raise EmptyResult(f"formats: expected some of {', '.join(FORMATS)}; got "
+                          f"{', '.join(formats) or 'none'}")
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     paths = []
-    for ext in ("png", "pdf"):
-        path = out_dir / f"{stem}.{ext}"
-        fig.savefig(path, dpi=150, bbox_inches="tight")
-        paths.append(path)
+    with _pyplot().rc_context({"svg.hashsalt": "regime", "svg.fonttype": "none"}):
+        for ext in formats:
+            path = out_dir / f"{stem}.{ext}"
+            fig.savefig(path, dpi=150, bbox_inches="tight",
+                        metadata={"Date": None} if ext == "svg" else None)
+            paths.append(path)
     _pyplot().close(fig)
     return paths
 
@@ -72,24 +82,18 @@ def _stem(name: str, condition: str, several: bool) -> str:
 
 
 def heatmap(db: sqlite_utils.Database, out_dir: Path, tolerance: int = 3,
-            matrix: str | None = None, superseded: bool = False) -> list[Path]:
+            matrix: str | None = None, superseded: bool = False,
+            formats: Sequence[str] = FORMATS[:2]) -> list[Path]:
     """Hard detection (%) per method x transition at +-k, rows sorted by mean."""
     plt = _pyplot()
     conditions = q.group(q.load_cells(db, matrix, superseded), lambda c: c.condition)
     paths: list[Path] = []
     for condition, cells in conditions.items():
-        methods = {m: cs for m, cs in q.ordered_methods(cells).items()
-                   if cs[0].role != q.NO_DETECTION}
+        transitions, methods = q.transition_detection(cells, tolerance)
         if not methods:
             continue
-        transitions = sorted({e.transition for c in cells for e in c.episodes})
-        grid = np.full((len(methods), len(transitions)), np.nan)
-        for i, mcells in enumerate(methods.values()):
-            for j, tr in enumerate(transitions):
-                hits = [e.detection(tolerance).detected
-                        for c in mcells for e in c.episodes if e.transition == tr]
-                if hits:
-                    grid[i, j] = 100 * np.mean(hits)
+        grid = np.array([[rates.get(tr, np.nan) for tr in transitions]
+                         for rates in methods.values()])
         order = np.argsort(-np.nanmean(grid, axis=1), kind="stable")
         grid = grid[order]
         names = [list(methods)[i] for i in order]
@@ -103,7 +107,7 @@ def heatmap(db: sqlite_utils.Database, out_dir: Path, tolerance: int = 3,
         ax.set_yticks(range(len(names)), names)
         ax.set_title(f"Hard detection (%) at ±{tolerance}: {condition}")
         fig.colorbar(image, ax=ax, label="%")
-        paths += _save(fig, out_dir, _stem("heatmap", condition, len(conditions) > 1))
+        paths += _save(fig, out_dir, _stem("heatmap", condition, len(conditions) > 1), formats)
     if not paths:
         raise EmptyResult("no detector episodes stored")
     return paths
@@ -120,7 +124,8 @@ def _bars(ax: Any, labels: list[str], stats_: list[Any], color: Any = None) -> N
 
 
 def crt(db: sqlite_utils.Database, out_dir: Path, tolerance: int = 3,
-        matrix: str | None = None, superseded: bool = False) -> list[Path]:
+        matrix: str | None = None, superseded: bool = False,
+            formats: Sequence[str] = FORMATS[:2]) -> list[Path]:
     """Close-range time per method with 95% bootstrap CIs (stratified by seed)."""
     plt = _pyplot()
     cells = q.load_cells(db, matrix, superseded)
@@ -137,12 +142,13 @@ def crt(db: sqlite_utils.Database, out_dir: Path, tolerance: int = 3,
         _bars(ax, list(methods), list(methods.values()), color="tab:orange")
         ax.set_ylabel("close-range time (steps < 0.15 m)")
         ax.set_title(f"Close-range time, 95% CI: {condition}")
-        paths += _save(fig, out_dir, _stem("crt", condition, len(conditions) > 1))
+        paths += _save(fig, out_dir, _stem("crt", condition, len(conditions) > 1), formats)
     return paths
 
 
 def teaser(db: sqlite_utils.Database, out_dir: Path, tolerance: int = 3,
-           matrix: str | None = None, superseded: bool = False) -> list[Path]:
+           matrix: str | None = None, superseded: bool = False,
+            formats: Sequence[str] = FORMATS[:2]) -> list[Path]:
     """Post-switch collisions without detection and with each detector (95% CIs); the dashed
     line is the mean across detectors (the `benefit` table's "Detection" row)."""
     plt = _pyplot()
@@ -168,7 +174,7 @@ def teaser(db: sqlite_utils.Database, out_dir: Path, tolerance: int = 3,
             ax.legend(fontsize=7)
         ax.set_ylabel("post-switch collisions / episode")
         ax.set_title(f"Collisions without (red) and with detection: {condition}")
-        paths += _save(fig, out_dir, _stem("teaser", condition, len(conditions) > 1))
+        paths += _save(fig, out_dir, _stem("teaser", condition, len(conditions) > 1), formats)
     return paths
 
 
@@ -215,7 +221,8 @@ def _episode_index(cells: list[q.Cell]) -> dict[tuple[str, int], q.Episode]:
 
 
 def adaptation(db: sqlite_utils.Database, out_dir: Path, tolerance: int = 3,
-               matrix: str | None = None, superseded: bool = False) -> list[Path]:
+               matrix: str | None = None, superseded: bool = False,
+            formats: Sequence[str] = FORMATS[:2]) -> list[Path]:
     """(A) post-switch collision rate over time since t_s; (B) its cumulative, per method."""
     plt = _pyplot()
     cells = q.load_cells(db, matrix, superseded)
@@ -254,7 +261,7 @@ def adaptation(db: sqlite_utils.Database, out_dir: Path, tolerance: int = 3,
                  title="(B) cumulative post-switch collisions")
         ax_b.legend(fontsize=7)
         fig.suptitle(f"Adaptation dynamics: {condition} (traced episodes)")
-        paths += _save(fig, out_dir, _stem("adaptation", condition, len(conditions) > 1))
+        paths += _save(fig, out_dir, _stem("adaptation", condition, len(conditions) > 1), formats)
     if not paths:
         raise EmptyResult("no traced episodes with an ee_distance signal")
     return paths
@@ -327,7 +334,8 @@ def dynamics_series(db: sqlite_utils.Database, cells: list[q.Cell]) -> dict[str,
 
 
 def dynamics(db: sqlite_utils.Database, out_dir: Path, tolerance: int = 3,
-             matrix: str | None = None, superseded: bool = False) -> list[Path]:
+             matrix: str | None = None, superseded: bool = False,
+            formats: Sequence[str] = FORMATS[:2]) -> list[Path]:
     """||b_t - b_{t-1}||, belief change against the Oracle's step, and Delta_t around t_s."""
     plt = _pyplot()
     paths: list[Path] = []
@@ -362,7 +370,7 @@ def dynamics(db: sqlite_utils.Database, out_dir: Path, tolerance: int = 3,
             ax.legend(fontsize=7)
         axes[-1].set_xlabel("steps since t_s")
         fig.suptitle(f"Internal dynamics around the switch: {condition}")
-        paths += _save(fig, out_dir, _stem("dynamics", condition, several))
+        paths += _save(fig, out_dir, _stem("dynamics", condition, several), formats)
     if not paths:
         raise EmptyResult("no traced episodes with detector internals or beliefs")
     return paths
@@ -373,7 +381,8 @@ def dynamics(db: sqlite_utils.Database, out_dir: Path, tolerance: int = 3,
 
 def operating(db: sqlite_utils.Database, out_dir: Path, tolerance: int = 3,
               matrix: str | None = None, superseded: bool = False,
-              max_false_alarms: float = 1.0) -> list[Path]:
+              max_false_alarms: float = 1.0,
+              formats: Sequence[str] = FORMATS[:2]) -> list[Path]:
     """Hard detection at +-k against false alarms per episode on the open-loop scoring
     episodes, one curve per method (the best detection at each budget, mean over seeds; the
     `operating` table's area in the legend), a marker where the calibrated threshold lands."""
@@ -406,5 +415,5 @@ def operating(db: sqlite_utils.Database, out_dir: Path, tolerance: int = 3,
                xlim=(0, max_false_alarms), ylim=(-2, 102),
                title=f"Threshold-free detection, open loop: {condition}")
         ax.legend(fontsize=7, title="method (area)", title_fontsize=7, loc="lower right")
-        paths += _save(fig, out_dir, _stem("operating", condition, len(conditions) > 1))
+        paths += _save(fig, out_dir, _stem("operating", condition, len(conditions) > 1), formats)
     return paths

@@ -338,6 +338,25 @@ def detection_rates(cells: Iterable[Cell], tolerance: int) -> dict[int, float]:
     return stats.seed_means(v, s)
 
 
+def transition_detection(cells: Sequence[Cell], tolerance: int
+                         ) -> tuple[list[str], dict[str, dict[str, float]]]:
+    """(transitions, {method: {transition: hard detection %}}), pooled over every seed's
+    episodes; the no-detection control (it never alarms) is left out. The `heatmap` figure
+    and the `transitions` table both read it."""
+    transitions = sorted({e.transition for c in cells for e in c.episodes})
+    out: dict[str, dict[str, float]] = {}
+    for method, mcells in ordered_methods(cells).items():
+        if mcells[0].role == NO_DETECTION:
+            continue
+        out[method] = {}
+        for tr in transitions:
+            hits = [e.detection(tolerance).detected
+                    for c in mcells for e in c.episodes if e.transition == tr]
+            if hits:
+                out[method][tr] = 100 * float(np.mean(hits))
+    return transitions, out
+
+
 def detection_stat(cells: Sequence[Cell], tolerance: int, ci: bool) -> Stat | None:
     """Hard detection rate in percent."""
     v, s = per_episode(cells, lambda e: float(e.detection(tolerance).detected))

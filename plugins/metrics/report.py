@@ -23,6 +23,7 @@ from regime import EmptyResult, Registry, Stat, Table, format_value
 from . import query as q
 from .claims import FAILS, HOLDS, NOT_COMPARABLE, Claim, Verdict, describe, judge
 from .document import Block, Bullets, Grid, Heading, Paragraph, to_html, to_markdown
+from .figures import OurFigures
 from .paper import (
     Missing,
     OursSpec,
@@ -354,7 +355,8 @@ def _variant_name(variant: dict[str, str]) -> str:
     return " ".join(f"({v})" for v in variant.values())
 
 
-def table_section(tables: OurTables, paper: Paper, table_id: str) -> list[Block]:
+def table_section(tables: OurTables, paper: Paper, table_id: str,
+                  figures: OurFigures | None = None) -> list[Block]:
     spec = paper.all_tables()[table_id]
     tolerance = spec.tolerance or DEFAULT_TOLERANCE
     kind = "Figure" if table_id in paper.figure_tables else "Table"
@@ -398,7 +400,39 @@ def table_section(tables: OurTables, paper: Paper, table_id: str) -> list[Block]
             extra.append(cells)
     notes = list(first.table.notes) if isinstance(first.table, Table) else []
     blocks.append(Grid(header, rows + extra, notes))
-    return blocks
+    return blocks + _figures(figures, spec.ours.matrix, table_id)
+
+
+def _figures(figures: OurFigures | None, matrix: str | None, section: str) -> list[Block]:
+    return figures.beside(matrix, section) if figures is not None else []
+
+
+def transitions_section(tables: OurTables, paper: Paper,
+                        figures: OurFigures | None = None) -> list[Block]:
+    """Hard detection per method and transition (the numbers of the paper's heatmap figure,
+    which prints none) for each paper matrix with detector episodes."""
+    blocks: list[Block] = []
+    for matrix in paper.protocols:
+        table = tables.table("transitions", matrix, DEFAULT_TOLERANCE)
+        if not isinstance(table, Table):
+            continue
+        blocks += [Heading(f"{matrix}: {table.title.lower()}", 3),
+                   Paragraph(f"Ours: `regime table --table transitions --matrix "
+                             f"{tables.stored(matrix)} --tolerance {DEFAULT_TOLERANCE}`, "
+                             f"matrix {tables.source(matrix)}."),
+                   _grid(table), *_figures(figures, matrix, "transitions")]
+    if not blocks:
+        return []
+    return [Heading("Detection per transition"),
+            Paragraph("Hard detection at ±3 of every method on each transition, pooled over "
+                      "seeds (the methods and the Oracle; the no-detection control never "
+                      "alarms).")] + blocks
+
+
+def _grid(table: Table) -> Grid:
+    header = [c.title for c in table.columns]
+    body = [[format_value(r.get(c.name), c) for c in table.columns] for r in table.rows]
+    return Grid(header, body, list(table.notes))
 
 
 def _short(verdict: Verdict) -> str:
@@ -472,7 +506,8 @@ def _ranking(table: Table, rows: list[dict[str, Any]], column: str) -> str:
                      for r in ranked)
 
 
-def operating_section(tables: OurTables, paper: Paper) -> list[Block]:
+def operating_section(tables: OurTables, paper: Paper,
+                      figures: OurFigures | None = None) -> list[Block]:
     """Our threshold-free view (not in the paper) of each paper matrix whose stored matrix
     has open-loop scoring episodes: a method's standing at the calibrated threshold can hang
     on where that threshold landed, its area under detection against false alarms cannot."""
@@ -484,10 +519,8 @@ def operating_section(tables: OurTables, paper: Paper) -> list[Block]:
         source = tables.source(matrix)
         blocks += [Heading(f"{matrix}: {table.title.lower()}", 3),
                    Paragraph(f"Ours: `regime table --table operating --matrix {source.matrix} "
-                             f"--tolerance {DEFAULT_TOLERANCE}`, matrix {source}.")]
-        header = [c.title for c in table.columns]
-        body = [[format_value(r.get(c.name), c) for c in table.columns] for r in table.rows]
-        blocks.append(Grid(header, body, list(table.notes)))
+                             f"--tolerance {DEFAULT_TOLERANCE}`, matrix {source}."),
+                   _grid(table), *_figures(figures, matrix, "operating")]
         roles = {c.method: c.role for c in tables.cells(matrix)}
         methods = [r for r in table.rows if roles.get(r["Method"]) == "method"]
         ranking = []
@@ -529,13 +562,11 @@ def paired_section(paired: dict[str, Table]) -> list[Block]:
     does, episode for episode."""
     blocks: list[Block] = []
     for matrix, table in paired.items():
-        header = [c.title for c in table.columns]
-        body = [[format_value(r.get(c.name), c) for c in table.columns] for r in table.rows]
         blocks += [Heading(table.title, 3),
                    Paragraph(f"Ours: `regime table --table paired --matrix {matrix} "
                              f"--tolerance {DEFAULT_TOLERANCE} --ci --param seeds=false` (each "
                              "seed's pairs: without `--param`)."),
-                   Grid(header, body, list(table.notes))]
+                   _grid(table)]
     if not blocks:
         return []
     return [Heading("Beyond the paper: the same episodes under another configuration"),
@@ -547,10 +578,15 @@ def paired_section(paired: dict[str, Table]) -> list[Block]:
 
 def build(db: sqlite_utils.Database, registry: Registry, paper: Paper, claims: list[Claim],
           sources: dict[str, Source] | None = None, db_name: str = "results.db",
-          full_cost: dict[str, Any] | None = None) -> list[Block]:
+          full_cost: dict[str, Any] | None = None, figures: Path | None = None,
+          link: str = "") -> list[Block]:
     """The whole report as a document; `full_cost`: what the full protocol would cost, for a
-    report read from other (reduced) matrices."""
+    report read from other (reduced) matrices; `figures`: the folder the listed figures are
+    written to (none drawn without it), which the Markdown links as `link`."""
     tables = OurTables(db, registry, sources)
+    drawn = None if figures is None else OurFigures(
+        db, registry, paper, {m: tables.stored(m) for m in paper.protocols}, figures, link,
+        DEFAULT_TOLERANCE)
     judged = judge_all(tables, paper, claims)
     blocks: list[Block] = [
         Heading(TITLE, 1),
@@ -569,10 +605,12 @@ def build(db: sqlite_utils.Database, registry: Registry, paper: Paper, claims: l
         blocks.append(cost_paragraph(full_cost, db_name))
     blocks.append(Heading("Tables"))
     for table_id in paper.all_tables():
-        blocks += table_section(tables, paper, table_id)
-    blocks += operating_section(tables, paper)
+        blocks += table_section(tables, paper, table_id, drawn)
+    blocks += transitions_section(tables, paper, drawn)
+    blocks += operating_section(tables, paper, drawn)
     paired = paired_matrices(tables, paper)
     blocks += paired_section(paired)
+    blocks += drawn.rest() if drawn is not None else []
     blocks += claims_section(judged, paper, tables)
     blocks += provenance_section(db, [tables.stored(m) for m in paper.protocols] + list(paired))
     return blocks

@@ -107,6 +107,43 @@ def perseed(db: sqlite_utils.Database, tolerance: int = 3, ci: bool = False,
     )
 
 
+# ----------------------------------------------------------------------------- transitions
+
+
+def transitions(db: sqlite_utils.Database, tolerance: int = 3, ci: bool = False,
+                matrix: str | None = None, superseded: bool = False) -> Table:
+    """Hard detection rate (%) per method x transition at +-k, pooled over seeds: the
+    numbers of the `heatmap` figure."""
+    conditions = _conditions(q.load_cells(db, matrix, superseded))
+    rates = {k: q.transition_detection(cells, tolerance) for k, cells in conditions.items()}
+    names = sorted({t for shown, _ in rates.values() for t in shown})
+    detecting = {k: [c for c in cells if c.method in rates[k][1]]
+                 for k, cells in conditions.items()}
+    detecting = {k: cells for k, cells in detecting.items() if cells}
+    if not detecting:
+        raise EmptyResult("no detector episodes stored")
+
+    def row(method, cells):
+        got = rates[cells[0].condition][1][method]
+        values = [got[t] for t in names if t in got]
+        return {**{t: got.get(t) for t in names},
+                "Mean": float(np.mean(values)) if values else None}
+
+    rows, rules, privileged = _method_rows(detecting, row, sort=lambda r: -(r["Mean"] or 0))
+    cols = _lead(detecting) + [Column(t, header=t.replace("->", "→"), digits=0, align="c")
+                               for t in names] + [Column("Mean", digits=1)]
+    return Table(
+        title=f"Hard detection rate (%) per transition at ±{tolerance}",
+        columns=cols,
+        rows=rows,
+        rules=rules,
+        label="tab:transitions",
+        notes=_notes(db, detecting, privileged,
+                     "Pooled over the episodes of every seed; Mean: over transitions; the "
+                     "no-detection control is left out (it never alarms)."),
+    )
+
+
 # ----------------------------------------------------------------------------- benefit
 
 
