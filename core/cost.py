@@ -9,7 +9,7 @@ every stage priced apart). The
 projection expands the matrices into the runner's tasks, shares what the runner's caches
 share (open-loop datasets by content, backbones and checkpoints by what determines them,
 cells by hash; across matrices too, in the order given, as `regime reproduce` runs them),
-prices each task, and plays the runner's schedule (core/runner.py: datasets first, each
+prices each task, and plays the runner's schedule (core/run/scheduler.py: datasets first, each
 cell's fit as soon as its datasets exist, its episodes as soon as it is fitted, first in
 first out) on the given number of workers.
 """

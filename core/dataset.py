@@ -163,7 +163,7 @@ def generate(
     """n open-loop episodes of split 'train' or 'val' for a resolved domain spec, cached.
 
     `code` identifies the code that plays the domain (a cell's `code.domain`, from
-    core/matrix.py): with the pipeline versions it is part of the cache key, so a new
+    core/matrix/expansion.py): with the pipeline versions it is part of the cache key, so a new
     environment or partner version regenerates the set. The episodes' seeds derive from the
     domain spec alone."""
     path = dataset_path(domain, seed, split, n, code)

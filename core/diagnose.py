@@ -227,7 +227,7 @@ def diagnose(
     `profile` (per series: its mean at each lag from t_s, and far from any change)."""
     import torch
 
-    from regime.core import runner
+    from regime.core.run.tasks import fitted_detector
 
     found = variants(registry, matrix, detectors, families, pos_weights)
     cells = _cells(registry, matrix, domain_label, found, seed, training or {})
@@ -239,7 +239,7 @@ def diagnose(
     try:
         for variant, cell in zip(found, cells, strict=True):
             started = time.perf_counter()
-            detector, info, splits = runner._fitted_detector(cell, curves=True)
+            detector, info, splits = fitted_detector(cell, curves=True)
             history = detector.history
             report = validation_report(detector, splits.val, tolerance,
                                        detector.config.switch_width, history.get("pos_weight"))

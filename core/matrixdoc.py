@@ -1,6 +1,6 @@
 """docs/matrix.md, the matrix format's reference, generated from the pydantic schema in
-core/matrix.py (`regime docs matrix > docs/matrix.md`; tests/test_matrix_doc.py fails when
-the committed file is stale). Types and constraints come from the JSON schema, defaults and
+core/matrix/schema.py (`regime docs matrix > docs/matrix.md`; tests/test_matrix_doc.py fails
+when the committed file is stale). Types and constraints come from the JSON schema, defaults and
 descriptions from the fields themselves."""
 
 from __future__ import annotations
@@ -117,7 +117,7 @@ def reference(example_name: str, example: str) -> str:
     """The Markdown of docs/matrix.md, with the matrix file `example` shown as its example."""
     schema = Matrix.model_json_schema()
     lines = ["# The matrix format", "",
-             "<!-- Generated from core/matrix.py by `regime docs matrix > docs/matrix.md`; "
+             "<!-- Generated from core/matrix/schema.py by `regime docs matrix > docs/matrix.md`; "
              "do not edit. -->", "", INTRO, "", "## Example", "",
              f"`{example_name}`:", "", "```yaml", example.rstrip("\n"), "```", ""]
     for model, paths in models(Matrix).items():

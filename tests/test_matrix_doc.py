@@ -16,11 +16,12 @@ def test_docs_matrix_md_is_generated_from_the_schema():
     result = CliRunner().invoke(app, ["docs", "matrix"])
     assert result.exit_code == 0, result.output
     assert result.stdout == DOC.read_text(), (
-        "docs/matrix.md is stale against core/matrix.py (or experiments/showcase.yaml): "
+        "docs/matrix.md is stale against core/matrix/schema.py (or experiments/showcase.yaml): "
         "regenerate it with `regime docs matrix > docs/matrix.md`")
 
 
 def test_every_matrix_field_has_a_description():
     missing = [f"{model.__name__}.{name}" for model in models(Matrix)
                for name, info in model.model_fields.items() if not info.description]
-    assert not missing, f"give these fields Field(description=...) in core/matrix.py: {missing}"
+    assert not missing, ("give these fields Field(description=...) in core/matrix/schema.py: "
+                         f"{missing}")

@@ -9,11 +9,13 @@ import pytest
 import sqlite_utils
 import torch
 
-import regime.core.runner as runner
+import regime.core.run.scheduler as scheduler
 from regime.core.dataset import generate
 from regime.core.factory import make_environment
 from regime.core.matrix import expand, load_matrix
 from regime.core.registry import load_registry
+from regime.core.run.jobs import openloop_job
+from regime.core.run.tasks import fitted_detector, openloop_task
 from regime.core.store import read_openloop
 
 MATRIX = """\
@@ -39,7 +41,7 @@ def run(tmp_path_factory):
     path = folder / "openloop.yaml"
     path.write_text(MATRIX.format(n=3))
     db = folder / "r.db"
-    runner.run_matrix(path, db, workers=1)
+    scheduler.run_matrix(path, db, workers=1)
     return path, db
 
 
@@ -79,8 +81,8 @@ def test_stored_scores_are_the_detectors_switch_probabilities(run):
         np.testing.assert_array_equal(s, expected)
     assert not scores[cells["no-detect"].hash].scores.any()
     # the GRU's streamed scores equal its full forward over the same episodes
-    detector, _, _ = runner._fitted_detector(cells["gru"])
-    domain, seed, split, n, code = runner.openloop_job(cells["gru"])
+    detector, _, _ = fitted_detector(cells["gru"])
+    domain, seed, split, n, code = openloop_job(cells["gru"])
     env = make_environment(domain, load_registry())
     data = generate(env, domain, seed, split, n, code=code)
     env.close()
@@ -104,18 +106,18 @@ def test_reruns_score_only_what_is_missing(run, tmp_path, monkeypatch):
     before = {(r["cell_hash"], r["idx"]): r["scores"]
               for r in sqlite_utils.Database(db)["openloop"].rows}
     calls = []
-    real = runner.openloop_task
+    real = openloop_task
 
     def spy(cell, stored):
         calls.append((cell.detector, list(stored)))
         return real(cell, stored)
 
-    monkeypatch.setattr(runner, "openloop_task", spy)
-    again = runner.run_matrix(path, db, workers=1)
+    monkeypatch.setattr(scheduler, "openloop_task", spy)  # where run_matrix looks it up
+    again = scheduler.run_matrix(path, db, workers=1)
     assert calls == [] and again.episodes_run == 0
     more = tmp_path / "openloop.yaml"
     more.write_text(MATRIX.format(n=5))
-    runner.run_matrix(more, db, workers=1)
+    scheduler.run_matrix(more, db, workers=1)
     assert sorted(calls) == [(d, [0, 1, 2]) for d in ("gru", "no-detect", "oracle")]
     after = {(r["cell_hash"], r["idx"]): r["scores"]
              for r in sqlite_utils.Database(db)["openloop"].rows}

@@ -81,7 +81,7 @@ class Cell:
     privileged: bool
     params: int | None
     role: str = "method"  # Detector.role: "method", "oracle" or "no-detection"
-    config: str = ""  # configuration tag (core/matrix.py config_tag)
+    config: str = ""  # configuration tag (core/matrix/expansion.py config_tag)
     current: bool = True  # False: superseded (no matrix's latest run defines it)
     adapts: bool = True  # False: its adapter never changes the ego's strategy (open loop)
     variant: str = ""  # the tag shown after the label where one label has several configs
