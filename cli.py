@@ -12,7 +12,6 @@ import sqlite3
 import sys
 import threading
 import time
-from collections.abc import Iterable
 from enum import StrEnum
 from pathlib import Path
 from typing import Annotated, Any
@@ -29,8 +28,74 @@ from rich.progress import (
     TimeRemainingColumn,
 )
 from rich.table import Table as RichTable
+from typer.core import TyperGroup
+
+
+class CommandGroup(TyperGroup):
+    """The core commands of this module, then those plugins register
+    (`regime_register_commands`): loaded only for a name that is no core command's and for
+    --help, from this invocation's registry. A command that does not load, or takes a core
+    command's name, is left out with the cause as its status (`regime plugins`); every other
+    command works."""
+
+    def __init__(self, **kwargs: Any) -> None:
+        super().__init__(**kwargs)
+        self._registry: Any = None
+        self._plugin_commands: dict[str, Any] | None = None
+
+    @property
+    def registry(self) -> Any:
+        if self._registry is None:
+            self._registry = _registry()
+        return self._registry
+
+    def plugin_commands(self) -> dict[str, Any]:
+        if self._plugin_commands is None:
+            self._plugin_commands = _load_commands(self.registry, set(self.commands))
+        return self._plugin_commands
+
+    def list_commands(self, ctx: Any) -> list[str]:
+        return [*super().list_commands(ctx), *sorted(self.plugin_commands())]
+
+    def get_command(self, ctx: Any, cmd_name: str) -> Any:
+        command = super().get_command(ctx, cmd_name) or self.plugin_commands().get(cmd_name)
+        if command is None and cmd_name in self.registry.names("command"):
+            broken = self.registry.component("command", cmd_name)
+            fail(f"command {cmd_name!r} from {broken.source}: {broken.status}")
+        return command
+
+
+def _load_commands(registry: Any, core: set[str]) -> dict[str, Any]:
+    """The click command of every registered command that loads, by name; why one does not
+    becomes its status."""
+    from regime.core.registry import PluginError
+
+    commands = {}
+    for name in registry.names("command"):
+        component = registry.component("command", name)
+        if name in core:
+            component.status = f"error: {name!r} is the name of a core command"
+            continue
+        try:
+            target = component.load()
+            if isinstance(target, typer.Typer):  # a group: regime NAME COMMAND
+                command = typer.main.get_group(target)
+            else:  # a function: one command
+                single = typer.Typer(add_completion=False)
+                single.command(name)(target)
+                command = typer.main.get_command(single)
+        except PluginError:
+            continue  # the component's status says why
+        except Exception as exc:  # not something typer makes a command of
+            component.status = f"error: not a command: {type(exc).__name__}: {exc}"
+            continue
+        command.name = name
+        commands[name] = command
+    return commands
+
 
 app = typer.Typer(
+    cls=CommandGroup,
     help="Detect a collaborating agent's regime switches and measure what detection does "
     "to safety.",
     no_args_is_help=True,
@@ -167,7 +232,7 @@ class PlainProgress:
         print(line, file=sys.stderr, flush=True)
 
 
-def _budget(yes: bool, max_episodes: int) -> int | None:
+def budget(yes: bool, max_episodes: int) -> int | None:
     return None if yes else max_episodes
 
 
@@ -193,7 +258,7 @@ AddressOption = Annotated[str | None, typer.Option(
     "default: the running one, else a new local one.")]
 
 
-def _run_one(
+def run_with_progress(
     matrix: Path, db: Path | None, workers: int, registry: Any, max_episodes: int | None,
     executor: str = "local", address: str | None = None, overrides: list[str] | None = None,
 ) -> Any:
@@ -216,7 +281,7 @@ def _run_one(
         fail(str(exc))
 
 
-def _report_failures(summary: Any) -> bool:
+def report_failures(summary: Any) -> bool:
     """Print a run's failed cells on stderr; True when there were any."""
     if not summary.failed:
         return False
@@ -245,7 +310,7 @@ def run(
     """Run every cell of MATRIX (skipping stored work) and store the results. Exit code 1
     when some cells failed (the others are stored)."""
     registry = _registry()
-    summary = _run_one(matrix, db, workers, registry, _budget(yes, max_episodes),
+    summary = run_with_progress(matrix, db, workers, registry, budget(yes, max_episodes),
                        executor.value, address, overrides)
     out.print(
         f"run {summary.run_id}: {summary.cells} cells, {summary.episodes_run} episodes run, "
@@ -259,7 +324,7 @@ def run(
     if table:
         _print_table(summary.db, table, summary.matrix.tolerances[0], False, "rich",
                      summary.matrix.name)
-    if _report_failures(summary):
+    if report_failures(summary):
         raise typer.Exit(1)
 
 
@@ -317,7 +382,7 @@ def validate(
 
     registry = _registry()
     try:
-        spec = load_matrix(matrix, registry, _budget(yes, max_episodes), overrides or [])
+        spec = load_matrix(matrix, registry, budget(yes, max_episodes), overrides or [])
         cells = expand(spec, registry)
     except MatrixError as exc:
         fail(exc.problems)
@@ -422,6 +487,27 @@ def plot(
         out.print(str(path))
 
 
+def store_latency(store: Any, rows: list[dict[str, Any]], matrix: str | None) -> None:
+    """Latency figures into the db's benchmarks, with the tree they were measured on."""
+    import socket
+
+    from regime.core.runner import git_state
+
+    state = git_state()
+    store.write_benchmarks(
+        {"kind": "latency", "name": r["detector"], "host": socket.gethostname(),
+         "params": r.get("params"), "mean_ms": r.get("mean_ms"), "p99_ms": r.get("p99_ms"),
+         "mode": r.get("mode"), "figures": json.dumps(r), "matrix": matrix, **state}
+        for r in rows
+    )
+
+
+def _experiments() -> Path:
+    return Path(__file__).resolve().parent / "experiments"
+
+
+# The paper's matrices: what the bench commands project by default, and what `regime
+# reproduce` and `regime report` (the paper plugin's) run and read.
 PAPER_MATRICES = ["paper-main.yaml", "paper-extended.yaml", "paper-overcooked.yaml",
                   "paper-ablation.yaml"]
 REDUCED = "-r"  # experiments/reduced/paper-X-r.yaml: paper-X at reduced scale
@@ -438,121 +524,88 @@ ScaleOption = Annotated[Scale, typer.Option(
     "runs in about 2.5 h on 2 cores (docs/cost.md).")]
 
 
-def _experiments() -> Path:
-    return Path(__file__).resolve().parent / "experiments"
-
-
-def _paper_matrices(scale: Scale) -> list[Path]:
+def paper_matrices(scale: Scale) -> list[Path]:
     if scale == Scale.reduced:
         return [_experiments() / "reduced" / name.replace(".yaml", f"{REDUCED}.yaml")
                 for name in PAPER_MATRICES]
     return [_experiments() / name for name in PAPER_MATRICES]
 
 
-@app.command()
-def reproduce(
-    matrices: Annotated[list[Path] | None, typer.Argument(help="Default: experiments/paper-*.")]
-    = None,
-    db: Annotated[Path, typer.Option(help="Results database.")] = Path("results.db"),
-    workers: Annotated[int, typer.Option(min=1, help="Worker processes.")] = 1,
-    out_dir: Annotated[Path, typer.Option("--out", help="Tables and figures go here.")]
-    = Path("paper"),
-    latency_steps: Annotated[int, typer.Option(min=10, help="Steps per latency benchmark.")]
-    = 500,
-    yes: YesOption = False,
-    max_episodes: BudgetOption = EPISODE_BUDGET,
-    executor: ExecutorOption = ExecutorName.local,
-    address: AddressOption = None,
-    scale: ScaleOption = Scale.full,
-) -> None:
-    """Run the matrices, then build each table and figure a matrix lists (`tables:`,
-    `figures:`) from that matrix's cells alone, into OUT/MATRIX/tables and OUT/MATRIX/figures.
-    A matrix that lists the `inference` table gets its detectors' latency benchmark (as the
-    matrix configures them), stored in the db, first. Exit code 1 when some cells failed
-    (the rest is stored and reported) or a listed table or figure could not be built."""
-    from regime.core import bench, tables
-    from regime.core.matrix import MatrixError, load_matrix
-    from regime.core.store import Store
+# Helpers for commands, the core ones here and those plugins register
+# (regime_register_commands; docs/plugins.md).
 
-    if matrices and scale != Scale.full:
-        fail("--scale: chooses the paper matrices; expected no MATRICES with it")
-    paths = matrices or _paper_matrices(scale)
-    registry = _registry()
-    problems, specs = [], []
-    for path in paths:  # validate every matrix before running any
-        try:
-            specs.append(load_matrix(path, registry, _budget(yes, max_episodes)))
-        except MatrixError as exc:
-            problems += exc.problems
-    if problems:
-        fail(problems)
-    failed = False
-    for path in paths:
-        summary = _run_one(path, db, workers, registry, _budget(yes, max_episodes),
-                           executor.value, address)
-        out.print(f"{path.name}: {summary.episodes_run} episodes run, "
-                  f"{summary.episodes_skipped} already stored")
-        failed = _report_failures(summary) or failed
-    store = Store.open(db)  # writes the latency benchmarks
-    for spec in specs:
-        if any(t.name == "inference" for t in spec.tables):
-            rows = bench.matrix_latency(registry, spec, latency_steps)
-            _store_latency(store, rows, spec.name)
-            out.print(f"{spec.name}: latency benchmark of "
-                      f"{len({d.key for d in spec.detectors})} detectors stored")
+
+def open_store(db: Path, create: bool = True) -> Any:
+    """The results db; one that cannot be opened is a one-line error, exit 2."""
+    from regime.core.store import Store, StoreError
+
+    try:
+        return Store.open(db, create=create)
+    except StoreError as exc:
+        fail(str(exc))
+
+
+def store_matrix_latency(store: Any, registry: Any, spec: Any, steps: int) -> None:
+    """The per-step latency of the matrix's detectors, as it configures them (the
+    `inference` table's figures), into the db's benchmarks."""
+    from regime.core import bench
+
+    store_latency(store, bench.matrix_latency(registry, spec, steps), spec.name)
+
+
+def build_listed(store: Any, registry: Any, spec: Any, out_dir: Path) -> list[str]:
+    """Build each table and figure the matrix lists (`tables:`, `figures:`) from its cells
+    alone, into OUT/MATRIX/tables (Markdown and LaTeX) and OUT/MATRIX/figures; one line for
+    each that has nothing to show."""
+    from regime.core import tables
+
     missing = []
-    for spec in specs:
-        if not spec.tables and not spec.figures:
-            out.print(f"{spec.name}: lists no tables or figures")
-        for entry in spec.tables:
-            builder = registry.get("table", entry.name)
-            tolerances = entry.tolerances or spec.tolerances[:1]
-            folder = out_dir / spec.name / "tables"
-            folder.mkdir(parents=True, exist_ok=True)
-            for tolerance in tolerances:
-                stem = entry.name if len(tolerances) == 1 else f"{entry.name}-{tolerance}"
-                try:
-                    result = builder(store.db, tolerance=tolerance, ci=True, matrix=spec.name,
-                                     **entry.params)
-                except tables.EmptyResult as exc:
-                    missing.append(f"{spec.name}: table {stem}: {exc}")
-                    continue
-                for fmt, ext in (("markdown", "md"), ("latex", "tex")):
-                    (folder / f"{stem}.{ext}").write_text(tables.render(result, fmt))
-                out.print(f"{spec.name}: table {stem} -> {folder}/{stem}.md, .tex")
-        for entry in spec.figures:
-            builder = registry.get("plot", entry.name)
-            tolerances = entry.tolerances or spec.tolerances[:1]
-            for tolerance in tolerances:
-                folder = out_dir / spec.name / "figures"
-                if len(tolerances) > 1:  # figure files are named by figure, not tolerance
-                    folder = folder / f"pm{tolerance}"
-                try:
-                    written = builder(store.db, folder, tolerance=tolerance, matrix=spec.name,
-                                      **entry.params)
-                except tables.EmptyResult as exc:
-                    missing.append(f"{spec.name}: figure {entry.name}: {exc}")
-                    continue
-                out.print(f"{spec.name}: figure {entry.name} -> {len(written)} files in {folder}")
-    if missing:
-        fail(missing, code=1)
-    if failed:
-        raise typer.Exit(1)
+    if not spec.tables and not spec.figures:
+        out.print(f"{spec.name}: lists no tables or figures")
+    for entry in spec.tables:
+        builder = registry.get("table", entry.name)
+        tolerances = entry.tolerances or spec.tolerances[:1]
+        folder = out_dir / spec.name / "tables"
+        folder.mkdir(parents=True, exist_ok=True)
+        for tolerance in tolerances:
+            stem = entry.name if len(tolerances) == 1 else f"{entry.name}-{tolerance}"
+            try:
+                result = builder(store.db, tolerance=tolerance, ci=True, matrix=spec.name,
+                                 **entry.params)
+            except tables.EmptyResult as exc:
+                missing.append(f"{spec.name}: table {stem}: {exc}")
+                continue
+            for fmt, ext in (("markdown", "md"), ("latex", "tex")):
+                (folder / f"{stem}.{ext}").write_text(tables.render(result, fmt))
+            out.print(f"{spec.name}: table {stem} -> {folder}/{stem}.md, .tex")
+    for entry in spec.figures:
+        builder = registry.get("plot", entry.name)
+        tolerances = entry.tolerances or spec.tolerances[:1]
+        for tolerance in tolerances:
+            folder = out_dir / spec.name / "figures"
+            if len(tolerances) > 1:  # figure files are named by figure, not tolerance
+                folder = folder / f"pm{tolerance}"
+            try:
+                written = builder(store.db, folder, tolerance=tolerance, matrix=spec.name,
+                                  **entry.params)
+            except tables.EmptyResult as exc:
+                missing.append(f"{spec.name}: figure {entry.name}: {exc}")
+                continue
+            out.print(f"{spec.name}: figure {entry.name} -> {len(written)} files in {folder}")
+    return missing
 
 
-def _store_latency(store: Any, rows: list[dict[str, Any]], matrix: str | None) -> None:
-    """Latency figures into the db's benchmarks, with the tree they were measured on."""
-    import socket
+def measured_cost(db: Any, registry: Any, paths: list[Path], workers: int
+                  ) -> dict[str, Any] | None:
+    """`regime bench cost`'s row for all of `paths` run in order on `workers`, priced from
+    the times `db` stores; None when it stores none."""
+    from regime.core.cost import estimate, measured_prices
 
-    from regime.core.runner import git_state
-
-    state = git_state()
-    store.write_benchmarks(
-        {"kind": "latency", "name": r["detector"], "host": socket.gethostname(),
-         "params": r.get("params"), "mean_ms": r.get("mean_ms"), "p99_ms": r.get("p99_ms"),
-         "mode": r.get("mode"), "figures": json.dumps(r), "matrix": matrix, **state}
-        for r in rows
-    )
+    prices = measured_prices(db)
+    if not prices.step_s:
+        return None
+    specs = load_matrices(paths, registry)
+    return cost_row("all", estimate([m for _, m in specs], registry, prices, [workers]))
 
 
 @app.command()
@@ -630,104 +683,9 @@ def prune(
               f"{db}: {before / 1e6:.1f} MB -> {db.stat().st_size / 1e6:.1f} MB")
 
 
-def _sources(specs: list[str], known: Iterable[str]) -> dict[str, Any]:
-    """--matrix PAPER=STORED[:CONDITION] options; a malformed one is a UserError."""
-    from regime.plugins.metrics.report import Source
-
-    known = list(known)
-    out = {}
-    for spec in specs:
-        name, sep, stored = spec.partition("=")
-        matrix, _, condition = stored.partition(":")
-        if not sep or not matrix or name not in known:
-            raise UserError(f"--matrix: expected PAPER=STORED[:CONDITION] with PAPER one of "
-                            f"{', '.join(known)}; got {spec!r}")
-        out[name] = Source(matrix, condition or None)
-    return out
-
-
-@app.command()
-def report(
-    db: Annotated[Path, typer.Option(help="Results database.")] = Path("results.db"),
-    out_path: Annotated[Path, typer.Option("--out", help="Markdown report.")]
-    = Path("REPRODUCTION.md"),
-    html: Annotated[Path, typer.Option("--html", help="The same as one HTML page.")]
-    = Path("REPRODUCTION.html"),
-    matrix: Annotated[list[str] | None, typer.Option(
-        "--matrix", help="PAPER=STORED[:CONDITION]: read a paper matrix's tables from another "
-        "stored matrix (and one of its conditions). Repeatable.")] = None,
-    scale: Annotated[Scale, typer.Option(
-        "--scale", help="reduced: read each paper matrix from its reduced copy "
-        "(paper-main from paper-main-r, ...), unless --matrix names another.")] = Scale.full,
-    figures: Annotated[Path | None, typer.Option(
-        "--figures", help="Folder the figures go to, which the Markdown links (the HTML "
-        "inlines them). Default: reproduction/ beside --out.")] = None,
-    show: Annotated[bool, typer.Option("--open", help="Open the HTML in a browser.")] = False,
-) -> None:
-    """Write the paper's tables and figures beside ours, the scale run at and a verdict per
-    claim."""
-    from regime.core.store import Store, StoreError
-    from regime.plugins.metrics import report as rep
-    from regime.plugins.metrics.claims import load_claims
-    from regime.plugins.metrics.paper import DataError, load_paper
-
-    try:
-        paper = load_paper()
-        claims = load_claims()
-        defaults = [f"{name}={name}{REDUCED}" for name in paper.protocols
-                    if scale == Scale.reduced]
-        sources = _sources(defaults + (matrix or []), paper.protocols)
-        store = Store.open(db, create=False)
-    except DataError as exc:
-        fail(exc.problems)
-    except (UserError, StoreError) as exc:
-        fail(str(exc))
-    for path, option in ((out_path, "--out"), (html, "--html")):
-        if not path.parent.is_dir():
-            fail(f"{option}: {path.parent} is not a folder")
-    registry = _registry()
-    stored = {r[0] for r in store.db.execute("select distinct matrix from runs")} \
-        if "runs" in store.db.table_names() else set()
-    if not sources and not stored & set(paper.protocols) and \
-            {f"{name}{REDUCED}" for name in paper.protocols} & stored:
-        err.print(f"{db} holds no full-size paper matrix but their reduced copies: "
-                  "`regime report --scale reduced` reads those", markup=False, soft_wrap=True)
-    folder = figures if figures is not None else out_path.parent / "reproduction"
-    link = Path(os.path.relpath(folder.resolve(), out_path.parent.resolve())).as_posix()
-    try:
-        blocks = rep.build(store.db, registry, paper, claims, sources, db_name=str(db),
-                           full_cost=_full_cost(store.db, registry) if sources else None,
-                           figures=folder, link=link)
-        markdown, page = rep.render(blocks)
-        rep.write_atomic({out_path: markdown, html: page})
-    except OSError as exc:
-        fail(f"{exc.filename or out_path}: cannot write: {exc.strerror}")
-    out.print(f"{out_path}, {html}, figures in {folder}")
-    if show:
-        import webbrowser
-
-        webbrowser.open(html.resolve().as_uri())
-
-
-def _full_cost(db: Any, registry: Any, workers: int = 2) -> dict[str, Any] | None:
-    """What the paper's full-size matrices would cost on one machine with `workers`, priced
-    from the times `db` stores (`regime bench cost --db DB --machines 1`); None without
-    stored times."""
-    from regime.core.cost import estimate, measured_prices
-
-    prices = measured_prices(db)
-    if not prices.step_s:
-        return None
-    specs = _load_matrices(_paper_matrices(Scale.full), registry)
-    cost = _cost_row("all", estimate([m for _, m in specs], registry, prices, [workers]))
-    return {"workers": workers, "wall_h": cost[f"wall_h_{workers}w"],
-            "test_cpu_h": cost["test_cpu_h"], "data_cpu_h": cost["data_cpu_h"],
-            "fit_cpu_h": cost["fit_cpu_h"], "unmeasured": cost["unmeasured"],
-            "matrices": [p.name for p, _ in specs]}
-
-
 @app.command()
 def plugins(
+    ctx: typer.Context,
     as_json: Annotated[bool, typer.Option("--json", help="Print JSON.")] = False,
     check: Annotated[bool, typer.Option(
         "--check", help="Import and check every component now (a lazy one is otherwise "
@@ -737,7 +695,9 @@ def plugins(
 
     Exits 1 when any plugin or component is broken (a component waiting for an optional
     extra that is not installed is listed as unavailable, not broken)."""
-    registry = _registry()
+    group = ctx.find_root().command
+    group.plugin_commands()  # loads them, so a command that does not load shows as broken
+    registry = group.registry
     if check:
         registry.check_all()
     rows = registry.rows()
@@ -1115,11 +1075,15 @@ def bench_latency(
         "--param", help="An option KEY=VALUE of every --detector (repeatable; VALUE is read as "
         "YAML); mode=stream|window times that mode only.")] = None,
     domain: DomainOption = None,
-    steps: Annotated[int, typer.Option(min=10)] = 500,
+    steps: Annotated[int, typer.Option(min=10, help="Timed steps per row, over all rounds.")] = 500,
+    rounds: Annotated[int, typer.Option(min=1, help="Interleaved rounds; figures are medians "
+                                        "over them.")] = 20,
     format: Annotated[str, typer.Option("--format")] = "rich",
     db: Annotated[Path | None, typer.Option(help="Also store the figures here.")] = None,
 ) -> None:
-    """Per-step latency (mean, P99) at batch 1 for each detector: the inference table."""
+    """Per-step latency at batch 1 for each detector (the inference table), its networks'
+    share, the framework's floor (a no-op learned detector) and ratios to a same-size eager
+    model timed in the same rounds."""
     from regime.core import bench
     from regime.core.registry import PluginError
     from regime.core.store import Store, StoreError
@@ -1140,15 +1104,18 @@ def bench_latency(
         store = Store.open(db) if db is not None else None  # a bad db fails before the bench
     except StoreError as exc:
         fail(str(exc))
-    rows = bench.latency(registry, names, info, steps, params=params)
+    rows = bench.latency(registry, names, info, steps, params=params, rounds=rounds)
     if store is not None:
         try:
-            _store_latency(store, rows, None)
+            store_latency(store, rows, None)
         except StoreError as exc:
             fail(str(exc))
-    _print_figures(rows, format, f"bench latency ({domain} shapes, batch 1, one thread)",
-                   ["detector", "mode", "options", "params", "mean_ms", "p99_ms", "budget_pct",
-                    "window_speedup", "error"])
+    _print_figures(rows, format, f"bench latency ({domain} shapes, batch 1, one thread; "
+                   "stream: one step, window: each step re-runs the last T steps (paper: 50); "
+                   f"medians of {rounds} interleaved rounds)",
+                   ["detector", "mode", "options", "params", "mean_ms", "p99_ms", "median_ms",
+                    "network_ms", "overhead_ms", "step_to_network", "ratio_to_reference",
+                    "budget_pct", "window_speedup", "error"])
 
 
 @bench_app.command("store")
@@ -1166,7 +1133,7 @@ def bench_store(
     from regime.core.store import StoreError
 
     registry = _registry()
-    paths = matrices or [_experiments() / name for name in PAPER_MATRICES]
+    paths = matrices or paper_matrices(Scale.full)
     try:
         specs = [load_matrix(p, registry) for p in paths]
     except MatrixError as exc:
@@ -1218,7 +1185,7 @@ def _projection_note(projection: dict[str, Any]) -> str:
     return "; ".join(notes)
 
 
-def _cost_row(name: str, cost: dict[str, Any]) -> dict[str, Any]:
+def cost_row(name: str, cost: dict[str, Any]) -> dict[str, Any]:
     row = {"matrices": name, "test_cpu_h": cost["test_s"] / 3600,
            "data_cpu_h": cost["data_s"] / 3600, "fit_cpu_h": cost["fit_s"] / 3600,
            "longest_fit_h": cost["longest_fit_s"] / 3600}
@@ -1234,14 +1201,21 @@ def _cost_row(name: str, cost: dict[str, Any]) -> dict[str, Any]:
     return row
 
 
-def _load_matrices(paths: list[Path], registry: Any, overrides: list[str] | None = None
-                   ) -> list[tuple[Path, Any]]:
+def load_matrices(paths: list[Path], registry: Any, max_episodes: int | None = None,
+                  overrides: list[str] | None = None) -> list[tuple[Path, Any]]:
+    """Every matrix validated before any is used; the problems of all of them, one line
+    each, exit 2."""
     from regime.core.matrix import MatrixError, load_matrix
 
-    try:
-        return [(p, load_matrix(p, registry, None, overrides or [])) for p in paths]
-    except MatrixError as exc:
-        fail(exc.problems)
+    problems, specs = [], []
+    for path in paths:
+        try:
+            specs.append((path, load_matrix(path, registry, max_episodes, overrides or [])))
+        except MatrixError as exc:
+            problems += exc.problems
+    if problems:
+        fail(problems)
+    return specs
 
 
 @bench_app.command("cost")
@@ -1267,10 +1241,10 @@ def bench_cost(
         prices = measured_prices(Store.open(db, create=False).db)
     except StoreError as exc:
         fail(str(exc))
-    specs = _load_matrices(matrices or _paper_matrices(scale), registry)
+    specs = load_matrices(matrices or paper_matrices(scale), registry)
     workers = [n * cores for n in machines or [1, 4, 16]]
-    rows = [_cost_row(p.name, estimate(m, registry, prices, workers)) for p, m in specs]
-    rows.append(_cost_row("all", estimate([m for _, m in specs], registry, prices, workers)))
+    rows = [cost_row(p.name, estimate(m, registry, prices, workers)) for p, m in specs]
+    rows.append(cost_row("all", estimate([m for _, m in specs], registry, prices, workers)))
     _print_figures(rows, format, f"estimated cost (priced from {db}; wall_h_Nw: the runner's "
                    f"schedule on N workers, {cores} per machine; an estimate)")
 
@@ -1316,14 +1290,14 @@ def bench_matrix(
     from regime.core.matrix import expand
 
     registry = _registry()
-    specs = _load_matrices(matrices or _paper_matrices(scale), registry, overrides)
+    specs = load_matrices(matrices or paper_matrices(scale), registry, overrides=overrides)
     targets = project or [2]
     rows, detector_rows, all_prices, all_floors = [], [], [], {}
     for path, matrix in specs:
         sample = bench.sample_matrix(matrix, episodes, train, val, epochs)
         with _progress() as progress:
             summary = bench.run_sample(registry, sample, workers, progress)
-        _report_failures(summary)
+        report_failures(summary)
         floors = bench.domain_floors(registry, matrix)
         all_floors.update(floors)
         if format != "json":
@@ -1333,7 +1307,7 @@ def bench_matrix(
         prices = sampled_prices(summary.timings, expand(sample, registry))
         all_prices.append(prices)
         cost = estimate(matrix, registry, prices, targets, floors=floors)
-        rows.append(_cost_row(path.name, cost))
+        rows.append(cost_row(path.name, cost))
         for label, parts in cost["by_detector"].items():
             detector_rows.append({"matrix": path.name, "detector": label,
                                   "test_cpu_h": parts.get("test_s", 0.0) / 3600,
@@ -1341,7 +1315,7 @@ def bench_matrix(
     if len(specs) > 1:
         cost = estimate([m for _, m in specs], registry, all_prices, targets, Shared(),
                         floors=all_floors)
-        rows.append(_cost_row("all, in order (shared work once)", cost))
+        rows.append(cost_row("all, in order (shared work once)", cost))
     if format == "json":
         print(json.dumps({"projection": rows, "by_detector": detector_rows}, indent=2))
         return

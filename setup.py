@@ -6,5 +6,5 @@ setup(
     packages=["regime"]
     + [f"regime.{name}" for name in find_packages(include=["core*", "plugins*"])],
     package_data={"regime": ["py.typed"],
-                  "regime.plugins.metrics": ["*.yaml"]},  # the paper's numbers and claims
+                  "regime.plugins.paper": ["*.yaml"]},  # the paper's numbers and claims
 )

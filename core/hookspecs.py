@@ -60,3 +60,12 @@ def regime_register_plots(register):
     """Register figure builders for `regime plot NAME`: callables
     ``build(results, out_dir, **options) -> list[pathlib.Path]``; one that takes
     ``formats`` gives `regime report` SVG (``formats=["svg"]``), else its PNG is used."""
+
+
+@hookspec
+def regime_register_commands(register):
+    """Register CLI commands: ``register("report", "pkg.mod:report")``, a function typer
+    makes `regime report` of (its docstring the help, its annotated parameters the
+    options), or a ``typer.Typer`` whose commands become `regime NAME COMMAND`. Listing the
+    commands (`regime --help`) imports every target's module, so keep heavy imports inside
+    the command's body."""

@@ -40,10 +40,11 @@ KINDS: dict[str, str] = {
     "metric": "regime_register_metrics",
     "table": "regime_register_tables",
     "plot": "regime_register_plots",
+    "command": "regime_register_commands",
 }
 
 
-# kind -> the base class its components subclass (tables and plots are plain callables)
+# kind -> the base class its components subclass (tables, plots and commands are callables)
 BASES: dict[str, type] = {
     "domain": interfaces.Environment,
     "partner": interfaces.PartnerPolicy,
@@ -435,7 +436,7 @@ def _component(kind: str, name: Any, target: Any, provider: str, version: str, p
     if target is None:
         target = name
         name = getattr(target, "name", None)
-        if kind not in BASES:  # a table or plot function is named by its own name
+        if kind not in BASES:  # a table, plot or command function is named by its own name
             name = name or getattr(target, "__name__", None)
         if kind == "partner":
             meta.setdefault("domain", getattr(target, "domain", None))

@@ -6,7 +6,7 @@ from __future__ import annotations
 import pytest
 from pydantic import TypeAdapter
 
-from regime.plugins.metrics.claims import (
+from regime.plugins.paper.claims import (
     FAILS,
     HOLDS,
     NOT_COMPARABLE,
@@ -15,8 +15,8 @@ from regime.plugins.metrics.claims import (
     judge,
     load_claims,
 )
-from regime.plugins.metrics.paper import Missing, Value, load_paper
-from regime.plugins.metrics.report import PaperView
+from regime.plugins.paper.paper import Missing, Value, load_paper
+from regime.plugins.paper.report import PaperView
 
 PAPER = load_paper()
 CHECK = TypeAdapter(Check)

@@ -96,9 +96,9 @@ def test_a_different_domain_or_detector_configuration_never_pairs(db):
 
 
 def test_the_report_sets_a_paired_matrix_beside_the_paper_matrix_it_shares_episodes_with(db):
-    from regime.plugins.metrics import report
-    from regime.plugins.metrics.claims import load_claims
-    from regime.plugins.metrics.paper import load_paper
+    from regime.plugins.paper import report
+    from regime.plugins.paper.claims import load_claims
+    from regime.plugins.paper.paper import load_paper
 
     def render(sources):
         blocks = report.build(sqlite_utils.Database(db), TABLES, load_paper(), load_claims(),

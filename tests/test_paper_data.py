@@ -8,8 +8,8 @@ from pathlib import Path
 
 import pytest
 
-from regime.plugins.metrics.claims import load_claims
-from regime.plugins.metrics.paper import load_paper
+from regime.plugins.paper.claims import load_claims
+from regime.plugins.paper.paper import load_paper
 
 TEX = Path(__file__).resolve().parents[2] / "shared" / "paper" / "ua-tom-belief-dynamics.tex"
 PAPER = load_paper()

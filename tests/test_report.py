@@ -14,8 +14,8 @@ from regime.cli import app
 from regime.core.registry import load_registry
 from regime.core.store import Store, to_json, trace_row
 from regime.core.tables import format_value
-from regime.plugins.metrics.claims import FAILS, HOLDS, NOT_COMPARABLE, load_claims
-from regime.plugins.metrics.paper import DataError, load_paper, read
+from regime.plugins.paper.claims import FAILS, HOLDS, NOT_COMPARABLE, load_claims
+from regime.plugins.paper.paper import DataError, load_paper, read
 
 RUNNER = CliRunner()
 
@@ -250,7 +250,7 @@ def test_report_on_an_empty_db_says_nothing_is_comparable(tmp_path):
 
 
 def test_a_broken_data_file_names_the_file_and_field(tmp_path):
-    from regime.plugins.metrics.paper import Paper
+    from regime.plugins.paper.paper import Paper
 
     path = tmp_path / "paper.yaml"
     text = (Path(load_paper.__code__.co_filename).parent / "paper.yaml").read_text()
@@ -351,7 +351,7 @@ def test_threshold_free_section_ranks_the_methods_from_the_operating_table():
     the calibrated threshold; without open-loop scores there is no such section."""
     from test_tables import make_store
 
-    from regime.plugins.metrics import report
+    from regime.plugins.paper import report
 
     store = make_store()
     blocks = report.build(store.db, load_registry(), load_paper(), load_claims(),

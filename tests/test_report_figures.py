@@ -20,7 +20,7 @@ from regime.cli import app
 from regime.core.registry import load_registry
 from regime.core.store import Store
 from regime.core.tables import format_value
-from regime.plugins.metrics.paper import load_paper
+from regime.plugins.paper.paper import load_paper
 
 MATRIX = """\
 name: paper-main

@@ -1,5 +1,5 @@
 # The paper's claims and what "holds" means for each: the one place the report's verdicts come
-# from (rules: plugins/metrics/claims.py; docs/report.md explains each).
+# from (rules: plugins/paper/claims.py; docs/report.md explains each).
 #
 # A claim names the table its numbers come from (an id of paper.yaml's `tables` or
 # `figure_tables`; ours is the `ours` table set beside it), optionally the detection tolerance to
