@@ -1110,7 +1110,7 @@ def bench_latency(
             store_latency(store, rows, None)
         except StoreError as exc:
             fail(str(exc))
-    _print_figures(rows, format, f"bench latency ({domain} shapes, batch 1, one thread; "
+    _print_figures(rows, format, f"bench latency ({domain} shapes, batch 1, one thread, CPU time; "
                    "stream: one step, window: each step re-runs the last T steps (paper: 50); "
                    f"medians of {rounds} interleaved rounds)",
                    ["detector", "mode", "options", "params", "mean_ms", "p99_ms", "median_ms",

@@ -10,20 +10,24 @@ from __future__ import annotations
 
 import tempfile
 import time
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 import torch
 
-from regime.core.episode import truth_at
+from regime.core.episode import detector_step, truth_at
 from regime.core.factory import make_environment, make_plugin
 from regime.core.fitting import FitContext
-from regime.core.interfaces import DomainInfo, EpisodeContext
+from regime.core.interfaces import Detector, DomainInfo, EpisodeContext
 from regime.core.matrix import Matrix, Training, chosen, resolve_domain
 from regime.core.registry import Registry
+from regime.core.training import DomainIO, HeadOutput, LearnedDetector, SequenceModel
 
 BUDGET_MS = 50.0  # paper Sec. "Metrics": a 50 ms control loop
+FLOOR = "framework-floor"  # latency rows beside the detectors'
+REFERENCE = "reference-eager"
 
 
 def resolve_info(registry: Registry, domain: str | DomainInfo) -> DomainInfo:
@@ -58,13 +62,16 @@ def build_untrained(registry: Registry, name: str, info: DomainInfo, params: dic
     cls = registry.get("detector", name)
     det = cls(cls.Config(**params), info)
     if hasattr(det, "init_untrained"):
-        encoder = make_plugin("backbone", backbone or _default_backbone(registry), registry,
-                              info)
-        det.init_untrained(FitContext(seed, training or _default_training(), encoder, cache,
-                                      info))
+        _init_untrained(det, registry, info, cache, seed, backbone, training)
     elif cls.learned:
         raise TypeError(f"{name} is learned but has no init_untrained(fit)")
     return det
+
+
+def _init_untrained(det: Any, registry: Registry, info: DomainInfo, cache: Path, seed: int,
+                    backbone: dict[str, Any] | None, training: dict[str, Any] | None) -> None:
+    encoder = make_plugin("backbone", backbone or _default_backbone(registry), registry, info)
+    det.init_untrained(FitContext(seed, training or _default_training(), encoder, cache, info))
 
 
 def _inputs(info: DomainInfo, steps: int, seed: int):
@@ -77,24 +84,91 @@ def _inputs(info: DomainInfo, steps: int, seed: int):
     return obs, actions
 
 
-def time_steps(det, info: DomainInfo, steps: int, warmup: int, seed: int = 0) -> np.ndarray:
-    """Per-step wall time (ms) of `steps` steps after `warmup` untimed ones, one episode."""
-    total = steps + warmup
-    obs, actions = _inputs(info, total, seed)
-    det.reset(EpisodeContext(info, total, seed))
-    times = np.zeros(steps)
-    for t in range(total):
-        truth = truth_at(det, lambda _: info.partner_types[0], t)
-        start = time.perf_counter()
-        det.step(obs[t], None if t == 0 else actions[t - 1], truth)
-        if t >= warmup:
-            times[t - warmup] = (time.perf_counter() - start) * 1e3
-    return times
+class _Episode:
+    """One long episode of a timed subject, a chunk of steps at a time (`take`): `warmup`
+    untimed steps, then pairs of steps, one timed whole and one inside its networks
+    (`_NetworkClock`). A Detector steps as episodes step it (`detector_step`: its step and
+    the output check). Times are the thread's CPU time: other processes' load does not count
+    (on a quiet machine it is the wall time)."""
+
+    def __init__(self, det: Any, info: DomainInfo, steps: int, warmup: int, seed: int = 0):
+        self.det, self.info = det, info
+        self.obs, self.actions = _inputs(info, warmup + 2 * steps, seed)
+        self.clock = _NetworkClock(det)
+        det.reset(EpisodeContext(info, len(self.obs), seed))
+        self.t = 0
+        for _ in range(warmup):
+            self._step()
+
+    def _step(self) -> float:
+        t, det = self.t, self.det
+        truth = truth_at(det, lambda _: self.info.partner_types[0], t)
+        action = None if t == 0 else self.actions[t - 1]
+        self.t += 1
+        start = time.thread_time()
+        if isinstance(det, Detector):
+            detector_step(det, self.info, self.obs[t], action, truth, t, 0)
+        else:
+            det.step(self.obs[t], action, truth)
+        return time.thread_time() - start
+
+    def take(self, n: int, networks: bool = True) -> tuple[np.ndarray, np.ndarray]:
+        """The next n steps' times and, with `networks`, n more steps' network times (ms;
+        else zeros)."""
+        steps, inside = np.zeros(n), np.zeros(n)
+        for i in range(n):
+            steps[i] = self._step() * 1e3
+            if networks:
+                with self.clock:
+                    self._step()
+                inside[i] = self.clock.seconds * 1e3
+        return steps, inside
+
+
+class _Timed:
+    """`target` whose calls, and those of its methods named in `methods`, add their time to
+    `clock.seconds`; every other attribute passes through."""
+
+    def __init__(self, target: Any, clock: _NetworkClock, methods: tuple[str, ...] = ()):
+        self._target, self._clock, self._methods = target, clock, methods
+
+    def __call__(self, *args: Any, **kwargs: Any) -> Any:
+        start = time.thread_time()
+        try:
+            return self._target(*args, **kwargs)
+        finally:
+            self._clock.seconds += time.thread_time() - start
+
+    def __getattr__(self, name: str) -> Any:
+        value = getattr(self._target, name)
+        return _Timed(value, self._clock) if name in self._methods else value
+
+
+class _NetworkClock:
+    """Inside the block, the time spent in a subject's networks: a learned detector's
+    backbone and its model's calls (forward, step; BToM's per_type and loglik), or the
+    reference's net. Everything else a step does is the framework's and the method's own."""
+
+    PARTS = {"model": ("step", "per_type", "loglik"), "backbone_module": (), "net": ()}
+
+    def __init__(self, subject: Any) -> None:
+        self.subject = vars(subject)
+        self.seconds = 0.0
+
+    def __enter__(self) -> _NetworkClock:
+        self.seconds = 0.0
+        self.saved = {k: self.subject[k] for k in self.PARTS if self.subject.get(k) is not None}
+        for key, value in self.saved.items():
+            self.subject[key] = _Timed(value, self, self.PARTS[key])
+        return self
+
+    def __exit__(self, *exc: Any) -> None:
+        self.subject.update(self.saved)
 
 
 class _Reference:
     """A throwaway eager model of UA-ToM's size (13 x Linear(276, 276) + tanh): its latency
-    in the same run tells how loaded the machine is."""
+    in the same rounds tells how loaded the machine is."""
 
     privileged = False
 
@@ -116,6 +190,33 @@ class _Reference:
             self.net(torch.from_numpy(obs)[None])
 
 
+class _NoOpHead(SequenceModel):
+    """A head whose step returns fixed outputs of a head's shapes (K types, the action, a
+    d_z embedding): what is left of a learned step is the framework's work around it."""
+
+    def __init__(self, io: DomainIO, d_z: int) -> None:
+        super().__init__(io)
+        domain = io.domain
+        self.out = HeadOutput(torch.zeros(1, domain.action_dim),
+                              torch.zeros(1, len(domain.partner_types)), torch.zeros(1),
+                              torch.zeros(1, d_z))
+
+    def init_state(self) -> None:
+        return None
+
+    def step(self, state, z, prev, context_t=None):
+        return self.out, state
+
+
+class _Floor(LearnedDetector):
+    """The no-op learned detector: the default backbone and a `_NoOpHead`, stream mode."""
+
+    name = FLOOR
+
+    def build_model(self, domain: DomainInfo, d_z: int) -> SequenceModel:
+        return _NoOpHead(DomainIO(domain, 1, 1, 1), d_z)
+
+
 def latency(
     registry: Registry,
     detector_names: list[str],
@@ -125,15 +226,17 @@ def latency(
     modes: tuple[str, ...] = ("stream", "window"),
     reference: bool = True,
     params: dict[str, Any] | None = None,
+    rounds: int = 20,
 ) -> list[dict[str, Any]]:
-    """Mean and P99 per-step latency at batch 1, one thread, for each detector; learned
-    detectors in each of `modes` (window: the paper's re-run over the last T = 50 steps),
-    or in `params["mode"]` only. `params` are options of every detector, recorded with each
-    row as `options` (the inference table labels such rows apart from the defaults). With
-    `reference`, a last row times a same-size throwaway eager model (machine load)."""
+    """Per-step latency at batch 1, one thread, for each detector; learned detectors in each
+    of `modes` (stream: one step; window: the paper's re-run over the last T = 50 steps), or
+    in `params["mode"]` only. `params` are options of every detector, recorded with each row
+    as `options` (the inference table labels such rows apart from the defaults). With
+    `reference`, two more rows: the framework's floor (a no-op learned detector) and a
+    same-size throwaway eager model (machine load). See `_latency` for the figures."""
     timed = [(name, name, dict(params or {})) for name in detector_names]
     return _latency(registry, timed, resolve_info(registry, domain_info), steps, warmup, modes,
-                    reference)
+                    reference, rounds=rounds)
 
 
 def matrix_latency(registry: Registry, matrix: Matrix, steps: int = 500,
@@ -163,63 +266,137 @@ def matrix_latency(registry: Registry, matrix: Matrix, steps: int = 500,
                     backbone, training, setup)
 
 
+@dataclass
+class _Subject:
+    """One row being timed: its labels, the built detector (None: `error`), its episode and
+    the figures of each round."""
+
+    row: dict[str, Any]
+    det: Any = None
+    error: str | None = None
+    episode: _Episode | None = None
+    steps: list[np.ndarray] = field(default_factory=list)  # per round, ms per step
+    networks: list[np.ndarray] = field(default_factory=list)
+    beside: list[float] = field(default_factory=list)  # the reference's median just before
+
+    def medians(self) -> np.ndarray:
+        return np.array([np.median(s) for s in self.steps])
+
+
+def _subjects(registry: Registry, timed: list[tuple[str, str, dict[str, Any]]],
+              info: DomainInfo, modes: tuple[str, ...], reference: bool, cache: Path,
+              backbone: dict[str, Any] | None, training: dict[str, Any] | None,
+              setup: dict[str, Any] | None) -> list[_Subject]:
+    subjects = []
+    for label, name, params in timed:
+        options = dict(params)
+        run_modes = (options.pop("mode"),) if "mode" in options else modes
+        shown = {**options, **(setup or {})}
+        labelled = {"options": shown} if shown else {}
+        has_mode = "mode" in registry.get("detector", name).Config.model_fields
+        for mode in run_modes if has_mode else ("stream",):
+            subject = _Subject({"detector": label, "mode": mode, **labelled})
+            try:  # one broken detector must not hide the rest
+                subject.det = build_untrained(registry, name, info,
+                                              {**options, "mode": mode} if has_mode else options,
+                                              cache, backbone=backbone, training=training)
+            except Exception as exc:
+                subject.error = repr(exc)
+            subjects.append(subject)
+    if reference:
+        floor = _Floor(None, info)
+        _init_untrained(floor, registry, info, cache, 0, backbone, training)
+        subjects.append(_Subject({"detector": FLOOR, "mode": "stream"}, floor))
+    return subjects
+
+
 def _latency(registry: Registry, timed: list[tuple[str, str, dict[str, Any]]],
              info: DomainInfo, steps: int, warmup: int, modes: tuple[str, ...],
              reference: bool, backbone: dict[str, Any] | None = None,
              training: dict[str, Any] | None = None,
-             setup: dict[str, Any] | None = None) -> list[dict[str, Any]]:
+             setup: dict[str, Any] | None = None, rounds: int = 20) -> list[dict[str, Any]]:
     """Rows for each (label, detector, params) of `timed`; `setup`: non-default backbone or
-    window, recorded in every row's `options`."""
+    window, recorded in every row's `options`. Each row's detector plays one episode, timed in
+    `rounds` interleaved rounds of steps // rounds steps each (`_Episode`): the step, and the
+    time inside its networks; the reference is timed just before each. mean_ms and p99_ms:
+    over all timed steps; median_ms, network_ms, ratio_to_reference (step / the reference's
+    step just before), step_to_network and window_speedup (window / stream step): the median
+    over rounds of each round's median, so machine load moves both sides of every ratio;
+    overhead_ms = median_ms - network_ms."""
     threads = torch.get_num_threads()
     torch.set_num_threads(1)
-    rows: list[dict[str, Any]] = []
+    rounds = max(1, min(rounds, steps))
+    per_round = steps // rounds
     try:
         with tempfile.TemporaryDirectory() as tmp:
-            for label, name, params in timed:
-                options = dict(params)
-                run_modes = (options.pop("mode"),) if "mode" in options else modes
-                shown = {**options, **(setup or {})}
-                labelled = {"options": shown} if shown else {}
-                cls = registry.get("detector", name)
-                has_mode = "mode" in cls.Config.model_fields
-                for mode in run_modes if has_mode else ("stream",):
-                    given = {**options, "mode": mode} if has_mode else options
+            subjects = _subjects(registry, timed, info, modes, reference, Path(tmp), backbone,
+                                 training, setup)
+            ref = _Subject({"detector": REFERENCE, "mode": "stream"}, _Reference())
+            everyone = [*subjects, ref] if reference else subjects
+            for subject in everyone:  # warm-ups before the rounds; the reference's episode
+                if subject.error is None:  # is timed beside every row's
+                    length = per_round * rounds * (len(everyone) if subject is ref else 1)
                     try:
-                        det = build_untrained(registry, name, info, given, Path(tmp),
-                                              backbone=backbone, training=training)
-                        ms = time_steps(det, info, steps, warmup)
-                    except Exception as exc:  # one broken detector must not hide the rest
-                        rows.append({"detector": label, "mode": mode, **labelled,
-                                     "error": repr(exc)})
+                        subject.episode = _Episode(subject.det, info, length, warmup)
+                    except Exception as exc:
+                        subject.error = repr(exc)
+            for _ in range(rounds):
+                for subject in everyone:
+                    if subject.error is not None:
                         continue
-                    mean = float(ms.mean())
-                    rows.append({
-                        "detector": label,
-                        "mode": mode,
-                        **labelled,
-                        "params": int(det.parameter_count()),
-                        "mean_ms": round(mean, 4),
-                        "p99_ms": round(float(np.percentile(ms, 99)), 4),
-                        "budget_pct": round(100 * mean / BUDGET_MS, 2),
-                        "steps": steps,
-                        "domain": info.name,
-                    })
-        if reference:
-            ref = _Reference()
-            ms = time_steps(ref, info, steps, warmup)
-            rows.append({"detector": "reference-eager", "mode": "stream",
-                         "params": ref.parameter_count(), "mean_ms": round(float(ms.mean()), 4),
-                         "p99_ms": round(float(np.percentile(ms, 99)), 4),
-                         "budget_pct": round(100 * float(ms.mean()) / BUDGET_MS, 2),
-                         "steps": steps, "domain": info.name})
+                    beside = None if not reference or subject is ref else np.median(
+                        ref.episode.take(per_round, networks=False)[0])
+                    try:
+                        step, network = subject.episode.take(per_round)
+                    except Exception as exc:
+                        subject.error = repr(exc)
+                        continue
+                    subject.steps.append(step)
+                    subject.networks.append(network)
+                    subject.beside.append(float(np.median(step) if beside is None else beside))
     finally:
         torch.set_num_threads(threads)
-    by_key = {(r["detector"], r["mode"]): r for r in rows if "mean_ms" in r}
-    for (name, mode), row in by_key.items():
-        window = by_key.get((name, "window"))
-        if mode == "stream" and window is not None:
-            row["window_speedup"] = round(window["mean_ms"] / row["mean_ms"], 2)
+    timed_ok = {(s.row["detector"], s.row["mode"]): s for s in everyone if s.error is None}
+    rows = []
+    for subject in everyone:
+        if subject.error is not None:
+            rows.append({**subject.row, "error": subject.error})
+            continue
+        row = _figures(subject, info, rounds)
+        step = subject.medians()
+        if reference:
+            row["ratio_to_reference"] = round(float(np.median(step / subject.beside)), 3)
+        window = timed_ok.get((row["detector"], "window"))
+        if row["mode"] == "stream" and window is not None:
+            row["window_speedup"] = round(float(np.median(window.medians() / step)), 2)
+        rows.append(row)
     return rows
+
+
+def _figures(subject: _Subject, info: DomainInfo, rounds: int) -> dict[str, Any]:
+    det, row = subject.det, subject.row
+    every = np.concatenate(subject.steps)
+    step = subject.medians()
+    network = np.array([np.median(n) for n in subject.networks])
+    mean = float(every.mean())
+    out = {
+        **row,
+        "timed": (f"each step re-runs the last {det.T} steps" if row["mode"] == "window"
+                  else "one step"),
+        "params": int(det.parameter_count()),
+        "mean_ms": round(mean, 4),
+        "p99_ms": round(float(np.percentile(every, 99)), 4),
+        "median_ms": round(float(np.median(step)), 4),
+        "network_ms": round(float(np.median(network)), 4),
+        "overhead_ms": round(float(np.median(step) - np.median(network)), 4),
+        "budget_pct": round(100 * mean / BUDGET_MS, 2),
+        "steps": len(every),
+        "rounds": rounds,
+        "domain": info.name,
+    }
+    if network.all():
+        out["step_to_network"] = round(float(np.median(step / network)), 3)
+    return out
 
 
 def train_throughput(
@@ -325,9 +502,9 @@ def small_run(
                 det = cls(cls.Config(**params), info)
                 backbone = make_plugin("backbone", _default_backbone(registry), registry, info)
                 fit = FitContext(seed, _default_training(), backbone, cache or Path(tmp), info)
-                start = time.perf_counter()
+                start = time.thread_time()
                 det.fit(splits, fit)
-                fit_s = time.perf_counter() - start
+                fit_s = time.thread_time() - start
                 cal = calibrate(det, splits.val, tolerance) if cls.calibrated else {
                     "threshold": 0.5, "f1": float("nan")}
                 scores = stream_scores(det, held_out)
@@ -410,9 +587,9 @@ def sweep(
             backbone = bcls(bcls.Config.model_validate(chosen_backbone.params), info)
             fit = FitContext(seed, training, backbone, cache_dir() / "checkpoints", info)
             fit.cache_dir.mkdir(parents=True, exist_ok=True)
-            start = time.perf_counter()
+            start = time.thread_time()
             det.fit(splits, fit)
-            fit_s = time.perf_counter() - start
+            fit_s = time.thread_time() - start
             scores = stream_scores(det, data)
             cal = choose_threshold(scores, changes, det.warmup, tolerance)
             alarms = [alarm_onsets(s, cal["threshold"], det.warmup) for s in scores]

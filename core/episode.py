@@ -106,10 +106,11 @@ def output_problem(output: Any, domain: DomainInfo) -> str | None:
     if probs.shape != (k,):
         return (f"type_probs has shape {probs.shape}; expected ({k},), one probability per "
                 f"partner type {list(domain.partner_types)}")
-    if not np.isfinite(probs).all():
-        return f"type_probs {probs.tolist()} is not finite"
-    if (probs < -SUM_TOLERANCE).any() or abs(probs.sum() - 1.0) > SUM_TOLERANCE:
-        return f"type_probs {probs.tolist()} is not a probability vector (sum {probs.sum():.6g})"
+    values = probs.tolist()  # a few entries: Python's checks are cheaper than numpy's
+    if not all(map(math.isfinite, values)):
+        return f"type_probs {values} is not finite"
+    if min(values, default=0.0) < -SUM_TOLERANCE or abs(probs.sum() - 1.0) > SUM_TOLERANCE:
+        return f"type_probs {values} is not a probability vector (sum {probs.sum():.6g})"
     if output.action_pred is not None:
         try:
             pred = np.asarray(output.action_pred, dtype=float)
@@ -117,7 +118,7 @@ def output_problem(output: Any, domain: DomainInfo) -> str | None:
             return "action_pred is not a vector of numbers"
         if pred.shape != (domain.action_dim,):
             return f"action_pred has shape {pred.shape}; expected ({domain.action_dim},)"
-        if not np.isfinite(pred).all():
+        if not all(map(math.isfinite, pred.tolist())):
             return "action_pred is not finite"
     return None
 

@@ -17,7 +17,8 @@ def latency(*args):
     result = runner.invoke(app, ["bench", "latency", "--domain", "overcooked", "--steps", "10",
                                  "--format", "json", *map(str, args)])
     assert result.exit_code == 0, result.output
-    return result, [r for r in json.loads(result.stdout) if r["detector"] != "reference-eager"]
+    return result, [r for r in json.loads(result.stdout)
+                    if r["detector"] not in ("framework-floor", "reference-eager")]
 
 
 def test_params_reach_the_detector_and_label_its_stored_rows(tmp_path):

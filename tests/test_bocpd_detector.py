@@ -72,6 +72,11 @@ def test_streaming_is_deterministic_and_matches_full_forward(tmp_path):
     full = det.forward_episodes(obs[None], prev[None])
     s_full = torch.sigmoid(full.switch_logits[0].double()).numpy()
     assert np.abs(s_full - a).max() < 1e-5
+    outs = stream(det, obs, prev)
+    for field, expected in [("type_probs", full.type_logits[0].softmax(-1)),
+                            ("action_pred", full.action[0]), ("embedding", full.embedding[0])]:
+        got = np.stack([getattr(o, field) for o in outs])
+        assert np.abs(expected.numpy() - got).max() < 1e-5, field
 
 
 

@@ -8,12 +8,16 @@ import sys
 import time
 from pathlib import Path
 
+import numpy as np
 import pytest
 import sqlite_utils
+from kit import OVERCOOKED
 from runs import SMALL_MATRIX, stored_rows
 from typer.testing import CliRunner
 
+from regime import DetectorOutput
 from regime.cli import app
+from regime.core.episode import output_problem
 from regime.core.registry import load_registry
 from regime.core.runner import run_matrix
 
@@ -210,13 +214,13 @@ def test_broken_cells_fail_alone_and_the_rest_is_stored(
 
 def test_failed_cells_are_left_out_of_tables(broken_plugin, tmp_path):
     """A failed cell's surviving episodes are a biased subset: tables never show them."""
-    from regime.plugins.metrics.query import load_cells
+    from regime import results
 
     matrix = tmp_path / "broken.yaml"
     matrix.write_text(MATRIX)
     db = tmp_path / "b.db"
     run_matrix(matrix, db, workers=1, registry=broken_plugin)
-    shown = {c.detector for c in load_cells(sqlite_utils.Database(db))}
+    shown = {c.detector for c in results.load_cells(sqlite_utils.Database(db))}
     assert shown == HEALTHY
 
 
@@ -308,3 +312,20 @@ def test_workers_exit_when_regime_run_is_killed(tmp_path):
     for w in left:
         os.kill(w, 9)
     assert not left, f"workers {left} outlived their parent: {cmds}"
+
+
+@pytest.mark.parametrize(("types", "action", "problem"), [
+    ([0.5, 0.5, 0, 0, 0], [0.0] * 6, None),
+    ([0.5, 0.5, float("nan"), 0, 0], None, "type_probs [0.5, 0.5, nan, 0.0, 0.0] is not finite"),
+    ([float("inf"), 0, 0, 0, 0], None, "type_probs [inf, 0.0, 0.0, 0.0, 0.0] is not finite"),
+    ([1.2, -0.2, 0, 0, 0], None,
+     "type_probs [1.2, -0.2, 0.0, 0.0, 0.0] is not a probability vector (sum 1)"),
+    ([0.5, 0.6, 0, 0, 0], None,
+     "type_probs [0.5, 0.6, 0.0, 0.0, 0.0] is not a probability vector (sum 1.1)"),
+    ([0.2] * 5, [0.0] * 5 + [float("-inf")], "action_pred is not finite"),
+    ([0.2] * 5, [0.0] * 4, "action_pred has shape (4,); expected (6,)"),
+])
+def test_every_step_output_is_checked(types, action, problem):
+    output = DetectorOutput(0.5, np.array(types),
+                            None if action is None else np.array(action))
+    assert output_problem(output, OVERCOOKED) == problem

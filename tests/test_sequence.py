@@ -50,17 +50,83 @@ def test_parameter_counts_within_ten_percent_of_the_paper(name, info, tmp_path):
 
 
 @pytest.mark.parametrize("info", [MANISKILL, OVERCOOKED], ids=["maniskill", "overcooked"])
-@pytest.mark.parametrize("name", ["gru", "transformer", "mamba", "context-conditioned"])
+@pytest.mark.parametrize("name", ["gru", "transformer", "mamba", "context-conditioned", "liam"])
 def test_streaming_equals_full_forward_past_the_attention_window(name, info, tmp_path):
     params = {"attn_window": 6} if name == "transformer" else {}
     det = build(name, info, tmp_path, **params)
-    obs, prev, types = inputs(info, 25)
-    outs = run(det, info, obs, prev, types)
-    full = det.forward_episodes(obs[None], prev[None], types[None])
-    s_full = torch.sigmoid(full.switch_logits[0]).numpy()
-    assert np.abs(s_full - [o.switch_prob for o in outs]).max() < 1e-5
-    act = full.action[0].softmax(-1) if info.action_kind == "discrete" else full.action[0]
-    assert np.abs(act.numpy() - np.stack([o.action_pred for o in outs])).max() < 1e-5
+    for episode in range(2):  # the second after a reset
+        obs, prev, types = inputs(info, 25, seed=episode)
+        outs = run(det, info, obs, prev, types)
+        full = det.forward_episodes(obs[None], prev[None], types[None])
+        s_full = torch.sigmoid(full.switch_logits[0]).numpy()
+        assert np.abs(s_full - [o.switch_prob for o in outs]).max() < 1e-5
+        act = full.action[0].softmax(-1) if info.action_kind == "discrete" else full.action[0]
+        probs = full.type_logits[0].softmax(-1)
+        for field, expected in [("action_pred", act), ("type_probs", probs),
+                                ("embedding", full.embedding[0])]:
+            got = np.stack([getattr(o, field) for o in outs])
+            assert np.abs(expected.numpy() - got).max() < 1e-5, field
+        assert all(o.internals == {} for o in outs)
+
+
+def old_stream(det, info, obs, prev, types):
+    """An episode through the stream step as the framework computed it before its fast path
+    (issue 22): inputs through `DomainIO.encode_prev`, outputs through flattened views. The
+    fast path must equal it bit for bit."""
+    io, model, window = det.model.io, det.model, []
+    det.reset(EpisodeContext(info, len(obs), 0))
+    type_at = lambda step: info.partner_types[types[step]]  # noqa: E731
+    outs = []
+    for t in range(len(obs)):
+        truth = truth_at(det, type_at, t)
+        context = None if truth is None else torch.tensor([info.type_index(truth.partner_type)])
+        first = np.array([t == 0])
+        action = np.zeros((1,) if io.discrete else (1, info.action_dim), np.float32) if t == 0 \
+            else np.asarray(prev[t], dtype=np.int64 if io.discrete else np.float32)[None]
+        with torch.inference_mode():
+            z = det.backbone_module(torch.from_numpy(np.asarray(obs[t], dtype=np.float32))[None])
+            p = io.encode_prev(action, first)
+            if det.config.mode == "stream":
+                out, det.state = model.step(det.state, z, p, context)
+            else:
+                window = [*window, (z, p, context)][-det.T:]
+                zs, ps = (torch.cat([w[i] for w in window])[None] for i in (0, 1))
+                out = model(zs, ps, **({} if context is None else {"context": torch.cat(
+                    [w[2] for w in window])[None]}))
+                out = type(out)(*(getattr(out, f)[:, -1] for f in ("action", "type_logits",
+                                                                   "switch_logits", "embedding")),
+                                internals={k: v[:, -1] for k, v in out.internals.items()})
+        action_out = out.action.reshape(-1)
+        outs.append((
+            float(torch.sigmoid(out.switch_logits.reshape(-1)[0])),
+            out.type_logits.reshape(-1).softmax(-1).numpy(),
+            (action_out.softmax(-1) if io.discrete else action_out).numpy(),
+            out.embedding.reshape(-1).numpy(),
+            {k: float(v.reshape(-1)[0]) if v.numel() == 1 else v.reshape(-1).tolist()
+             for k, v in out.internals.items()},
+        ))
+    return outs
+
+
+@pytest.mark.parametrize("mode", ["stream", "window"])
+@pytest.mark.parametrize("info", [MANISKILL, OVERCOOKED], ids=["maniskill", "overcooked"])
+@pytest.mark.parametrize("name", ["gru", "transformer", "mamba", "context-conditioned", "liam",
+                                  "ua-tom"])
+def test_stream_step_is_bit_identical_to_the_old_path(name, info, mode, tmp_path):
+    params = {"attn_window": 6} if name in ("transformer", "ua-tom") else {}
+    if name == "ua-tom":
+        params["return_attention"] = mode == "stream"
+    det = build(name, info, tmp_path, mode=mode, window=8, **params)
+    for episode in range(2):
+        obs, prev, types = inputs(info, 20, seed=episode)
+        expected = old_stream(det, info, obs, prev, types)
+        for t, out in enumerate(run(det, info, obs, prev, types)):
+            switch, probs, action, embedding, internals = expected[t]
+            assert type(out.switch_prob) is float and out.switch_prob == switch, t
+            for got, want in [(out.type_probs, probs), (out.action_pred, action),
+                              (out.embedding, embedding)]:
+                assert got.dtype == want.dtype and np.array_equal(got, want), t
+            assert out.internals == internals, t
 
 
 @pytest.mark.parametrize("name", ["gru", "transformer", "mamba", "context-conditioned", "ua-tom"])

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import pytest
+
 from regime import DomainInfo
 from regime.core import bench
 from regime.core.matrix import Matrix
@@ -15,12 +17,20 @@ def test_latency_rows_per_detector_and_mode():
     rows = bench.latency(REGISTRY, ["ua-tom", "no-detect"], INFO, steps=10, warmup=2)
     modes = {(r["detector"], r["mode"]) for r in rows}
     assert {("ua-tom", "stream"), ("ua-tom", "window"), ("no-detect", "stream"),
-            ("reference-eager", "stream")} == modes
+            ("framework-floor", "stream"), ("reference-eager", "stream")} == modes
     for row in rows:
-        assert {"detector", "params", "mean_ms", "p99_ms", "mode", "budget_pct"} <= set(row)
-        assert row["mean_ms"] >= 0 and row["p99_ms"] >= 0
-    stream = next(r for r in rows if r["detector"] == "ua-tom" and r["mode"] == "stream")
+        assert {"detector", "params", "mean_ms", "p99_ms", "median_ms", "network_ms",
+                "overhead_ms", "ratio_to_reference", "mode", "budget_pct", "timed"} <= set(row)
+        assert row["mean_ms"] >= 0 and row["p99_ms"] >= 0 and row["steps"] == 10
+        assert row["overhead_ms"] == pytest.approx(row["median_ms"] - row["network_ms"],
+                                                   abs=1e-3)
+    by = {(r["detector"], r["mode"]): r for r in rows}
+    stream = by[("ua-tom", "stream")]
     assert stream["params"] > 900_000 and "window_speedup" in stream
+    assert stream["network_ms"] > 0 and by[("no-detect", "stream")]["network_ms"] == 0
+    assert by[("reference-eager", "stream")]["ratio_to_reference"] == 1
+    assert (stream["timed"], by[("ua-tom", "window")]["timed"]) == (
+        "one step", "each step re-runs the last 50 steps")
 
 
 def test_train_throughput_compares_scan_and_loop():
@@ -44,7 +54,7 @@ def test_matrix_latency_times_each_entry_as_the_matrix_configures_it():
     timed = {(r["detector"], r["mode"]): r for r in rows}
     assert set(timed) == {("gru-small", "stream"), ("gru-small", "window"), ("gru", "stream"),
                           ("gru", "window"), ("no-detect", "stream"),
-                          ("reference-eager", "stream")}
+                          ("framework-floor", "stream"), ("reference-eager", "stream")}
     setup = {"backbone": "state-mlp(out_dim=16)", "window": 20}
     assert timed[("gru", "stream")]["options"] == setup
     assert timed[("gru-small", "window")]["options"] == {"hidden": 8, **setup}

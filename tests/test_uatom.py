@@ -189,6 +189,11 @@ def test_streaming_equals_full_forward(info, flags):
         assert np.abs(full.internals[key][0].numpy() - stream).max() < 1e-5
     sims = np.array([o.internals["proto_sim"] for o in outs])
     assert np.abs(full.internals["proto_sim"][0].numpy() - sims).max() < 1e-5
+    act = full.action[0].softmax(-1) if info.action_kind == "discrete" else full.action[0]
+    for field, expected in [("type_probs", full.type_logits[0].softmax(-1)),
+                            ("action_pred", act), ("embedding", full.embedding[0])]:
+        got = np.stack([getattr(o, field) for o in outs])
+        assert np.abs(expected.numpy() - got).max() < 1e-5, field
     if flags.get("return_attention"):
         # step t's weights over x_{t-W+1..t} equal row t of the banded attention matrix
         for t in (2, steps - 1):

@@ -143,6 +143,8 @@ class LearnedDetector(Detector):
         self.active = domain
         self.model.io.active = domain.name
         self.backbone_module = self.backbones[domain.name]
+        self._discrete = self.model.io.discrete  # read by every step
+        self._prev_none = self.model.io.domain.action_dim  # a^c_{t-1}'s "none yet" index/flag
 
     def init_untrained(self, fit: FitContext) -> None:
         """Build with seeded random weights and no training (latency benchmarks)."""
@@ -270,31 +272,42 @@ class LearnedDetector(Detector):
     ) -> tuple[Tensor, Tensor]:
         """One step's model inputs, encoded as `encode_episodes` encodes a whole episode:
         z_t (1, d_z) and a^c_{t-1} as (1, A+1) float or (1,) long (None: no action yet)."""
-        io = self.model.io
-        first = np.array([partner_action is None])
-        if partner_action is None:
-            prev = np.zeros((1,) if io.discrete else (1, io.domain.action_dim), np.float32)
-        else:
-            prev = np.asarray(partner_action, dtype=np.int64 if io.discrete else np.float32)[None]
         with torch.inference_mode():
-            z = self.backbone_module(torch.from_numpy(np.asarray(obs, dtype=np.float32))[None])
-            return z, io.encode_prev(prev, first)
+            return self._encode(obs, partner_action)
+
+    def _encode(self, obs: np.ndarray, partner_action: np.ndarray | int | None
+                ) -> tuple[Tensor, Tensor]:
+        """`encode_step` inside inference mode: `DomainIO.encode_prev`'s values for one step,
+        built without its batch machinery."""
+        z = self.backbone_module(torch.from_numpy(np.asarray(obs, dtype=np.float32))[None])
+        n = self._prev_none
+        if self._discrete:
+            return z, torch.tensor([n if partner_action is None else int(partner_action)])
+        prev = np.zeros((1, n + 1), np.float32)
+        if partner_action is None:
+            prev[0, n] = 1.0
+        else:
+            prev[0, :n] = partner_action
+        return z, torch.from_numpy(prev)
 
     def head_step(self, z: Tensor, prev: Tensor, context_t: Tensor | None = None) -> HeadOutput:
         """The head's (1, ...) output at this step, advancing the episode's state: `model.step`
         in stream mode, the full forward over the last T steps in window mode. Detectors that
         post-process the head (BOCPD) call it from their own `step`."""
-        model = self.model
         with torch.inference_mode():
-            if self.config.mode == "stream":
-                out, self.state = model.step(self.state, z, prev, context_t)
-                return out
-            self.buffer.append((z, prev, context_t))
-            zs = torch.cat([b[0] for b in self.buffer])[None]
-            ps = torch.cat([b[1] for b in self.buffer])[None]
-            if context_t is None:
-                return _last(model(zs, ps))
-            return _last(model(zs, ps, context=torch.cat([b[2] for b in self.buffer])[None]))
+            return self._head(z, prev, context_t)
+
+    def _head(self, z: Tensor, prev: Tensor, context_t: Tensor | None) -> HeadOutput:
+        model = self.model
+        if self.config.mode == "stream":
+            out, self.state = model.step(self.state, z, prev, context_t)
+            return out
+        self.buffer.append((z, prev, context_t))
+        zs = torch.cat([b[0] for b in self.buffer])[None]
+        ps = torch.cat([b[1] for b in self.buffer])[None]
+        if context_t is None:
+            return _last(model(zs, ps))
+        return _last(model(zs, ps, context=torch.cat([b[2] for b in self.buffer])[None]))
 
     def step(
         self, obs: np.ndarray, partner_action: np.ndarray | int | None, truth: Truth | None = None
@@ -304,10 +317,10 @@ class LearnedDetector(Detector):
             if truth is None:
                 raise RuntimeError(f"{self.name} is privileged: it needs the runner's Truth")
             context_t = torch.tensor([self.active.type_index(truth.partner_type)])
-        z, prev = self.encode_step(obs, partner_action)
-        out = self.head_step(z, prev, context_t)
-        self.t += 1
-        return to_output(out, self.model.io.discrete)
+        with torch.inference_mode():  # once per step: encode, head and output inside
+            out = self._head(*self._encode(obs, partner_action), context_t)
+            self.t += 1
+            return to_output(out, self._discrete)
 
 
 def _last(out: HeadOutput) -> HeadOutput:
@@ -321,16 +334,13 @@ def _last(out: HeadOutput) -> HeadOutput:
 
 
 def to_output(out: HeadOutput, discrete: bool) -> DetectorOutput:
-    """A step's HeadOutput (batch 1) as the runner's DetectorOutput."""
-    action = out.action.reshape(-1)
-    internals: dict[str, Any] = {}
-    for k, v in out.internals.items():
-        flat = v.reshape(-1)
-        internals[k] = float(flat[0]) if flat.numel() == 1 else flat.tolist()
+    """A step's HeadOutput (batch 1) as the runner's DetectorOutput: each conversion one op
+    on the head's own (1, ...) tensors (the same values as on their flattened views)."""
     return DetectorOutput(
-        switch_prob=float(torch.sigmoid(out.switch_logits.reshape(-1)[0])),
-        type_probs=out.type_logits.reshape(-1).softmax(-1).numpy(),
-        action_pred=(action.softmax(-1) if discrete else action).numpy(),
-        embedding=None if out.embedding is None else out.embedding.reshape(-1).numpy(),
-        internals=internals,
+        switch_prob=torch.sigmoid(out.switch_logits).item(),
+        type_probs=out.type_logits.softmax(-1).numpy().reshape(-1),
+        action_pred=(out.action.softmax(-1) if discrete else out.action).numpy().reshape(-1),
+        embedding=None if out.embedding is None else out.embedding.numpy().reshape(-1),
+        internals={k: v.item() if v.numel() == 1 else v.reshape(-1).tolist()
+                   for k, v in out.internals.items()},
     )

@@ -138,7 +138,7 @@ class BToM(LearnedDetector):
         return change
 
     def _action(self, partner_action: np.ndarray | int) -> torch.Tensor:
-        if self.model.io.discrete:
+        if self._discrete:
             return torch.tensor(int(partner_action))
         return torch.as_tensor(np.asarray(partner_action, dtype=np.float32))
 
@@ -171,7 +171,7 @@ class BToM(LearnedDetector):
                     loglik = self._absorb(self.previous, partner_action)
                 self.previous = model.per_type(z, prev)[0]  # (K, A)
             predictive = self.posterior @ self.trans if self.absorbed else self.posterior
-            if model.io.discrete:
+            if self._discrete:
                 per_type_pred = (self.previous / self.config.temperature).softmax(-1).numpy()
             else:
                 per_type_pred = self.previous.numpy()

@@ -103,6 +103,7 @@ class BOCPD(LearnedDetector):
         super().reset(context)
         self.runs = self._posterior()
         self.last_action: Tensor | None = None
+        self.scale = float(self.model.error_mean), float(self.model.error_std)
 
     def step(
         self, obs: np.ndarray, partner_action: np.ndarray | int | None, truth: Truth | None = None
@@ -113,19 +114,19 @@ class BOCPD(LearnedDetector):
         if partner_action is not None and self.last_action is not None:
             with torch.inference_mode():
                 e = self.model.io.action_error(self.last_action, prev).double()
-            x = float(self._standardise(self._transform(e))[0])
+            mean, std = self.scale  # `_standardise`'s arithmetic, on this step's datum
+            x = float((self._transform(e)[0] - mean) / std)
             self.runs.update(x)
             s = self.runs.short_run_mass(self.config.short_run)
-            internals = {"error": float(e[0]), "x": x, "map_run": self.runs.map_run()}
+            internals = {"error": e.item(), "x": x, "map_run": self.runs.map_run()}
         out = self.head_step(z, prev)  # the GRU's step, or its re-run over the last T steps
         self.last_action = out.action
         self.t += 1
-        discrete = self.model.io.discrete
         return DetectorOutput(
             switch_prob=s,
-            type_probs=out.type_logits[0].softmax(-1).numpy(),
-            action_pred=(out.action[0].softmax(-1) if discrete else out.action[0]).numpy(),
-            embedding=out.embedding[0].numpy(),
+            type_probs=out.type_logits.softmax(-1).numpy()[0],
+            action_pred=(out.action.softmax(-1) if self._discrete else out.action).numpy()[0],
+            embedding=out.embedding.numpy()[0],
             internals=internals,
         )
 
