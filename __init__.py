@@ -51,16 +51,13 @@ _LAZY: dict[str, str] = {
                      "operating_curve", "score_episode", "switch_f1"], "regime.core.detection"),
     **dict.fromkeys(["Column", "EmptyResult", "Stat", "Table", "format_value"],
                     "regime.core.tables"),
-    # stored results, for tables and figures
-    **dict.fromkeys(["Membership", "OpenLoopScores", "memberships", "read_openloop",
-                     "read_traces"], "regime.core.store"),
-    "Trace": "regime.core.traces",
     # caches that verify what they read back
     **dict.fromkeys(["CacheWarning", "read_verified", "write_verified"], "regime.core.cache"),
     **dict.fromkeys(["PluginError", "Registry", "load_registry"], "regime.core.registry"),
     **dict.fromkeys(["make_environment", "make_plugin"], "regime.core.factory"),
 }
-_MODULES = {"stats": "regime.core.stats"}  # statistics helpers, used as `regime.stats.f(...)`
+# modules used as `regime.NAME.f(...)`: statistics helpers, and the stored results read API
+_MODULES = {"stats": "regime.core.stats", "results": "regime.core.results"}
 
 
 def __getattr__(name: str) -> Any:
@@ -79,7 +76,7 @@ def __dir__() -> list[str]:
 
 
 if TYPE_CHECKING:  # for type checkers and editors; at run time these load lazily
-    from regime.core import stats
+    from regime.core import results, stats
     from regime.core.cache import CacheWarning, read_verified, write_verified
     from regime.core.dataset import EpisodeSet, Splits, cache_dir
     from regime.core.detection import (
@@ -96,15 +93,7 @@ if TYPE_CHECKING:  # for type checkers and editors; at run time these load lazil
     from regime.core.fitting import FitContext
     from regime.core.matrix import config_tag, content_hash, format_loc
     from regime.core.registry import PluginError, Registry, load_registry
-    from regime.core.store import (
-        Membership,
-        OpenLoopScores,
-        memberships,
-        read_openloop,
-        read_traces,
-    )
     from regime.core.tables import Column, EmptyResult, Stat, Table, format_value
-    from regime.core.traces import Trace
     from regime.core.training import (
         DomainIO,
         HeadOutput,
@@ -142,9 +131,7 @@ __all__ = [
     "HeadOutput",
     "LearnedConfig",
     "LearnedDetector",
-    "Membership",
     "Metric",
-    "OpenLoopScores",
     "OperatingCurve",
     "PartnerPolicy",
     "PluginConfig",
@@ -156,7 +143,6 @@ __all__ = [
     "Stat",
     "StepRecord",
     "Table",
-    "Trace",
     "Truth",
     "alarm_onsets",
     "cache_dir",
@@ -175,12 +161,10 @@ __all__ = [
     "load_state",
     "make_environment",
     "make_plugin",
-    "memberships",
     "operating_curve",
     "optimise",
-    "read_openloop",
-    "read_traces",
     "read_verified",
+    "results",
     "rng",
     "run_episode",
     "save_state",

@@ -14,9 +14,9 @@ latest run of some matrix (the highest `runs.id` of that matrix name that record
 whatever its status after that) expanded it, and *superseded* otherwise: its matrix has
 since been run with another definition (other params, code versions, detectors...). Tables
 show current cells unless asked; `regime prune` deletes superseded ones. Per-step traces
-are one binary record per episode (core/traces.py), decoded by `read_traces`. A cell's switch
-scores on the open-loop scoring episodes of its (domain, seed) are one `openloop` row per
-episode (`read_openloop`).
+are one binary record per episode (core/traces.py). A cell's switch scores on the open-loop
+scoring episodes of its (domain, seed) are one `openloop` row per episode. Everything here
+is read back through core/results.py (`regime.results`).
 """
 
 from __future__ import annotations
@@ -27,7 +27,6 @@ import os
 import socket
 import sqlite3
 from collections.abc import Iterable, Iterator
-from dataclasses import dataclass
 from datetime import UTC, datetime
 from pathlib import Path
 from typing import Any
@@ -39,6 +38,7 @@ from sqlite_utils import Migrations
 from sqlite_utils.db import NotFoundError
 
 from regime.core import traces as trace_codec
+from regime.core.results import Membership, memberships
 
 MIGRATIONS = Migrations("regime")
 DEFAULT_TIMEOUT_S = 30.0  # how long a writer waits for another one ($REGIME_DB_TIMEOUT)
@@ -255,52 +255,6 @@ def trace_row(cell_hash: str, idx: int, steps: list[dict[str, Any]],
     layout, data = trace_codec.encode(steps, keep_embedding)
     return {"cell_hash": cell_hash, "idx": idx, "steps": len(steps), "layout": layout,
             "data": data}
-
-
-def read_traces(db: sqlite_utils.Database, cells: Iterable[str] | None = None
-                ) -> Iterator[trace_codec.Trace]:
-    """Decoded traces, ordered by cell and episode; only those of `cells` when given."""
-    if "traces" not in db.table_names():
-        return
-    wanted = None if cells is None else set(cells)
-    for row in db.execute("select cell_hash, idx, layout, data from traces "
-                          "order by cell_hash, idx"):
-        if wanted is None or row[0] in wanted:
-            yield trace_codec.decode(row[0], row[1], row[2], row[3])
-
-
-@dataclass(frozen=True)
-class Membership:
-    """A cell as one matrix defines it: the episodes that definition asks for, and whether
-    it is the matrix's current definition (its latest run expanded the cell)."""
-
-    matrix: str
-    cell_hash: str
-    episodes: int
-    current: bool
-
-
-def memberships(db: sqlite_utils.Database, superseded: bool = False) -> list[Membership]:
-    """Which matrix defines which cell. Current definitions only, or with `superseded` also
-    every earlier run's (episodes: the most any of that matrix's runs asked for)."""
-    if "run_cells" not in db.table_names():
-        return []
-    latest = {r[0]: r[1] for r in db.execute(
-        "select r.matrix, max(r.id) from runs r where r.id in (select run_id from run_cells) "
-        "group by r.matrix")}
-    out: dict[tuple[str, str], Membership] = {}
-    rows = db.execute("select r.matrix, rc.run_id, rc.cell_hash, rc.episodes from run_cells rc "
-                      "join runs r on r.id = rc.run_id order by rc.run_id")
-    for matrix, run_id, cell_hash, episodes in rows:
-        current = latest.get(matrix) == run_id
-        if not (current or superseded):
-            continue
-        before = out.get((matrix, cell_hash))
-        if before is not None:
-            episodes = max(int(episodes or 0), before.episodes)
-            current = current or before.current
-        out[(matrix, cell_hash)] = Membership(matrix, cell_hash, int(episodes or 0), current)
-    return list(out.values())
 
 
 FAILED = "failed"  # a cell's status when its preparation or an episode failed
@@ -750,36 +704,3 @@ def openloop_row(cell_hash: str, idx: int, seed: int, transition: str, switch_ti
     return {"cell_hash": cell_hash, "idx": idx, "seed": int(seed), "transition": transition,
             "switch_time": int(switch_time), "change_times": to_json(list(change_times)),
             "horizon": len(scores), "scores": np.asarray(scores, dtype="<f4").tobytes()}
-
-
-@dataclass(frozen=True)
-class OpenLoopScores:
-    """A cell's stored open-loop scores, episodes in index order."""
-
-    idx: list[int]
-    scores: np.ndarray  # (N, H)
-    switch_times: list[int]
-    change_times: list[list[int]]
-    transitions: list[str]
-
-
-def read_openloop(db: sqlite_utils.Database, cells: Iterable[str]) -> dict[str, OpenLoopScores]:
-    """The open-loop scores of `cells` (hashes) that have any, by cell hash."""
-    if "openloop" not in db.table_names():
-        return {}
-    wanted = set(cells)
-    found: dict[str, list[tuple]] = {}
-    for row in db.execute("select cell_hash, idx, transition, switch_time, change_times, "
-                          "scores from openloop order by cell_hash, idx"):
-        if row[0] in wanted:
-            found.setdefault(row[0], []).append(row[1:])
-    out = {}
-    for cell_hash, rows in found.items():
-        out[cell_hash] = OpenLoopScores(
-            idx=[int(r[0]) for r in rows],
-            scores=np.stack([np.frombuffer(r[4], dtype="<f4") for r in rows]).astype(float),
-            switch_times=[int(r[2]) for r in rows],
-            change_times=[[int(c) for c in json.loads(r[3])] for r in rows],
-            transitions=[str(r[1]) for r in rows],
-        )
-    return out

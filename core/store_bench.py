@@ -19,7 +19,8 @@ from typing import Any
 from regime.core import traces as codec
 from regime.core.matrix import Matrix, expand
 from regime.core.registry import Registry
-from regime.core.store import Store, read_traces, trace_row
+from regime.core.results import read_traces
+from regime.core.store import Store, trace_row
 
 SAMPLE_EPISODES = 2000  # per domain: enough for a stable per-episode size
 

@@ -14,9 +14,9 @@ from regime.core.dataset import generate
 from regime.core.factory import make_environment
 from regime.core.matrix import expand, load_matrix
 from regime.core.registry import load_registry
+from regime.core.results import read_openloop
 from regime.core.run.jobs import openloop_job
 from regime.core.run.tasks import fitted_detector, openloop_task
-from regime.core.store import read_openloop
 
 MATRIX = """\
 name: openloop

@@ -16,7 +16,7 @@ from typer.testing import CliRunner
 from regime.cli import app
 from regime.core.matrix import expand, load_matrix, read_yaml
 from regime.core.registry import load_registry
-from regime.core.store import memberships
+from regime.core.results import memberships
 
 REGISTRY = load_registry()
 TINY = SMALL_MATRIX.replace("seeds: [0, 1]", "seeds: [0]").replace("episodes_per_seed: 3",

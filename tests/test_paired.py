@@ -60,10 +60,10 @@ def test_pairs_compare_the_shared_episodes_and_name_what_differs(db):
     own = table("perseed", db, matrix="base").rows[0]
     assert [r["Det"].mean for r in result.rows[:4:2]] == [own["S0"], own["S1"]]
     # the changed rows are longer's first two episodes, not its three
-    from regime.plugins.metrics import query as q
+    from regime import results
 
-    longer = {c.seed: c for c in q.load_cells(sqlite_utils.Database(db), "longer")}
-    base = {c.seed: c for c in q.load_cells(sqlite_utils.Database(db), "base")}
+    longer = {c.seed: c for c in results.load_cells(sqlite_utils.Database(db), "longer")}
+    base = {c.seed: c for c in results.load_cells(sqlite_utils.Database(db), "base")}
     for seed in (0, 1):
         assert [(e.transition, e.switch_time) for e in base[seed].episodes] == [
             (e.transition, e.switch_time) for e in longer[seed].episodes[:2]]  # the same

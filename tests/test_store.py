@@ -10,15 +10,13 @@ import sqlite_utils
 
 from regime.core import traces as codec
 from regime.core.matrix import config_tag
+from regime.core.results import memberships, read_openloop, read_traces
 from regime.core.store import (
     MIGRATIONS,
     Store,
     StoreError,
     cell_listing,
-    memberships,
     openloop_row,
-    read_openloop,
-    read_traces,
     trace_row,
 )
 

@@ -341,12 +341,12 @@ def test_matrix_filter(registry, db):
 
 
 def test_ablation_reference_is_the_configuration_with_nothing_switched_off():
-    from regime.plugins.metrics.query import Cell
+    from regime import results
     from regime.plugins.metrics.tables import ablation_reference
 
     def cell(label, params):
-        return Cell(label, "m", "maniskill", "maniskill", "ua-tom", label, 0,
-                    {"detector": {"params": params}}, False, None)
+        return results.StoredCell(label, "m", "maniskill", "maniskill", "ua-tom", label, 0,
+                                  {"detector": {"params": params}}, False, None)
 
     by_label = {
         "no SSM": [cell("no SSM", {"selective_ssm": False, "d_model": 32})],
@@ -413,3 +413,21 @@ def test_ablation_says_which_conditions_are_open_loop(registry):
     assert headers["maniskill F1"] == "maniskill F1 (open-loop)"
     assert headers["cramped v1 F1"] == "cramped v1 F1 (closed-loop)"
     assert table.title.startswith("Ablation of ua-tom: switch F1")
+
+
+def test_the_documented_results_table_example_runs(db):
+    """docs/plugins.md's third-party table reads `regime.results` only, and agrees with the
+    `full` table's false alarms (equal episodes per seed: the pooled mean is the same)."""
+    import re
+    from pathlib import Path
+
+    doc = (Path(__file__).resolve().parent.parent / "docs" / "plugins.md").read_text()
+    (code,) = re.findall(r"^`regime-fa/regime_fa/table.py`:\n\n```python\n(.*?)```", doc,
+                         re.S | re.M)
+    namespace: dict = {}
+    exec(compile(code, "regime_fa/table.py", "exec"), namespace)
+    table = namespace["false_alarms"](db, tolerance=3)
+    full = build(load_registry(), "full", db, tolerance=3)
+    assert {r["Method"]: r["FA/ep"] for r in table.rows} == pytest.approx(
+        {m: r["FA/ep"].mean for m, r in rows_by(full).items()})
+    assert table.notes and table.notes == [n for n in full.notes if n.startswith("‡")]

@@ -13,10 +13,9 @@ from collections.abc import Callable
 import numpy as np
 import sqlite_utils
 
-from regime import Column, EmptyResult, Stat, Table, stats
+from regime import Column, EmptyResult, Stat, Table, results, stats
 
 from . import plots
-from . import query as q
 
 BASELINE = (-20, 0)  # tau range of the pre-switch baseline, t_s - 20 .. t_s - 1
 SPIKE = (0, 11)  # tau range searched for the peak of ||b_t - b_{t-1}||
@@ -136,7 +135,7 @@ def dynamics(db: sqlite_utils.Database, tolerance: int = 3, ci: bool = False,
              matrix: str | None = None, superseded: bool = False) -> Table:
     """Delta_t, the spike of ||b_t - b_{t-1}|| at the switch, belief overshoot and the
     prediction-error jump, per method, from traced episodes."""
-    series = plots.dynamics_series(db, q.load_cells(db, matrix, superseded))
+    series = plots.dynamics_series(db, results.load_cells(db, matrix, superseded))
     rows = []
     for condition, methods in series.items():
         for method, kinds in methods.items():

@@ -1,10 +1,10 @@
 """The paper's figures from the store: build(db, out_dir, tolerance, matrix, superseded,
 formats) -> [paths], PNG and PDF unless `formats` names others (svg).
 
-Cells are chosen as for tables (plugins/metrics/query.py: the matrices' current definitions,
+Cells are chosen as for tables (regime.results.load_cells: the matrices' current definitions,
 one matrix's with `matrix`). Episode-level figures (heatmap, crt, teaser) read every episode
 in scope; time-resolved ones (adaptation, dynamics) read the per-step traces the runner keeps
-for the first episodes of each cell (core/store.py read_traces), aligned on each episode's t_s.
+for the first episodes of each cell (regime.results.read_traces), aligned on each episode's t_s.
 """
 
 from __future__ import annotations
@@ -18,9 +18,9 @@ from typing import Any
 import numpy as np
 import sqlite_utils
 
-from regime import EmptyResult, Trace, read_traces
+from regime import EmptyResult, results
 
-from . import query as q
+from . import aggregate as agg
 from .episode_metrics import COLLISION_M, entries
 
 # Internals keys read by the dynamics figure (UA-ToM's; paper Sec. "Internal dynamics").
@@ -86,10 +86,10 @@ def heatmap(db: sqlite_utils.Database, out_dir: Path, tolerance: int = 3,
             formats: Sequence[str] = FORMATS[:2]) -> list[Path]:
     """Hard detection (%) per method x transition at +-k, rows sorted by mean."""
     plt = _pyplot()
-    conditions = q.group(q.load_cells(db, matrix, superseded), lambda c: c.condition)
+    conditions = agg.group(results.load_cells(db, matrix, superseded), lambda c: c.condition)
     paths: list[Path] = []
     for condition, cells in conditions.items():
-        transitions, methods = q.transition_detection(cells, tolerance)
+        transitions, methods = agg.transition_detection(cells, tolerance)
         if not methods:
             continue
         grid = np.array([[rates.get(tr, np.nan) for tr in transitions]
@@ -128,15 +128,15 @@ def crt(db: sqlite_utils.Database, out_dir: Path, tolerance: int = 3,
             formats: Sequence[str] = FORMATS[:2]) -> list[Path]:
     """Close-range time per method with 95% bootstrap CIs (stratified by seed)."""
     plt = _pyplot()
-    cells = q.load_cells(db, matrix, superseded)
-    conditions = {k: v for k, v in q.group(cells, lambda c: c.condition).items()
-                  if q.has_metric(v, "crt")}
+    cells = results.load_cells(db, matrix, superseded)
+    conditions = {k: v for k, v in agg.group(cells, lambda c: c.condition).items()
+                  if agg.has_metric(v, "crt")}
     if not conditions:
         raise EmptyResult("no close-range time stored (a domain with ee_distance)")
     paths: list[Path] = []
     for condition, ccells in conditions.items():
-        methods = {m: q.metric_stat(cs, "crt", ci=True)
-                   for m, cs in q.ordered_methods(ccells).items()}
+        methods = {m: agg.metric_stat(cs, "crt", ci=True)
+                   for m, cs in agg.ordered_methods(ccells).items()}
         methods = {m: s for m, s in methods.items() if s is not None}
         fig, ax = plt.subplots(figsize=(1.5 + 0.6 * len(methods), 3.2))
         _bars(ax, list(methods), list(methods.values()), color="tab:orange")
@@ -153,21 +153,21 @@ def teaser(db: sqlite_utils.Database, out_dir: Path, tolerance: int = 3,
     line is the mean across detectors (the `benefit` table's "Detection" row)."""
     plt = _pyplot()
     name = "post_switch_collisions"
-    cells = q.load_cells(db, matrix, superseded)
-    conditions = {k: v for k, v in q.group(cells, lambda c: c.condition).items()
-                  if q.has_metric(v, name)}
+    cells = results.load_cells(db, matrix, superseded)
+    conditions = {k: v for k, v in agg.group(cells, lambda c: c.condition).items()
+                  if agg.has_metric(v, name)}
     if not conditions:
         raise EmptyResult("no post-switch collision metrics stored")
     paths: list[Path] = []
     for condition, ccells in conditions.items():
-        methods = q.ordered_methods(ccells)
-        stats_ = {m: q.metric_stat(cs, name, ci=True) for m, cs in methods.items()}
+        methods = agg.ordered_methods(ccells)
+        stats_ = {m: agg.metric_stat(cs, name, ci=True) for m, cs in methods.items()}
         labels = [m for m in methods if stats_[m] is not None]
-        colors = ["tab:red" if methods[m][0].role == q.NO_DETECTION else "tab:blue"
+        colors = ["tab:red" if methods[m][0].role == results.NO_DETECTION else "tab:blue"
                   for m in labels]
         fig, ax = plt.subplots(figsize=(1.5 + 0.6 * len(labels), 3.2))
         _bars(ax, labels, [stats_[m] for m in labels], color=colors)
-        detecting = [stats_[m].mean for m in labels if methods[m][0].role != q.NO_DETECTION]
+        detecting = [stats_[m].mean for m in labels if methods[m][0].role != results.NO_DETECTION]
         if detecting:
             ax.axhline(float(np.mean(detecting)), color="tab:blue", ls="--", lw=1,
                        label="mean with detection")
@@ -181,11 +181,12 @@ def teaser(db: sqlite_utils.Database, out_dir: Path, tolerance: int = 3,
 # ----------------------------------------------------------------------------- traces
 
 
-def _traces(db: sqlite_utils.Database, cells: list[q.Cell]) -> dict[str, dict[int, Trace]]:
+def _traces(db: sqlite_utils.Database, cells: list[results.StoredCell]
+            ) -> dict[str, dict[int, results.Trace]]:
     """Decoded traces of the episodes in scope, per cell and episode."""
     shown = {(c.hash, e.idx) for c in cells for e in c.episodes}
-    out: dict[str, dict[int, Trace]] = {}
-    for trace in read_traces(db, {c.hash for c in cells}):
+    out: dict[str, dict[int, results.Trace]] = {}
+    for trace in results.read_traces(db, {c.hash for c in cells}):
         if (trace.cell_hash, trace.idx) in shown:
             out.setdefault(trace.cell_hash, {})[trace.idx] = trace
     return out
@@ -216,7 +217,7 @@ def _aligned(series: Iterable[tuple], window: tuple[int, int]):
         return taus, np.nanmean(stack, axis=0)
 
 
-def _episode_index(cells: list[q.Cell]) -> dict[tuple[str, int], q.Episode]:
+def _episode_index(cells: list[results.StoredCell]) -> dict[tuple[str, int], results.StoredEpisode]:
     return {(c.hash, e.idx): e for c in cells for e in c.episodes}
 
 
@@ -225,14 +226,14 @@ def adaptation(db: sqlite_utils.Database, out_dir: Path, tolerance: int = 3,
             formats: Sequence[str] = FORMATS[:2]) -> list[Path]:
     """(A) post-switch collision rate over time since t_s; (B) its cumulative, per method."""
     plt = _pyplot()
-    cells = q.load_cells(db, matrix, superseded)
+    cells = results.load_cells(db, matrix, superseded)
     episodes = _episode_index(cells)
     traces = _traces(db, cells)
-    conditions = q.group(cells, lambda c: c.condition)
+    conditions = agg.group(cells, lambda c: c.condition)
     paths: list[Path] = []
     for condition, ccells in conditions.items():
         curves = {}
-        for method, mcells in q.ordered_methods(ccells).items():
+        for method, mcells in agg.ordered_methods(ccells).items():
             series = []
             for c in mcells:
                 for idx, trace in traces.get(c.hash, {}).items():
@@ -267,7 +268,7 @@ def adaptation(db: sqlite_utils.Database, out_dir: Path, tolerance: int = 3,
     return paths
 
 
-def _scalar(trace: Trace, keys: tuple[str, ...]) -> np.ndarray:
+def _scalar(trace: results.Trace, keys: tuple[str, ...]) -> np.ndarray:
     """Per step, the first of `keys` the detector reports in its internals (mean over a
     vector value), NaN where it reports none."""
     internals = trace.group("internals")
@@ -280,7 +281,7 @@ def _scalar(trace: Trace, keys: tuple[str, ...]) -> np.ndarray:
     return np.full(trace.steps, np.nan)
 
 
-def _vectors(trace: Trace) -> list[np.ndarray] | None:
+def _vectors(trace: results.Trace) -> list[np.ndarray] | None:
     """The belief at each step: internals `belief` if reported, else the embedding, else
     the type distribution."""
     internals = trace.group("internals")
@@ -308,16 +309,16 @@ def belief_change(vectors: list[np.ndarray], t_s: int) -> np.ndarray:
 DYNAMICS_SERIES = ("update", "change", "delta", "error")
 
 
-def dynamics_series(db: sqlite_utils.Database, cells: list[q.Cell]) -> dict[str, dict]:
+def dynamics_series(db: sqlite_utils.Database, cells: list[results.StoredCell]) -> dict[str, dict]:
     """Per condition and method (No-Detect has no belief), every traced episode's series
     (values, t_s, seed) of ||b_t - b_{t-1}||, the belief change, Delta_t and the action
     prediction error e_t; the figure and the `dynamics` table both read them."""
     episodes = _episode_index(cells)
     traces = _traces(db, cells)
     out: dict[str, dict[str, dict[str, list]]] = {}
-    for condition, ccells in q.group(cells, lambda c: c.condition).items():
-        for method, mcells in q.ordered_methods(ccells).items():
-            if mcells[0].role == q.NO_DETECTION:
+    for condition, ccells in agg.group(cells, lambda c: c.condition).items():
+        for method, mcells in agg.ordered_methods(ccells).items():
+            if mcells[0].role == results.NO_DETECTION:
                 continue
             kinds: dict[str, list] = {k: [] for k in DYNAMICS_SERIES}
             for c in mcells:
@@ -339,7 +340,7 @@ def dynamics(db: sqlite_utils.Database, out_dir: Path, tolerance: int = 3,
     """||b_t - b_{t-1}||, belief change against the Oracle's step, and Delta_t around t_s."""
     plt = _pyplot()
     paths: list[Path] = []
-    series = dynamics_series(db, q.load_cells(db, matrix, superseded))
+    series = dynamics_series(db, results.load_cells(db, matrix, superseded))
     several = len(series) > 1
     for condition, methods in series.items():
         panels: dict[str, dict[str, tuple]] = {"update": {}, "change": {}, "delta": {}}
@@ -389,15 +390,15 @@ def operating(db: sqlite_utils.Database, out_dir: Path, tolerance: int = 3,
     plt = _pyplot()
     if not max_false_alarms > 0:
         raise EmptyResult(f"operating: expected max_false_alarms > 0; got {max_false_alarms}")
-    found = q.openloop(db, q.load_cells(db, matrix, superseded), tolerance)
+    found = agg.openloop(db, results.load_cells(db, matrix, superseded), tolerance)
     if not found:
         raise EmptyResult("no open-loop scores stored (a matrix with openloop: {episodes: N})")
     by_hash = {f.cell.hash: f for f in found}
-    conditions = q.group([f.cell for f in found], lambda c: c.condition)
+    conditions = agg.group([f.cell for f in found], lambda c: c.condition)
     budgets = np.linspace(0.0, max_false_alarms, 1001)
     paths: list[Path] = []
     for condition, cells in conditions.items():
-        methods = q.ordered_methods(cells)
+        methods = agg.ordered_methods(cells)
         colors = _colors(methods)
         fig, ax = plt.subplots(figsize=(5.6, 4.0), layout="constrained")
         for method, mcells in methods.items():

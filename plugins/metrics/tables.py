@@ -2,11 +2,11 @@
 -> Table.
 
 Every detection figure is recomputed from stored alarm times at `tolerance` (core/detection.py);
-every "m ± s" is the mean and sd over seeds of per-seed means (query.summarise). Cells are
+every "m ± s" is the mean and sd over seeds of per-seed means (aggregate.summarise). Cells are
 those of the matrices' current definitions (of `matrix` alone when given; superseded ones too
-with `superseded`), one row per configuration (query.py). With more than one condition
-(domain label) in scope, rows carry a Domain column. Results not traceable to a clean commit
-are footnoted.
+with `superseded`), one row per configuration (regime.results.load_cells). With more than one
+condition (domain label) in scope, rows carry a Domain column. Results not traceable to a
+clean commit are footnoted.
 """
 
 from __future__ import annotations
@@ -18,23 +18,23 @@ from typing import Any
 import numpy as np
 import sqlite_utils
 
-from regime import Column, EmptyResult, Stat, Table, effective_warmup, read_traces, stats
+from regime import Column, EmptyResult, Stat, Table, effective_warmup, results, stats
 
-from . import query as q
+from . import aggregate as agg
 from .episode_metrics import STRATEGY_WITHIN
-from .query import Cell
 
 CONTROL_BUDGET_MS = 50.0  # paper Sec. "Metrics": a 50 ms control loop
 
 
-def _conditions(cells: Sequence[Cell], need: Callable[[list[Cell]], bool] | None = None):
-    by_condition = q.group(cells, lambda c: c.condition)
+def _conditions(cells: Sequence[results.StoredCell],
+                need: Callable[[list[results.StoredCell]], bool] | None = None):
+    by_condition = agg.group(cells, lambda c: c.condition)
     return {k: v for k, v in by_condition.items() if need is None or need(v)}
 
 
 def _method_rows(
-    conditions: dict[str, list[Cell]],
-    row: Callable[[str, list[Cell]], dict[str, Any]],
+    conditions: dict[str, list[results.StoredCell]],
+    row: Callable[[str, list[results.StoredCell]], dict[str, Any]],
     sort: Callable[[dict[str, Any]], Any] | None = None,
 ) -> tuple[list[dict[str, Any]], tuple[int, ...], bool]:
     """One row per (condition, method), blocks Oracle / detectors / No-Detect per condition."""
@@ -42,20 +42,20 @@ def _method_rows(
     blocks: list[tuple[str, int]] = []
     for condition, cells in conditions.items():
         entries = []
-        for method, mcells in q.ordered_methods(cells).items():
+        for method, mcells in agg.ordered_methods(cells).items():
             r = {"Domain": condition, "Method": method, **row(method, mcells)}
-            entries.append((q.rank(mcells[0]), r))
+            entries.append((agg.rank(mcells[0]), r))
         if sort is not None:
             entries.sort(key=lambda e: (e[0], sort(e[1])))
         for block, r in entries:
             rows.append(r)
             blocks.append((condition, block))
-    privileged = any(c.privileged and c.role != q.ORACLE
+    privileged = any(c.privileged and c.role != results.ORACLE
                      for cells in conditions.values() for c in cells)
-    return rows, q.block_rules(blocks), privileged
+    return rows, agg.block_rules(blocks), privileged
 
 
-def _lead(conditions: dict[str, list[Cell]]) -> list[Column]:
+def _lead(conditions: dict[str, list[results.StoredCell]]) -> list[Column]:
     cols = [Column("Method", align="l")]
     if len(conditions) > 1:
         cols.insert(0, Column("Domain", align="l"))
@@ -66,8 +66,8 @@ def _notes(db: sqlite_utils.Database, cells: Any, privileged: bool, *extra: str)
     """The table's own notes, the privileged mark's, then provenance footnotes."""
     if isinstance(cells, dict):
         cells = [c for cs in cells.values() for c in cs]
-    return ([n for n in extra if n] + ([q.PRIVILEGED_NOTE] if privileged else [])
-            + q.superseded_notes(cells) + q.provenance_notes(db, cells))
+    return ([n for n in extra if n] + ([results.PRIVILEGED_NOTE] if privileged else [])
+            + results.superseded_notes(cells) + results.provenance_notes(db, cells))
 
 
 def _desc(stat: Stat | None) -> float:
@@ -80,13 +80,13 @@ def _desc(stat: Stat | None) -> float:
 def perseed(db: sqlite_utils.Database, tolerance: int = 3, ci: bool = False,
             matrix: str | None = None, superseded: bool = False) -> Table:
     """Hard detection rate (%) per seed at +-k, its mean, and R = min/max over seeds."""
-    conditions = _conditions(q.load_cells(db, matrix, superseded))
+    conditions = _conditions(results.load_cells(db, matrix, superseded))
     seeds = sorted({c.seed for cells in conditions.values() for c in cells})
 
     def row(_method, cells):
-        rates = q.detection_rates(cells, tolerance)
+        rates = agg.detection_rates(cells, tolerance)
         out: dict[str, Any] = {f"S{s}": 100 * rates[s] if s in rates else None for s in seeds}
-        out["Mean"] = q.detection_stat(cells, tolerance, ci)
+        out["Mean"] = agg.detection_stat(cells, tolerance, ci)
         out["Mean"] = Stat(out["Mean"].mean, None, out["Mean"].low, out["Mean"].high)
         out["R"] = stats.reliability(list(rates.values()))
         return out
@@ -114,8 +114,8 @@ def transitions(db: sqlite_utils.Database, tolerance: int = 3, ci: bool = False,
                 matrix: str | None = None, superseded: bool = False) -> Table:
     """Hard detection rate (%) per method x transition at +-k, pooled over seeds: the
     numbers of the `heatmap` figure."""
-    conditions = _conditions(q.load_cells(db, matrix, superseded))
-    rates = {k: q.transition_detection(cells, tolerance) for k, cells in conditions.items()}
+    conditions = _conditions(results.load_cells(db, matrix, superseded))
+    rates = {k: agg.transition_detection(cells, tolerance) for k, cells in conditions.items()}
     names = sorted({t for shown, _ in rates.values() for t in shown})
     detecting = {k: [c for c in cells if c.method in rates[k][1]]
                  for k, cells in conditions.items()}
@@ -152,16 +152,16 @@ def benefit(db: sqlite_utils.Database, tolerance: int = 3, ci: bool = False,
             superseded: bool = False) -> Table:
     """Post-switch collisions without detection vs the mean across detection methods."""
     name = "post_switch_collisions"
-    conditions = _conditions(q.load_cells(db, matrix, superseded),
-                             lambda cs: q.has_metric(cs, name))
+    conditions = _conditions(results.load_cells(db, matrix, superseded),
+                             lambda cs: agg.has_metric(cs, name))
     if not conditions:
         raise EmptyResult("no post-switch collision metrics stored (a domain with ee_distance)")
     rows = []
     for condition, cells in conditions.items():
         lead = {"Domain": condition} if len(conditions) > 1 else {}
-        off = [c for c in cells if c.role == q.NO_DETECTION]
-        on = [c for c in cells if c.role != q.NO_DETECTION]
-        without = q.metric_stat(off, name, ci) if off else None
+        off = [c for c in cells if c.role == results.NO_DETECTION]
+        on = [c for c in cells if c.role != results.NO_DETECTION]
+        without = agg.metric_stat(off, name, ci) if off else None
         # one stratum per (method, seed): each method weighs equally in the mean across methods
         v, s = [], []
         for c in on:
@@ -209,26 +209,26 @@ def full(db: sqlite_utils.Database, tolerance: int = 3, ci: bool = False,
          matrix: str | None = None,
          superseded: bool = False) -> Table:
     """Latency (mean, median, P75, over detected), false alarms, collisions per method."""
-    conditions = _conditions(q.load_cells(db, matrix, superseded))
+    conditions = _conditions(results.load_cells(db, matrix, superseded))
 
     def row(_method, cells):
-        lat_v, lat_s = q.per_episode(cells, lambda e: e.detection(tolerance).latency)
-        det_v, det_s = q.per_episode(
+        lat_v, lat_s = agg.per_episode(cells, lambda e: e.detection(tolerance).latency)
+        det_v, det_s = agg.per_episode(
             cells,
             lambda e: None if e.detection(tolerance).censored else e.detection(tolerance).latency,
         )
-        fa_v, fa_s = q.per_episode(cells, lambda e: float(e.detection(tolerance).false_alarms))
+        fa_v, fa_s = agg.per_episode(cells, lambda e: float(e.detection(tolerance).false_alarms))
         return {
-            "Latency": q.summarise(lat_v, lat_s, ci),
+            "Latency": agg.summarise(lat_v, lat_s, ci),
             "Median": float(np.median(lat_v)) if len(lat_v) else None,
             "P75": float(np.percentile(lat_v, 75)) if len(lat_v) else None,
-            "Lat. (detected)": q.summarise(det_v, det_s, ci),
-            "FA/ep": q.summarise(fa_v, fa_s, ci, sd=False),
-            "Post-Sw. Coll.": q.metric_stat(cells, "post_switch_collisions", ci),
-            "Total Coll.": q.metric_stat(cells, "total_collisions", ci),
-            "Type acc.": q.metric_stat(cells, "type_accuracy_post", ci),
-            "Right strat.": q.summarise(
-                *q.per_episode(cells, lambda e: e.metrics.get("strategy_correct")), ci, 100.0
+            "Lat. (detected)": agg.summarise(det_v, det_s, ci),
+            "FA/ep": agg.summarise(fa_v, fa_s, ci, sd=False),
+            "Post-Sw. Coll.": agg.metric_stat(cells, "post_switch_collisions", ci),
+            "Total Coll.": agg.metric_stat(cells, "total_collisions", ci),
+            "Type acc.": agg.metric_stat(cells, "type_accuracy_post", ci),
+            "Right strat.": agg.summarise(
+                *agg.per_episode(cells, lambda e: e.metrics.get("strategy_correct")), ci, 100.0
             ),
         }
 
@@ -270,17 +270,17 @@ def adaptation(db: sqlite_utils.Database, tolerance: int = 3, ci: bool = False,
                matrix: str | None = None,
                superseded: bool = False) -> Table:
     """Detection %, post-switch collisions, close-range time and total collisions."""
-    conditions = _conditions(q.load_cells(db, matrix, superseded),
-                             lambda cs: q.has_metric(cs, "crt"))
+    conditions = _conditions(results.load_cells(db, matrix, superseded),
+                             lambda cs: agg.has_metric(cs, "crt"))
     if not conditions:
         raise EmptyResult("no close-range time stored (a domain with ee_distance)")
 
     def row(_method, cells):
         return {
-            "Det%": q.detection_stat(cells, tolerance, ci),
-            "Post-Coll.": q.metric_stat(cells, "post_switch_collisions", ci),
-            "CRT": q.metric_stat(cells, "crt", ci),
-            "Total Coll.": q.metric_stat(cells, "total_collisions", ci),
+            "Det%": agg.detection_stat(cells, tolerance, ci),
+            "Post-Coll.": agg.metric_stat(cells, "post_switch_collisions", ci),
+            "CRT": agg.metric_stat(cells, "crt", ci),
+            "Total Coll.": agg.metric_stat(cells, "total_collisions", ci),
         }
 
     rows, rules, privileged = _method_rows(conditions, row)
@@ -304,12 +304,12 @@ def adaptation(db: sqlite_utils.Database, tolerance: int = 3, ci: bool = False,
 # ----------------------------------------------------------------------------- overcooked
 
 
-def _variants(cells: list[Cell]) -> dict[str, list[Cell]]:
+def _variants(cells: list[results.StoredCell]) -> dict[str, list[results.StoredCell]]:
     """Cells by condition x protocol (e.g. each Overcooked layout under v1 and v2)."""
-    def variant(c: Cell) -> str:
+    def variant(c: results.StoredCell) -> str:
         return c.condition if c.condition.endswith(c.protocol) else f"{c.condition} {c.protocol}"
 
-    return q.group(cells, variant)
+    return agg.group(cells, variant)
 
 
 def overcooked(db: sqlite_utils.Database, tolerance: int = 3, ci: bool = False,
@@ -318,21 +318,21 @@ def overcooked(db: sqlite_utils.Database, tolerance: int = 3, ci: bool = False,
     """Detection floor (mu - sigma, %) and CV across seeds per condition x protocol variant
     (the paper's: Overcooked layouts x v1/v2), of every cell in scope or, with `domain` (a
     domain plugin name or label; a matrix's `tables:` entry can give it), of that domain's."""
-    cells = q.load_cells(db, matrix, superseded)
+    cells = results.load_cells(db, matrix, superseded)
     if domain is not None:
         cells = [c for c in cells if domain in (c.domain, c.domain_label)]
         if not cells:
             raise EmptyResult(f"overcooked: no episodes of domain {domain!r} in scope")
     conditions = _variants(cells)
-    methods: dict[str, dict[str, list[Cell]]] = {}
+    methods: dict[str, dict[str, list[results.StoredCell]]] = {}
     for condition, cells in conditions.items():
-        for method, mcells in q.ordered_methods(cells).items():
+        for method, mcells in agg.ordered_methods(cells).items():
             methods.setdefault(method, {})[condition] = mcells
     rows = []
     for method, per in methods.items():
         row: dict[str, Any] = {"Method": method}
         for condition in conditions:
-            rates = list(q.detection_rates(per.get(condition, []), tolerance).values())
+            rates = list(agg.detection_rates(per.get(condition, []), tolerance).values())
             row[f"{condition} floor"] = 100 * stats.detection_floor(rates) if rates else None
             row[f"{condition} CV"] = stats.coefficient_of_variation(rates) if rates else None
         rows.append(row)
@@ -361,17 +361,17 @@ def cooking(db: sqlite_utils.Database, tolerance: int = 3, ci: bool = False,
             superseded: bool = False) -> Table:
     """Detection and soups delivered before / after the change per condition x protocol, of
     the cells whose domain reports soups (Overcooked's)."""
-    cells = q.load_cells(db, matrix, superseded)
-    conditions = {k: v for k, v in _variants(cells).items() if q.has_metric(v, "soups_before")}
+    cells = results.load_cells(db, matrix, superseded)
+    conditions = {k: v for k, v in _variants(cells).items() if agg.has_metric(v, "soups_before")}
     if not conditions:
         raise EmptyResult("no soups stored (a domain that reports a soups signal)")
 
     def row(_method, cells):
         return {
-            "Det%": q.detection_stat(cells, tolerance, ci),
-            "Soups before": q.metric_stat(cells, "soups_before", ci),
-            "Soups after": q.metric_stat(cells, "soups_after", ci),
-            "Reward": q.metric_stat(cells, "reward_total", ci),
+            "Det%": agg.detection_stat(cells, tolerance, ci),
+            "Soups before": agg.metric_stat(cells, "soups_before", ci),
+            "Soups after": agg.metric_stat(cells, "soups_after", ci),
+            "Reward": agg.metric_stat(cells, "reward_total", ci),
         }
 
     rows, rules, privileged = _method_rows(conditions, row)
@@ -396,10 +396,10 @@ def separability(db: sqlite_utils.Database, tolerance: int = 3, ci: bool = False
                  superseded: bool = False) -> Table:
     """Bhattacharyya distances of per-type Gaussian fits of embeddings, and silhouette, in a
     common whitened PCA projection (core/stats.py `separability`)."""
-    loaded = q.load_cells(db, matrix, superseded)
-    cells = q.group(loaded, lambda c: c.hash)  # a cell several matrices define is in each
+    loaded = results.load_cells(db, matrix, superseded)
+    cells = agg.group(loaded, lambda c: c.hash)  # a cell several matrices define is in each
     data: dict[tuple[str, str], tuple[list, list]] = {}
-    for trace in read_traces(db, cells):
+    for trace in results.read_traces(db, cells):
         embedding = trace.arrays.get("embedding")
         if embedding is None:
             continue
@@ -411,7 +411,7 @@ def separability(db: sqlite_utils.Database, tolerance: int = 3, ci: bool = False
             xs, ys = data.setdefault((cell.condition, cell.method), ([], []))
             xs.append(embedding.reshape(trace.steps, -1)[keep].astype(float))
             ys += [t for t, k in zip(trace.partner_type, keep, strict=True) if k]
-    results, shown, notes = [], [], []
+    found, shown, notes = [], [], []
     for (condition, method), (xs, ys) in data.items():
         if len({x.shape[1] for x in xs}) != 1:
             notes.append(f"{method} ({condition}): embeddings of several widths, left out.")
@@ -425,7 +425,7 @@ def separability(db: sqlite_utils.Database, tolerance: int = 3, ci: bool = False
             notes.append(f"{method} ({condition}): types {', '.join(sep.left_out)} have fewer "
                          f"than {stats.MIN_POINTS_PER_TYPE} points, left out.")
         shown += [c for c in loaded if (c.condition, c.method) == (condition, method)]
-        results.append({
+        found.append({
             "Domain": condition,
             "Method": method,
             "Min Dist.": sep.min_distance,
@@ -435,12 +435,12 @@ def separability(db: sqlite_utils.Database, tolerance: int = 3, ci: bool = False
             "Dim": sep.dim,
             "Points": len(ys),
         })
-    if not results:
+    if not found:
         raise EmptyResult("no traced embeddings of two or more partner types with at least "
                           f"{stats.MIN_POINTS_PER_TYPE} points each")
     order = list(dict.fromkeys(c.condition for c in loaded))  # storage order
-    results.sort(key=lambda r: (order.index(r["Domain"]), -r["Mean Dist."]))
-    several = len({r["Domain"] for r in results}) > 1
+    found.sort(key=lambda r: (order.index(r["Domain"]), -r["Mean Dist."]))
+    several = len({r["Domain"] for r in found}) > 1
     cols = [Column("Domain", align="l")] if several else []
     cols += [Column("Method", header="Model", align="l"), Column("Min Dist.", digits=2),
              Column("Mean Dist.", digits=2), Column("Silhouette", digits=2),
@@ -449,7 +449,7 @@ def separability(db: sqlite_utils.Database, tolerance: int = 3, ci: bool = False
     return Table(
         title="Representation analysis: type separability of embeddings",
         columns=cols,
-        rows=results,
+        rows=found,
         label="tab:separability",
         notes=_notes(db, shown, False,
                      "Traced embeddings (steps at or after warm-up, labelled by the true type), "
@@ -466,7 +466,7 @@ def separability(db: sqlite_utils.Database, tolerance: int = 3, ci: bool = False
 # ----------------------------------------------------------------------------- ablation
 
 
-def ablation_reference(detector: str, by_label: dict[str, list[Cell]]) -> str:
+def ablation_reference(detector: str, by_label: dict[str, list[results.StoredCell]]) -> str:
     """The full model when no reference is named: the configuration labelled with the
     detector plugin's own name, else the one with the fewest components switched off
     (boolean params set to false), first on ties."""
@@ -480,7 +480,7 @@ def ablation_reference(detector: str, by_label: dict[str, list[Cell]]) -> str:
     return min(by_label, key=switched_off)
 
 
-def _ablated(cells: list[Cell], reference: str | None) -> tuple[str, str | None]:
+def _ablated(cells: list[results.StoredCell], reference: str | None) -> tuple[str, str | None]:
     """(detector plugin, reference row label or None) of the ablation."""
     if reference is not None:
         hits = [c for c in cells if reference in (c.method, c.detector_label)]
@@ -489,7 +489,7 @@ def _ablated(cells: list[Cell], reference: str | None) -> tuple[str, str | None]
             raise EmptyResult(f"ablation: reference {reference!r} is not a configuration in "
                               f"scope; known: {known}")
         return hits[0].detector, hits[0].method
-    configs = {d: len({c.method for c in cs}) for d, cs in q.group(cells, lambda c: c.detector)
+    configs = {d: len({c.method for c in cs}) for d, cs in agg.group(cells, lambda c: c.detector)
                .items()}
     most = max(configs.values())
     candidates = [d for d, n in configs.items() if n == most]
@@ -506,20 +506,20 @@ def ablation(db: sqlite_utils.Database, tolerance: int = 3, ci: bool = False,
     each condition. `reference` (a row label; a matrix's `tables:` entry can give it) is
     the full model, and the rows are every configuration of its detector plugin. Without
     it, the detector with the most configurations in scope is ablated (ablation_reference)."""
-    detector, reference = _ablated(q.load_cells(db, matrix, superseded), reference)
-    cells = [c for c in q.load_cells(db, matrix, superseded) if c.detector == detector]
-    conditions = q.group(cells, lambda c: c.condition)
-    by_label = q.group(cells, lambda c: c.method)
+    detector, reference = _ablated(results.load_cells(db, matrix, superseded), reference)
+    cells = [c for c in results.load_cells(db, matrix, superseded) if c.detector == detector]
+    conditions = agg.group(cells, lambda c: c.condition)
+    by_label = agg.group(cells, lambda c: c.method)
     labels = list(by_label)
     reference = reference or ablation_reference(detector, by_label)
     loops = {cond: _loop(ccells) for cond, ccells in conditions.items()}
     table: dict[str, dict[str, Any]] = {label: {"Configuration": label} for label in labels}
     for condition, ccells in conditions.items():
-        in_condition = q.group(ccells, lambda c: c.method)
+        in_condition = agg.group(ccells, lambda c: c.method)
         for label, lcells in in_condition.items():
-            lat_v, lat_s = q.per_episode(lcells, lambda e: e.detection(tolerance).latency)
-            table[label][f"{condition} F1"] = q.f1_stat(lcells, tolerance)
-            table[label][f"{condition} Lat."] = q.summarise(lat_v, lat_s, ci)
+            lat_v, lat_s = agg.per_episode(lcells, lambda e: e.detection(tolerance).latency)
+            table[label][f"{condition} F1"] = agg.f1_stat(lcells, tolerance)
+            table[label][f"{condition} Lat."] = agg.summarise(lat_v, lat_s, ci)
         ref = table[reference]
         for label in in_condition:
             f1, ref_f1 = table[label].get(f"{condition} F1"), ref.get(f"{condition} F1")
@@ -557,7 +557,7 @@ def ablation(db: sqlite_utils.Database, tolerance: int = 3, ci: bool = False,
     )
 
 
-def _loop(cells: list[Cell]) -> str:
+def _loop(cells: list[results.StoredCell]) -> str:
     adapts = {c.adapts for c in cells}
     return "open-loop" if adapts == {False} else "closed-loop" if adapts == {True} else "mixed"
 
@@ -578,7 +578,7 @@ def operating(db: sqlite_utils.Database, tolerance: int = 3, ci: bool = False,
     if not (max_false_alarms > 0 and budget >= 0):
         raise EmptyResult(f"operating: expected max_false_alarms > 0 and budget >= 0; got "
                           f"{max_false_alarms} and {budget}")
-    found = q.openloop(db, q.load_cells(db, matrix, superseded), tolerance)
+    found = agg.openloop(db, results.load_cells(db, matrix, superseded), tolerance)
     if not found:
         raise EmptyResult("no open-loop scores stored (a matrix with openloop: {episodes: N})")
     by_hash = {f.cell.hash: f for f in found}
@@ -639,11 +639,11 @@ def _flat(spec: dict[str, Any], prefix: str = "") -> dict[str, Any]:
     return out
 
 
-def _differences(reference: Cell, cell: Cell) -> str:
+def _differences(reference: results.StoredCell, cell: results.StoredCell) -> str:
     """What `cell`'s resolved spec sets otherwise than `reference`'s, as 'key a → b' (the
     code versions, the seed and the label are not options; the domain and the detector's
     params are the same by pairing)."""
-    def options(c: Cell) -> dict[str, Any]:
+    def options(c: results.StoredCell) -> dict[str, Any]:
         flat = _flat({k: v for k, v in c.spec.items() if k not in ("code", "seed", "domain")})
         flat.pop("detector.label", None)
         return flat
@@ -664,25 +664,26 @@ def paired(db: sqlite_utils.Database, tolerance: int = 3, ci: bool = False,
     seeds, only its rows over all of them."""
     if matrix is None:
         raise EmptyResult("paired: name the matrix whose cells to pair (--matrix)")
-    stored = q.load_cells(db, None, superseded)  # every matrix's episodes, read once
+    stored = results.load_cells(db, None, superseded)  # every matrix's episodes, read once
     mine = sorted((c for c in stored if c.matrix == matrix),
-                  key=lambda c: (q.rank(c), c.method, c.seed))
+                  key=lambda c: (agg.rank(c), c.method, c.seed))
     if not mine:
-        q.load_cells(db, matrix, superseded)  # raises its EmptyResult naming the matrix
+        results.load_cells(db, matrix, superseded)  # raises its EmptyResult naming the matrix
     others = [c for c in stored if c.matrix != matrix]
     pairs = [(cell, other) for cell in mine for other in others
              if other.seed == cell.seed and other.detector == cell.detector
              and other.spec.get("domain") == cell.spec.get("domain")
              and other.spec["detector"]["params"] == cell.spec["detector"]["params"]]
     paired_cells = list({c.hash: c for pair in pairs for c in pair}.values())
-    curves = {v.cell.hash: v.curve for v in q.openloop(db, paired_cells, tolerance)}
-    groups: dict[tuple[str, str], list[tuple[Cell, Cell, set[int]]]] = {}
+    curves = {v.cell.hash: v.curve for v in agg.openloop(db, paired_cells, tolerance)}
+    Pair = tuple[results.StoredCell, results.StoredCell, set[int]]  # (cell, other, shared)
+    groups: dict[tuple[str, str], list[Pair]] = {}
     for cell, other in pairs:
         shared = {e.idx for e in cell.episodes} & {e.idx for e in other.episodes}
         if shared:
             groups.setdefault((cell.method, other.matrix), []).append((cell, other, shared))
 
-    def side(cells: list[Cell], shared: list[set[int]], seed: Any,
+    def side(cells: list[results.StoredCell], shared: list[set[int]], seed: Any,
              differs: str | None, areas: list[float] | None) -> dict[str, Any]:
         """One row over `cells` (one per seed), each on its shared episodes."""
         views = [replace(c, episodes=[e for e in c.episodes if e.idx in ep])
@@ -691,14 +692,15 @@ def paired(db: sqlite_utils.Database, tolerance: int = 3, ci: bool = False,
               for v in views]
         one = len(views) == 1
         return {"Method": cells[0].method, "Seed": seed, "Matrix": cells[0].matrix,
-                "Det": q.detection_stat(views, tolerance, ci),
-                "F1": q.cell_f1(views[0], tolerance) if one else q.f1_stat(views, tolerance),
+                "Det": agg.detection_stat(views, tolerance, ci),
+                "F1": agg.cell_f1(views[0], tolerance) if one else agg.f1_stat(views, tolerance),
                 "FA": fa[0] if one else Stat(float(np.mean(fa)), stats.spread(fa)),
                 "Area": None if areas is None else areas[0] if one else Stat(
                     float(np.mean(areas)), stats.spread(areas)),
                 "Episodes": sum(len(v.episodes) for v in views), "Differs": differs}
 
-    def area_pair(cell: Cell, other: Cell) -> tuple[float, float] | None:
+    def area_pair(cell: results.StoredCell, other: results.StoredCell
+                  ) -> tuple[float, float] | None:
         a, b = curves.get(other.hash), curves.get(cell.hash)
         if a is None or b is None or a.episodes != b.episodes:
             return None
@@ -757,12 +759,12 @@ def paired(db: sqlite_utils.Database, tolerance: int = 3, ci: bool = False,
 # ----------------------------------------------------------------------------- inference
 
 
-def _latency_label(row: dict[str, Any]) -> str:
+def _latency_label(bench: results.Benchmark) -> str:
     """The detector's name, with the options it was timed with unless they were its defaults
     (`regime bench latency --param`), so such a row never stands for the default."""
-    options = q.loads(row.get("figures"), {}).get("options") or {}
+    options = bench.figures.get("options") or {}
     given = ", ".join(f"{k}={v}" for k, v in sorted(options.items()))
-    return f"{row['name']} ({given})" if given else row["name"]
+    return f"{bench.name} ({given})" if given else bench.name
 
 
 def inference(db: sqlite_utils.Database, tolerance: int = 3, ci: bool = False,
@@ -770,27 +772,24 @@ def inference(db: sqlite_utils.Database, tolerance: int = 3, ci: bool = False,
               superseded: bool = False) -> Table:
     """Per-step latency of each detector from the latest stored latency benchmark; with
     `matrix`, the latest of those run for that matrix or for none in particular."""
-    if "benchmarks" not in db.table_names():
-        raise EmptyResult("no benchmarks stored (run `regime bench latency`)")
-    latest: dict[tuple[str, str], dict[str, Any]] = {}
-    for row in db.query("select * from benchmarks where kind = 'latency' order by id"):
-        if matrix is None or row.get("matrix") in (None, "", matrix):
-            latest[(_latency_label(row), row["mode"] or "")] = row
+    latest: dict[tuple[str, str], results.Benchmark] = {}
+    for bench in results.load_benchmarks(db, "latency"):
+        if matrix is None or bench.matrix in (None, "", matrix):
+            latest[(_latency_label(bench), bench.mode or "")] = bench
     if not latest:
         raise EmptyResult("no latency benchmark stored (run `regime bench latency`)")
-    dirty = sorted({r["git_commit"][:7] for r in latest.values()
-                    if r.get("git_dirty") and r.get("git_commit")})
+    dirty = sorted({b.git_commit[:7] for b in latest.values() if b.git_dirty and b.git_commit})
     rows = []
-    for (name, mode), row in sorted(latest.items(), key=lambda kv: kv[1]["mean_ms"] or np.inf):
-        mean = row["mean_ms"]
+    for (name, mode), bench in sorted(latest.items(), key=lambda kv: kv[1].mean_ms or np.inf):
+        mean = bench.mean_ms
         rows.append({
             "Method": name,
             "Mode": mode,
-            "Params": row["params"],
+            "Params": bench.params,
             "Mean (ms)": mean,
-            "P99 (ms)": row["p99_ms"],
+            "P99 (ms)": bench.p99_ms,
             "Budget": f"{100 * mean / CONTROL_BUDGET_MS:.1f}%" if mean is not None else None,
-            "Host": row["host"] or "",
+            "Host": bench.host or "",
         })
     return Table(
         title=f"Inference latency per step (budget: {CONTROL_BUDGET_MS:.0f} ms control step)",

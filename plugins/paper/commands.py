@@ -119,6 +119,8 @@ def report(
 ) -> None:
     """Write the paper's tables and figures beside ours, the scale run at and a verdict per
     claim."""
+    from regime import results
+
     from . import report as rep
     from .claims import load_claims
     from .paper import DataError, load_paper
@@ -138,8 +140,7 @@ def report(
         if not path.parent.is_dir():
             fail(f"{option}: {path.parent} is not a folder")
     registry = load_registry()
-    stored = {r[0] for r in store.db.execute("select distinct matrix from runs")} \
-        if "runs" in store.db.table_names() else set()
+    stored = {run.matrix for run in results.load_runs(store.db)}
     if not sources and not stored & set(paper.protocols) and \
             {f"{name}{REDUCED}" for name in paper.protocols} & stored:
         err.print(f"{db} holds no full-size paper matrix but their reduced copies: "

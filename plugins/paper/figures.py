@@ -6,13 +6,12 @@ from __future__ import annotations
 
 import base64
 import inspect
-import json
 import shutil
 import tempfile
 from pathlib import Path
 from typing import Any
 
-from regime import EmptyResult, Registry
+from regime import EmptyResult, Registry, results
 
 from .document import Block, Figure, Heading, Paragraph
 from .paper import Paper
@@ -22,11 +21,8 @@ MEDIA = {".svg": "image/svg+xml", ".png": "image/png"}  # what a page shows, pre
 
 def listed(db: Any, matrix: str) -> tuple[list[dict[str, Any]], list[int]]:
     """(the figure entries, the tolerances) of `matrix` as its latest run stored them."""
-    if "runs" not in db.table_names():
-        return [], []
-    row = db.execute("select matrix_json from runs where matrix = ? and matrix_json is not "
-                     "null order by id desc limit 1", [matrix]).fetchone()
-    spec = json.loads(row[0]) if row else {}
+    specs = [r.spec for r in results.load_runs(db) if r.matrix == matrix and r.spec is not None]
+    spec = specs[-1] if specs else {}
     return spec.get("figures") or [], spec.get("tolerances") or []
 
 

@@ -18,8 +18,7 @@ from typing import Any
 
 import sqlite_utils
 
-from regime import EmptyResult, Registry, Stat, Table, format_value
-from regime.plugins.metrics import query as q
+from regime import EmptyResult, Registry, Stat, Table, format_value, results
 
 from .claims import FAILS, HOLDS, NOT_COMPARABLE, Claim, Verdict, describe, judge
 from .document import Block, Bullets, Grid, Heading, Paragraph, to_html, to_markdown
@@ -66,7 +65,7 @@ class OurTables:
         self.registry = registry
         self.sources = sources or {}
         self._tables: dict[tuple, Table | Missing] = {}
-        self._cells: dict[Source, list[q.Cell]] = {}
+        self._cells: dict[Source, list[results.StoredCell]] = {}
 
     def source(self, matrix: str) -> Source:
         return self.sources.get(matrix, Source(matrix))
@@ -77,13 +76,13 @@ class OurTables:
     def condition(self, matrix: str | None) -> str | None:
         return self.source(matrix).condition if matrix is not None else None
 
-    def cells(self, matrix: str | None) -> list[q.Cell]:
+    def cells(self, matrix: str | None) -> list[results.StoredCell]:
         if matrix is None:
             return []
         source = self.source(matrix)
         if source not in self._cells:
             try:
-                cells = q.load_cells(self.db, source.matrix)
+                cells = results.load_cells(self.db, source.matrix)
             except EmptyResult:
                 cells = []
             self._cells[source] = [c for c in cells if source.condition in (None, c.condition)]
@@ -128,7 +127,7 @@ def our_value(value: Any, column: Any) -> Value | Missing:
 
 
 def _label(row: dict[str, Any], key: str) -> str:
-    return str(row.get(key, "")).removesuffix(q.PRIVILEGED_MARK)
+    return str(row.get(key, "")).removesuffix(results.PRIVILEGED_MARK)
 
 
 class PaperView:
@@ -168,7 +167,7 @@ class OurView:
     spec: PaperTable
     paper: Paper
     table: Table | Missing
-    cells: list[q.Cell]
+    cells: list[results.StoredCell]
     variant: dict[str, str] = field(default_factory=dict)
     paper_rows: list[str] = field(default_factory=list)
     condition: str | None = None  # only this condition's rows, where the table has several
@@ -221,7 +220,7 @@ class OurView:
         taken = {id(m) for m in (self.match(r) for r in self.paper_rows) if isinstance(m, dict)}
         return [r for r in self._candidates() if id(r) not in taken]
 
-    def row_cells(self, row: dict[str, Any]) -> list[q.Cell]:
+    def row_cells(self, row: dict[str, Any]) -> list[results.StoredCell]:
         label = _label(row, self.spec.ours.key)
         return [c for c in self.cells if c.detector_label == label]
 
@@ -265,7 +264,7 @@ def judge_all(tables: OurTables, paper: Paper, claims: Iterable[Claim]) -> list[
 # ----------------------------------------------------------------------------- sections
 
 
-def _counts(cells: list[q.Cell]) -> tuple[str, str]:
+def _counts(cells: list[results.StoredCell]) -> tuple[str, str]:
     if not cells:
         return DASH, DASH
     return str(len({c.seed for c in cells})), str(sum(len(c.episodes) for c in cells))
@@ -281,7 +280,7 @@ def _spread(values: Iterable[Any]) -> tuple[float | None, str]:
     return None, f"{shown[0]:,}–{shown[-1]:,}"
 
 
-def scale_of(cells: list[q.Cell]) -> dict[str, tuple[float | None, str]]:
+def scale_of(cells: list[results.StoredCell]) -> dict[str, tuple[float | None, str]]:
     """What a matrix was run at, read from its stored cell specs and episodes."""
     training = [c.spec["training"] for c in cells if "training" in c.spec]
     per_method: dict[str, int] = {}
@@ -480,13 +479,13 @@ def claims_section(judged: list[Judged], paper: Paper, tables: OurTables) -> lis
 def provenance_section(db: sqlite_utils.Database, matrices: Iterable[str]) -> list[Block]:
     names = set(matrices)
     rows = []
-    for run in db.query("select * from runs order by id"):
-        if run.get("matrix") not in names:
+    for run in results.load_runs(db):
+        if run.matrix not in names:
             continue
-        dirty = run.get("git_dirty")
-        rows.append([str(run["id"]), str(run.get("matrix")), (run.get("git_commit") or DASH)[:10],
+        dirty = run.git_dirty
+        rows.append([str(run.id), str(run.matrix), (run.git_commit or DASH)[:10],
                      DASH if dirty is None else "yes" if dirty else "no",
-                     str(run.get("status") or DASH), str(run.get("command") or DASH)])
+                     str(run.status or DASH), str(run.command or DASH)])
     if not rows:
         return []
     blocks: list[Block] = [Heading("Runs"), Grid(["Run", "Matrix", "Commit", "Dirty tree",
@@ -546,8 +545,7 @@ def paired_matrices(tables: OurTables, paper: Paper) -> dict[str, Table]:
     detector and params (the `paired` table), with that table."""
     sources = {tables.stored(m) for m in paper.protocols}
     found = {}
-    for (matrix,) in tables.db.execute("select matrix from runs group by matrix order by "
-                                       "min(id)"):
+    for matrix in dict.fromkeys(run.matrix for run in results.load_runs(tables.db)):
         if matrix in sources or matrix is None:
             continue
         table = tables.table("paired", matrix, DEFAULT_TOLERANCE, seeds=False)
