@@ -917,9 +917,9 @@ def bench_env(
         cls = registry.get("domain", domain)
     except PluginError as exc:
         fail(f"--domain: {exc}")
-    if not hasattr(cls, "bench"):
-        fail(f"--domain: domain {domain!r} has no benchmark")
     figures = cls.bench(steps=steps)
+    if figures is None:
+        fail(f"--domain: domain {domain!r} has no benchmark")
     _print_figures([{"domain": domain, **figures}], format, f"bench env: {domain}")
 
 

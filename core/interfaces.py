@@ -237,6 +237,8 @@ class Environment(ABC):
     Config: ClassVar[type[PluginConfig]] = EmptyConfig
     code_version: ClassVar[int] = 1  # bump when behaviour changes: part of every cell's identity
     info: DomainInfo
+    # the schedule protocols a matrix may ask of this domain (`protocol:`), the first the default
+    protocols: ClassVar[tuple[str, ...]] = ("single-switch",)
     # how `regime bench observability` measures a change of the partner's actions
     action_change: ClassVar[ActionChange] = ActionChange()
     # set by the observability bench: sees every partner action (`partner_act`); None in runs
@@ -245,6 +247,12 @@ class Environment(ABC):
     def __init__(self, config: PluginConfig | None, partners: Mapping[str, PartnerPolicy]):
         self.config = config or self.Config()
         self.partners = dict(partners)
+
+    @classmethod
+    def bench(cls, steps: int = 400) -> dict[str, float] | None:
+        """The domain's own speed figures for `regime bench env` (steps per second, ...);
+        None: it has none."""
+        return None
 
     def partner_act(self, policy: PartnerPolicy, view: Any) -> Any:
         """The acting partner policy's action for `view`. Domains ask for every partner action

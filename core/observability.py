@@ -587,7 +587,7 @@ def watched_domains(registry: Any, domain: str | None, protocol: str | None,
             raise ValueError(f"--domain: expected one of {labels}; got {domain!r}")
         return [resolve_domain(matrix, d, registry) for d in entries]
     cls = registry.get("domain", domain)
-    protocol = protocol or getattr(cls, "protocols", ("single-switch",))[0]
+    protocol = protocol or cls.protocols[0]
     entry = DomainEntry(name=domain, protocol=protocol)
     bare = Matrix(name="bench-observability", seeds=[0], episodes_per_seed=1, domains=[entry],
                   detectors=[{"name": "unused"}])  # resolve_domain reads only the domain

@@ -97,7 +97,7 @@ class _PluginChecks:
             return
         options_valid = self.config(cls, entry.options, ("domains", i, "options"))
         partners = self.partners(i, entry)
-        protocols = getattr(cls, "protocols", ("single-switch",))
+        protocols = cls.protocols
         if entry.protocol not in protocols:
             self.report(("domains", i, "protocol"),
                         f"expected one of {list(protocols)}; got {entry.protocol!r}")
