@@ -317,7 +317,7 @@ def run(
         f"{summary.episodes_skipped} already stored -> {summary.db}"
     )
     if profile:
-        from regime.core.bench import domain_floors
+        from regime.core.benchmarks.speed import domain_floors
 
         _print_profile(summary.timings, workers, domain_floors(registry, summary.matrix),
                        f"profile of run {summary.run_id}")
@@ -548,7 +548,7 @@ def open_store(db: Path, create: bool = True) -> Any:
 def store_matrix_latency(store: Any, registry: Any, spec: Any, steps: int) -> None:
     """The per-step latency of the matrix's detectors, as it configures them (the
     `inference` table's figures), into the db's benchmarks."""
-    from regime.core import bench
+    from regime.core.benchmarks import speed as bench
 
     store_latency(store, bench.matrix_latency(registry, spec, steps), spec.name)
 
@@ -599,7 +599,7 @@ def measured_cost(db: Any, registry: Any, paths: list[Path], workers: int
                   ) -> dict[str, Any] | None:
     """`regime bench cost`'s row for all of `paths` run in order on `workers`, priced from
     the times `db` stores; None when it stores none."""
-    from regime.core.cost import estimate, measured_prices
+    from regime.core.benchmarks.cost import estimate, measured_prices
 
     prices = measured_prices(db)
     if not prices.step_s:
@@ -841,7 +841,7 @@ def audit(
         if name in conformance.SYNTHETIC:
             infos[name] = conformance.SYNTHETIC[name]
             continue
-        from regime.core.bench import resolve_info
+        from regime.core.benchmarks.speed import resolve_info
 
         try:
             infos[name] = resolve_info(registry, name)
@@ -941,7 +941,7 @@ def bench_adaptation(
     format: Annotated[str, typer.Option("--format")] = "rich",
 ) -> None:
     """Closed-loop no-detect vs oracle: post-switch collisions, CRT, task progress."""
-    from regime.core import bench
+    from regime.core.benchmarks import speed as bench
     from regime.core.matrix import MatrixError
     from regime.core.registry import PluginError
 
@@ -1018,7 +1018,7 @@ def bench_observability(
     """What a domain lets any detector see of a switch: per ordered transition, how soon the
     new type's actions depart from a shadow of the old type's, pseudo-switches within types,
     a jump rule's detection and how far a short window tells the type (open-loop episodes)."""
-    from regime.core import observability as obs
+    from regime.core.benchmarks import observability as obs
     from regime.core.matrix import MatrixError, load_matrix
     from regime.core.registry import PluginError
     from regime.core.store import Store, StoreError
@@ -1084,7 +1084,7 @@ def bench_latency(
     """Per-step latency at batch 1 for each detector (the inference table), its networks'
     share, the framework's floor (a no-op learned detector) and ratios to a same-size eager
     model timed in the same rounds."""
-    from regime.core import bench
+    from regime.core.benchmarks import speed as bench
     from regime.core.registry import PluginError
     from regime.core.store import Store, StoreError
 
@@ -1128,7 +1128,7 @@ def bench_store(
 ) -> None:
     """Bytes per stored cell, episode and traced step (measured on DB's rows), and the
     projected size of the matrices run in full."""
-    from regime.core import store_bench
+    from regime.core.benchmarks import store as store_bench
     from regime.core.matrix import MatrixError, load_matrix
     from regime.core.store import StoreError
 
@@ -1231,9 +1231,9 @@ def bench_cost(
     format: Annotated[str, typer.Option("--format")] = "rich",
 ) -> None:
     """Estimate what running MATRICES costs on N machines, from the per-step and per-fit
-    times stored in DB (an estimate: see regime.core.cost). Each matrix alone, then all of
-    them run one after another, sharing what the caches share."""
-    from regime.core.cost import estimate, measured_prices
+    times stored in DB (an estimate: see regime.core.benchmarks.cost). Each matrix alone,
+    then all of them run one after another, sharing what the caches share."""
+    from regime.core.benchmarks.cost import estimate, measured_prices
     from regime.core.store import Store, StoreError
 
     registry = _registry()
@@ -1285,8 +1285,8 @@ def bench_matrix(
     short fits, in a throwaway db and cache: every stage of the real runner) and project the
     full matrix's cost from it: per stage and detector, CPU hours, wall hours on the
     runner's schedule, and the cost over the floors (raw simulator + training loops)."""
-    from regime.core import bench
-    from regime.core.cost import Shared, estimate, sampled_prices
+    from regime.core.benchmarks import speed as bench
+    from regime.core.benchmarks.cost import Shared, estimate, sampled_prices
     from regime.core.matrix import expand
 
     registry = _registry()
@@ -1338,7 +1338,7 @@ def bench_train(
     against a naive per-step loop, for 64 x 50-step windows and 16 whole 200-step episodes."""
     from pydantic import ValidationError
 
-    from regime.core import bench
+    from regime.core.benchmarks import speed as bench
     from regime.core.registry import PluginError
 
     registry = _registry()
@@ -1385,7 +1385,7 @@ def bench_sweep(
     import yaml
     from pydantic import ValidationError
 
-    from regime.core import bench
+    from regime.core.benchmarks import speed as bench
     from regime.core.registry import PluginError
 
     registry = _registry()
@@ -1463,7 +1463,7 @@ def bench_diagnose(
     """Why a detector detects what it does, on training and validation episodes only:
     learning curves per loss term, the switch head's calibration, and variants (switch
     weighting, pathways, windows vs whole episodes) fitted like `regime run`'s cells."""
-    from regime.core import diagnose
+    from regime.core.benchmarks import diagnose
 
     registry = _registry()
     spec, label = _matrix_domain(matrix, domain, registry, overrides)

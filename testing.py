@@ -131,7 +131,7 @@ def regime_subject(request: pytest.FixtureRequest, regime_registry: Registry,
         elif domain in SYNTHETIC:
             info = SYNTHETIC[domain]
         else:
-            from regime.core.bench import resolve_info
+            from regime.core.benchmarks.speed import resolve_info
 
             info = resolve_info(regime_registry, domain)
         workdir = tmp_path_factory.mktemp(f"conformance-{name}-{domain}-{state}")

@@ -145,7 +145,7 @@ class DetectorOutput:
 @dataclass(frozen=True)
 class ActionDistribution:
     """What a partner policy does at one step before its random draw: the observability bench
-    (core/observability.py) compares it with what the previous type would have done.
+    (core/benchmarks/observability.py) compares it with what the previous type would have done.
 
     Continuous: the action is clip(mean + sd * N(0, 1), *clip) per component (sd 0: that
     component is deterministic). Discrete: `probs[i]` is the chance of action index i.

@@ -1,4 +1,5 @@
-"""Open-loop comparison of detectors on one domain of a matrix (`regime.core.bench.small_run`):
+"""Open-loop comparison of detectors on one domain of a matrix
+(`regime.core.benchmarks.speed.small_run`):
 fit on training episodes, calibrate on validation episodes, score held-out open-loop episodes
 (seeds disjoint from both). A measurement, never a selection: sweeps are `regime bench sweep`.
 
@@ -29,7 +30,7 @@ def main(argv: list[str]) -> int:
 
     import torch
 
-    from regime.core.bench import small_run
+    from regime.core.benchmarks.speed import small_run
     from regime.core.matrix import MatrixError, load_matrix, resolve_domain
     from regime.core.registry import load_registry
 

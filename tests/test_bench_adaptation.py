@@ -11,7 +11,7 @@ from oneline import one_line_error
 from typer.testing import CliRunner
 
 from regime.cli import app
-from regime.core import bench
+from regime.core.benchmarks import speed as bench
 from regime.core.dataset import episode_schedule
 from regime.core.episode import run_episode
 from regime.core.factory import make_environment

@@ -4,7 +4,7 @@ import json
 
 import pytest
 
-from regime.core.cost import Prices, estimate, measured_prices
+from regime.core.benchmarks.cost import Prices, estimate, measured_prices
 from regime.core.matrix import load_matrix
 from regime.core.registry import load_registry
 from regime.core.store import Store

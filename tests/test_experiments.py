@@ -75,7 +75,7 @@ def test_reduced_matrices_keep_every_method_seed_and_transition(name, registry):
 def test_reduced_extended_and_ablation_share_paper_main_r_fits(registry):
     """paper-extended-r trains on paper-main-r's 200-step domain, so its learned cells of
     seeds 0-4 (and the ablation's Full UA-ToM on ManiSkill) are paper-main-r's checkpoints."""
-    from regime.core.cost import fit_key
+    from regime.core.benchmarks.cost import fit_key
 
     def cells(name):
         return expand(load_matrix(ROOT / "reduced" / f"{name}-r.yaml", registry), registry)

@@ -12,7 +12,7 @@ from typer.testing import CliRunner
 
 from regime import ActionDistribution, PartnerPolicy, Schedule
 from regime.cli import app
-from regime.core import observability as obs
+from regime.core.benchmarks import observability as obs
 from regime.core.episode import run_episode
 from regime.core.factory import make_environment
 from regime.core.interfaces import ActionChange

@@ -13,7 +13,7 @@ from oneline import one_line_error
 from typer.testing import CliRunner
 
 from regime.cli import app
-from regime.core.bench import resolve_info
+from regime.core.benchmarks.speed import resolve_info
 from regime.core.matrix import Training
 from regime.core.registry import load_registry
 from regime.core.training import LearnedConfig

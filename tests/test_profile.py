@@ -1,5 +1,5 @@
 """Where a run's time goes (core/profile.py) and the projection priced from a sample run
-(core/cost.py: sampled_prices), on real runs of a small Overcooked matrix with a learned
+(core/benchmarks/cost.py: sampled_prices), on real runs of a small Overcooked matrix with a learned
 detector; the checkpoint cache sharing fits that the projection counts once."""
 
 import json
@@ -11,8 +11,9 @@ import pytest
 from typer.testing import CliRunner
 
 from regime.cli import app
-from regime.core import bench, profile
-from regime.core.cost import Shared, estimate, fit_key, sampled_prices
+from regime.core import profile
+from regime.core.benchmarks import speed as bench
+from regime.core.benchmarks.cost import Shared, estimate, fit_key, sampled_prices
 from regime.core.matrix import expand, load_matrix
 from regime.core.registry import load_registry
 from regime.core.runner import run_matrix

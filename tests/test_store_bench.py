@@ -6,7 +6,7 @@ import sqlite_utils
 from typer.testing import CliRunner
 
 from regime.cli import app
-from regime.core import store_bench
+from regime.core.benchmarks import store as store_bench
 from regime.core.matrix import load_matrix
 from regime.core.registry import load_registry
 from regime.core.runner import run_matrix

@@ -1,11 +1,11 @@
-"""core/bench.py returns the figures the CLI prints (no timing is asserted)."""
+"""core/benchmarks/speed.py returns the figures the CLI prints (no timing is asserted)."""
 
 from __future__ import annotations
 
 import pytest
 
 from regime import DomainInfo
-from regime.core import bench
+from regime.core.benchmarks import speed as bench
 from regime.core.matrix import Matrix
 from regime.core.registry import load_registry
 

@@ -1,5 +1,5 @@
 """The work a cell needs, as plain descriptions: the scheduler runs them, the cost
-projection (core/cost.py) prices them."""
+projection (core/benchmarks/cost.py) prices them."""
 
 from __future__ import annotations
 
