@@ -1,5 +1,6 @@
 """`regime bench observability`: the measures on hand-made episodes, and the watch on the real
-Overcooked game (the shadow never perturbs the episode and continues the old type exactly)."""
+ManiSkill and Overcooked games (the shadow never perturbs the episode and continues the old
+type exactly)."""
 
 from __future__ import annotations
 
@@ -10,7 +11,7 @@ import numpy as np
 import pytest
 from typer.testing import CliRunner
 
-from regime import ActionDistribution, PartnerPolicy, Schedule
+from regime import ActionDistribution, PartnerPolicy, Schedule, hookimpl
 from regime.cli import app
 from regime.core.benchmarks import observability as obs
 from regime.core.episode import run_episode
@@ -177,7 +178,7 @@ def test_the_default_draw_is_a_clipped_gaussian_on_the_noisy_components():
     assert np.allclose(action, np.clip([0.5 + 0.1 * z[0], 0.99 + 0.1 * z[1], -1.0], -1, 1))
 
 
-def test_a_domain_whose_partners_hide_their_distribution_is_reported(registry):
+def test_a_domain_whose_partners_hide_their_distribution_is_reported():
     class Blind(PartnerPolicy):
         name, domain = "blind", "overcooked"
 
@@ -188,13 +189,70 @@ def test_a_domain_whose_partners_hide_their_distribution_is_reported(registry):
         def decide(self, view):
             return ActionDistribution(probs=np.ones(6) / 6)
 
+    class ThirdParty:
+        @hookimpl
+        def regime_register_partners(self, register):
+            register("blind", Blind, domain="overcooked")
+
     assert not Blind.observable() and Seeing.observable()
-    spec = {"name": "overcooked", "partners": ["lazy", "reliable"]}
+    registry = load_registry(extra_plugins=[("blind-partner", ThirdParty())])
+    spec = {"name": "overcooked", "label": "overcooked", "partners": ["lazy", "blind"]}
     problem = obs.check_observable(registry, spec)
-    if problem is not None:  # the built-in Overcooked cooks do not expose theirs yet
-        assert "does not support observability" in problem and "lazy" in problem
-        result = CliRunner().invoke(app, ["bench", "observability", "--domain", "overcooked"])
-        assert result.exit_code == 2 and "does not support observability" in result.output
+    assert "does not support observability" in problem and "['blind']" in problem
+    with pytest.raises(ValueError, match="does not support observability"):
+        obs.observability(registry, spec, seed=0, episodes=1)
+
+
+@pytest.fixture(scope="module")
+def kitchen(registry):
+    spec = {"name": "overcooked", "partners": ["erratic", "lazy", "reliable", "saboteur"],
+            "options": {"layout": "cramped_room"}}
+    return make_environment(spec, registry)
+
+
+def test_the_kitchen_watch_never_changes_the_episode(kitchen):
+    schedule = Schedule((("cooperative", 0), ("reliable", 20), ("saboteur", 45)), scored=2)
+    plain = watched_run(kitchen, schedule, 3, 80)
+    watch = obs.PartnerWatch()
+    watched = watched_run(kitchen, schedule, 3, 80, watch)
+    assert np.array_equal(plain.partner_actions(), watched.partner_actions())
+    assert watch.shadows[19] is None and watch.shadows[20] is not None  # the warm-up's
+    assert [d.phase for d in watch.dists[:20]] == ["warmup"] * 20
+    assert all(np.isclose(d.probs.sum(), 1.0) for d in watch.dists)
+
+
+def test_the_kitchen_shadow_continues_the_warm_up_and_the_old_type_exactly(kitchen):
+    # every type plays the same warm-up, so a warm-up that lasts longer is the shadow's
+    # continuation at t_div; and a type that goes on is the shadow's continuation at t_s
+    t_div, ts = 20, 45
+    longer = obs.PartnerWatch()
+    watched_run(kitchen, Schedule((("cooperative", 0), ("lazy", 300)), scored=1), 8, ts + 1,
+                longer)
+    on = obs.PartnerWatch()
+    watched_run(kitchen, Schedule((("cooperative", 0), ("reliable", t_div)), scored=1), 8,
+                ts + 1, on)
+    switched = obs.PartnerWatch()
+    watched_run(kitchen, Schedule((("cooperative", 0), ("reliable", t_div), ("lazy", ts)),
+                                  scored=2), 8, ts + 1, switched)
+    assert np.array_equal(switched.shadows[t_div].probs, longer.dists[t_div].probs)
+    assert np.array_equal(switched.shadows[ts].probs, on.dists[ts].probs)
+    assert not np.array_equal(switched.dists[ts].probs, on.dists[ts].probs)
+
+
+def test_bench_json_on_overcooked(tmp_path):
+    result = CliRunner().invoke(app, ["bench", "observability", "--domain", "overcooked",
+                                      "--protocol", "v2", "--episodes", "12", "--seed", "1000",
+                                      "--format", "json", "--db", str(tmp_path / "o.db")])
+    assert result.exit_code == 0, result.output
+    figures = json.loads(result.output)
+    assert figures["action_kind"] == "discrete" and figures["change_window"] == 3
+    overall = figures["overall"]
+    assert overall["episodes"] == 12
+    for share in [*overall["diverged_within"].values(), *overall["window_accuracy"].values()]:
+        assert 0.0 <= share <= 1.0
+    assert {t["transition"] for t in figures["transitions"]} == {
+        f"{a}->{b}" for a in ("erratic", "lazy", "reliable", "saboteur")
+        for b in ("erratic", "lazy", "reliable", "saboteur") if a != b}
 
 
 @pytest.mark.slow

@@ -229,3 +229,40 @@ def test_other_layouts_play_both_protocols(registry, layout):
         labels = [r.partner_type for r in trace.records]
         assert labels[schedule.switch_time] == schedule.segments[schedule.scored][0]
         assert set(labels) == {name for name, _ in schedule.segments}
+
+
+# sha256 of the partner actions of 12 episodes (below) played by the cooks as they were before
+# they exposed their distribution (decide/draw, issue 18): acting through decide/draw must
+# play the very same episodes, so every stored Overcooked cell keeps its meaning
+BEFORE_DECIDE = "a83ba2b41985417e8aeed2922b5c5879bd7beb03d88b752ca07cd34d520fef52"
+
+
+def test_acting_through_decide_and_draw_plays_the_same_episodes_as_before(env):
+    import hashlib
+    import json
+    from itertools import permutations
+
+    digest = hashlib.sha256()
+    pairs = permutations(["reliable", "lazy", "saboteur", "erratic"], 2)
+    for i, (before, after) in enumerate(pairs):
+        schedule = Schedule((("cooperative", 0), (before, 20), (after, 50)), scored=2)
+        trace = play(env, schedule, 300 + i, 120)
+        digest.update(json.dumps([r.partner_action for r in trace.records]).encode())
+    assert digest.hexdigest() == BEFORE_DECIDE
+
+
+def test_a_pick_says_how_often_its_draw_takes_each_action():
+    from regime.plugins.overcooked.compat import Action
+    from regime.plugins.overcooked.cook import either, random_key, random_motion, uniform
+
+    picks = {
+        "motion": random_motion(0.3),
+        "key or motion": either(0.5, random_key(), random_motion(0.9)),
+        "side step": uniform([Action.STAY, (0, 1), (1, 0)]),
+    }
+    rng = np.random.default_rng(5)
+    for name, pick in picks.items():
+        assert pick.probs.sum() == pytest.approx(1.0), name
+        drawn = [Action.ACTION_TO_INDEX[pick.sample(rng)] for _ in range(20000)]
+        freq = np.bincount(drawn, minlength=len(pick.probs)) / len(drawn)
+        assert np.abs(freq - pick.probs).max() < 0.015, (name, freq, pick.probs)

@@ -97,6 +97,9 @@ class Kitchen:
     mlam: MediumLevelActionManager
     mp: MotionPlanner
 
+    def __deepcopy__(self, memo: dict) -> Kitchen:
+        return self  # read-only planning tables: a copied policy (a bench shadow) shares them
+
 
 def load_layout(name: str) -> Kitchen:
     """A layout and its planners, computed once per machine and loaded once per process.

@@ -13,12 +13,20 @@ np.random).
 from __future__ import annotations
 
 from collections import defaultdict
-from dataclasses import dataclass
+from collections.abc import Callable
+from dataclasses import dataclass, replace
 from typing import Any
 
 import numpy as np
 
-from regime.plugins.overcooked.compat import Action, Direction, Kitchen, greedy_goals
+from regime import ActionDistribution
+from regime.plugins.overcooked.compat import (
+    Action,
+    Direction,
+    Kitchen,
+    greedy_goals,
+    sample_action,
+)
 
 
 @dataclass(frozen=True)
@@ -163,11 +171,50 @@ def thief(k: Kitchen, state, index: int) -> list:
     return _valid(k, state, index, goals)
 
 
-def random_motion(rng: np.random.Generator, stay_prob: float):
+@dataclass(frozen=True)
+class Pick(ActionDistribution):
+    """A step's action distribution over Action.INDEX_TO_ACTION (`probs`) with the seeded
+    draw that takes it: `sample(rng)` makes exactly the Generator calls the scripted cooks
+    have always made, so acting through decide/draw plays the same episodes as before."""
+
+    sample: Callable[[np.random.Generator], Any] | None = None
+    at: Any = None  # the mover's (position, orientation) when it decided (its bookkeeping)
+    other: Any = None  # the other player's position then
+
+
+def _one_hot(action) -> np.ndarray:
+    probs = np.zeros(len(Action.ALL_ACTIONS))
+    probs[Action.ACTION_TO_INDEX[action]] = 1.0
+    return probs
+
+
+def certain(action) -> Pick:
+    return Pick(probs=_one_hot(action), sample=lambda rng: action)
+
+
+def uniform(actions: list) -> Pick:
+    """One of `actions`, equally likely (one `integers` draw)."""
+    probs = sum(_one_hot(a) for a in actions) / len(actions)
+    return Pick(probs=probs, sample=lambda rng: actions[int(rng.integers(len(actions)))])
+
+
+def either(chance: float, first: Pick, second: Pick) -> Pick:
+    """`first` with `chance` (one `random` draw decides), else `second`."""
+    def sample(rng: np.random.Generator):
+        return first.sample(rng) if rng.random() < chance else second.sample(rng)
+
+    return Pick(probs=chance * first.probs + (1 - chance) * second.probs, sample=sample)
+
+
+def random_motion(stay_prob: float) -> Pick:
     """STAY with `stay_prob`, else one of the four moves: aimless, never interacting."""
-    if rng.random() < stay_prob:
-        return Action.STAY
-    return Direction.ALL_DIRECTIONS[int(rng.integers(4))]
+    return either(stay_prob, certain(Action.STAY), uniform(list(Direction.ALL_DIRECTIONS)))
+
+
+def random_key() -> Pick:
+    """Any of the six keys, as ``Action.sample`` with uniform probabilities would press it."""
+    probs = np.full(len(Action.ALL_ACTIONS), 1 / len(Action.ALL_ACTIONS))
+    return Pick(probs=probs, sample=lambda rng: sample_action(probs, rng))
 
 
 AVOID_PENALTY = 8  # extra cost of a plan through the other player's cell
@@ -183,33 +230,52 @@ class Mover:
         self.last: tuple[Any, Any] | None = None  # (pos_and_or before, action taken)
         self.other_last: Any = None  # the other player's position at the last step
 
-    def act(self, state, goals: list, override=None):
-        """The next action toward the cheapest goal (STAY without goals); `override` is an
-        action chosen elsewhere that is only recorded."""
+    def act(self, state, goals: list):
+        """The next action toward the cheapest goal (STAY without goals)."""
+        return self.take(self.plan(state, goals), self.rng)
+
+    def plan(self, state, goals: list, override: Pick | None = None) -> Pick:
+        """The distribution of the next action toward the cheapest goal (STAY without goals),
+        drawing nothing; `override`: an action chosen elsewhere, only recorded when taken."""
         me = state.players_pos_and_or[self.index]
+        other = state.players[1 - self.index].position
         if override is not None:
-            action = override
+            pick = override
         elif self._blocked(me):
-            action = self._side_step(state)
+            pick = self._side_step(state)
         elif not goals:  # waiting: make way if the other player is right there
-            other = state.players[1 - self.index].position
             near = abs(me[0][0] - other[0]) + abs(me[0][1] - other[1]) == 1
-            action = self._side_step(state) if near else Action.STAY
+            pick = self._side_step(state) if near else certain(Action.STAY)
         else:
-            other = state.players[1 - self.index].position
-            plans = [self.kitchen.mp.get_plan(me, g) for g in goals]
-            through = [any(p == other for p, _ in path) for _, path, _ in plans]
-            costs = [c + AVOID_PENALTY * t for (_, _, c), t in zip(plans, through, strict=True)]
-            cheapest = np.flatnonzero(np.asarray(costs) == min(costs))
-            # equal-cost goals (two onion dispensers, two pots): a seeded coin decides
-            best = int(cheapest[0] if len(cheapest) == 1 else self.rng.choice(cheapest))
+            pick = self._toward(me, other, goals)
+        return replace(pick, at=me, other=other)
+
+    def take(self, pick: Pick, rng: np.random.Generator):
+        """Draw `pick`'s action and remember it (a blocked move is noticed next step)."""
+        action = pick.sample(rng)
+        self.last = (pick.at, action)
+        self.other_last = pick.other
+        return action
+
+    def _toward(self, me, other, goals: list) -> Pick:
+        plans = [self.kitchen.mp.get_plan(me, g) for g in goals]
+        through = [any(p == other for p, _ in path) for _, path, _ in plans]
+        costs = [c + AVOID_PENALTY * t for (_, _, c), t in zip(plans, through, strict=True)]
+        cheapest = np.flatnonzero(np.asarray(costs) == min(costs))
+
+        def first_move(best: int):
             action = plans[best][0][0]
             if through[best] and other == self.other_last:
                 # every plan runs into the other player, who stands still: go round it
                 action = self._detour(me[0], other, goals) or action
-        self.last = (me, action)
-        self.other_last = state.players[1 - self.index].position
-        return action
+            return action
+
+        if len(cheapest) == 1:
+            return certain(first_move(int(cheapest[0])))
+        # equal-cost goals (two onion dispensers, two pots): a seeded coin decides
+        moves = {int(b): first_move(int(b)) for b in cheapest}
+        probs = sum(_one_hot(a) for a in moves.values()) / len(moves)
+        return Pick(probs=probs, sample=lambda rng: moves[int(rng.choice(cheapest))])
 
     def _detour(self, start, other, goals):
         """First move of the shortest walk to a goal position around the other player's cell
@@ -246,4 +312,4 @@ class Mover:
             new_pos, _ = self.kitchen.mdp._move_if_direction(pos, orientation, d)
             if new_pos not in (pos, other):
                 moves.append(d)
-        return moves[int(self.rng.integers(len(moves)))]
+        return uniform(moves)

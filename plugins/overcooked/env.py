@@ -25,6 +25,7 @@ import numpy as np
 from pydantic import Field, model_validator
 
 from regime import (
+    ActionChange,
     DomainInfo,
     Environment,
     PartnerPolicy,
@@ -36,8 +37,9 @@ from regime import (
 from regime.plugins.overcooked import compat
 from regime.plugins.overcooked.compat import Action, Direction
 from regime.plugins.overcooked.cook import KitchenView, Mover, guard, server, solo
+from regime.plugins.overcooked.partners import WarmUp
 
-WARMUP = "cooperative"  # label of the shared warm-up segment
+WARMUP = WarmUp.name  # label of the shared warm-up segment
 EGO, PARTNER = 0, 1
 # ego strategies: task functions of cook.py
 STRATEGIES = {"team": server, "solo": solo, "guard": guard}
@@ -79,10 +81,14 @@ class Overcooked(Environment):
     name = "overcooked"
     Config = OvercookedConfig
     protocols = ("v1", "v2")
+    # one sampled key says little: compare the key frequencies of the last 3 steps and the 3
+    # before (total variation)
+    action_change = ActionChange(window=3)
 
     def __init__(self, config: PluginConfig | None, partners: Mapping[str, PartnerPolicy]):
         super().__init__(config, partners)
         self.info = self.describe(self.config, tuple(self.partners))
+        self.warmups = {name: WarmUp(policy) for name, policy in self.partners.items()}
         self.kitchen = compat.load_layout(self.config.layout)
         self.game = compat.make_env(self.kitchen, horizon=10**9)
 
@@ -208,7 +214,7 @@ class Overcooked(Environment):
         return names[int(np.argmax(w))]  # ties: the first in info.strategies
 
     def _partner_policy(self, t: int) -> tuple[PartnerPolicy, bool]:
-        """The acting policy at t; during the warm-up, the type that comes next."""
+        """The acting policy at t; during the warm-up, the warm-up of the type that comes next."""
         segments = self.schedule_.segments
         current = self.schedule_.type_at(t)
         if current != WARMUP:
@@ -216,14 +222,15 @@ class Overcooked(Environment):
         following = next((n for n, start in segments if start > t and n != WARMUP), None)
         if following is None:
             raise ValueError(f"schedule {segments}: the warm-up must be followed by a type")
-        return self.partners[following], True
+        return self.warmups[following], True
 
     def step(self, strategy: Mapping[str, float]) -> StepRecord:
         state = self.game.state
         task = STRATEGIES[self._strategy(strategy)]
         ego_action = self.ego.act(state, task(self.kitchen, state, EGO))
         policy, warmup = self._partner_policy(self.t)
-        partner_action = policy.act(KitchenView(state, self.kitchen, PARTNER, self.t, warmup))
+        view = KitchenView(state, self.kitchen, PARTNER, self.t, warmup)
+        partner_action = self.partner_act(policy, view)
         joint = [None, None]
         joint[EGO], joint[PARTNER] = ego_action, partner_action
         _, reward, _, info = self.game.step(tuple(joint))
