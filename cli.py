@@ -647,6 +647,9 @@ def prune(
         "--superseded/--no-superseded", help="Delete superseded cells.")] = True,
     failed: Annotated[bool, typer.Option("--failed/--no-failed", help="Delete failed cells.")]
     = True,
+    retire: Annotated[list[str] | None, typer.Option(
+        "--retire", help="A matrix taken out of experiments/ (repeatable): its cells go too, "
+        "unless another matrix's latest run defines them.")] = None,
     yes: Annotated[bool, typer.Option("--yes", help="Do not ask for confirmation.")] = False,
 ) -> None:
     """Delete superseded and/or failed cells with their episodes, metrics and traces, in one
@@ -659,8 +662,21 @@ def prune(
         store = Store.open(db)  # deletes
     except StoreError as exc:
         fail(str(exc))
-    doomed = [r for r in cell_listing(store.db)
-              if (superseded and r["superseded"]) or (failed and r["status"] == FAILED)]
+    listing = cell_listing(store.db)
+    retired = set(retire or ())
+    unknown = retired - {m for r in listing for m in r["matrices"]}
+    if unknown:
+        fail(f"--retire: no cell of {sorted(unknown)} in {db}; expected a matrix whose latest "
+             "run is stored")
+
+    def why(r: dict[str, Any]) -> str | None:
+        if superseded and r["superseded"]:
+            return "superseded"
+        if r["matrices"] and set(r["matrices"]) <= retired:
+            return "retired"
+        return r["status"] if failed and r["status"] == FAILED else None
+
+    doomed = [r for r in listing if why(r)]
     if not doomed:
         out.print("nothing to prune")
         return
@@ -668,8 +684,7 @@ def prune(
     for column in ("why", "matrix", "domain", "detector", "config", "seed", "episodes"):
         grid.add_column(column)
     for r in doomed:
-        why = "superseded" if r["superseded"] else r["status"]
-        grid.add_row(why, r["matrix"], r["domain_label"], r["detector_label"], r["config"],
+        grid.add_row(why(r), r["matrix"], r["domain_label"], r["detector_label"], r["config"],
                      str(r["seed"]), str(r["episodes_stored"]))
     out.print(grid)
     episodes = sum(r["episodes_stored"] for r in doomed)

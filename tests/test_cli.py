@@ -177,6 +177,25 @@ def test_cells_table_all_and_prune(tmp_path):
     assert invoke("prune", "--db", str(db), "--yes").stdout.strip() == "nothing to prune"
 
 
+def test_prune_retires_a_matrix_but_not_the_cells_another_matrix_defines(tmp_path):
+    db = tmp_path / "r.db"
+    alpha, gamma = tmp_path / "a.yaml", tmp_path / "g.yaml"
+    alpha.write_text(ALPHA)
+    # gamma shares alpha's no-detect cells and has an oracle of its own
+    gamma.write_text(ALPHA.replace("name: alpha", "name: gamma").replace(
+        "  - name: oracle\n", "  - name: oracle\n    params: {delay: 3}\n"))
+    for matrix in (alpha, gamma):
+        assert invoke("run", str(matrix), "--db", str(db)).exit_code == 0
+    unknown = invoke("prune", "--db", str(db), "--retire", "delta", "--yes")
+    assert unknown.exit_code == 2 and "--retire: no cell of ['delta']" in unknown.stderr
+    pruned = invoke("prune", "--db", str(db), "--retire", "gamma", "--yes")
+    assert pruned.exit_code == 0, pruned.output
+    assert "retired" in pruned.stdout and "deleted 2 cells" in pruned.stdout
+    left = json.loads(invoke("cells", "--db", str(db), "--json").stdout)
+    assert sorted((r["detector_label"], r["matrices"]) for r in left) == (
+        [("no-detect", ["alpha", "gamma"])] * 2 + [("oracle", ["alpha"])] * 2)
+
+
 def test_table_option_errors_are_one_line(tmp_path):
     db = tmp_path / "r.db"
     (tmp_path / "a.yaml").write_text(ALPHA)
