@@ -81,7 +81,7 @@ def _load_commands(registry: Any, core: set[str]) -> dict[str, Any]:
             if isinstance(target, typer.Typer):  # a group: regime NAME COMMAND
                 command = typer.main.get_group(target)
             else:  # a function: one command
-                single = typer.Typer(add_completion=False)
+                single = typer.Typer(add_completion=False, rich_markup_mode=MARKUP)
                 single.command(name)(target)
                 command = typer.main.get_command(single)
         except PluginError:
@@ -94,20 +94,26 @@ def _load_commands(registry: Any, core: set[str]) -> dict[str, Any]:
     return commands
 
 
+# markdown: a docstring's single line breaks are not the help text's (the rich mode keeps them
+# in command lists, breaking sentences mid-line), and `code` renders as code
+MARKUP = "markdown"
 app = typer.Typer(
     cls=CommandGroup,
+    rich_markup_mode=MARKUP,
     help="Detect a collaborating agent's regime switches and measure what detection does "
     "to safety.",
     no_args_is_help=True,
     pretty_exceptions_enable=False,
     add_completion=False,
 )
-bench_app = typer.Typer(help="Benchmarks that print their figures.", no_args_is_help=True)
+bench_app = typer.Typer(help="Benchmarks that print their figures.", no_args_is_help=True,
+                        rich_markup_mode=MARKUP)
 app.add_typer(bench_app, name="bench")
-docs_app = typer.Typer(help="Reference docs generated from the code.", no_args_is_help=True)
+docs_app = typer.Typer(help="Reference docs generated from the code.", no_args_is_help=True,
+                       rich_markup_mode=MARKUP)
 app.add_typer(docs_app, name="docs")
 new_app = typer.Typer(help="Start a plugin package that installs and passes its tests.",
-                      no_args_is_help=True)
+                      no_args_is_help=True, rich_markup_mode=MARKUP)
 app.add_typer(new_app, name="new")
 
 # Wide tables stay whole when piped (rich would wrap them at 80 columns).

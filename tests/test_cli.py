@@ -216,3 +216,24 @@ def test_reproduce_scale_chooses_the_paper_matrices_only(tmp_path):
     assert result.exit_code == 2 and result.stderr.strip() == (
         "--scale: chooses the paper matrices; expected no MATRICES with it")
     assert not (tmp_path / "r.db").exists()
+
+
+def test_help_lists_each_command_on_one_line_when_the_terminal_is_wide_enough():
+    # a docstring's own line breaks must not break a command's help mid-sentence: at a width
+    # where nothing needs wrapping, every line of a Commands panel starts with a command name
+    import click
+    import typer.main
+
+    def groups(command, path):
+        yield path
+        for name, sub in getattr(command, "commands", {}).items():
+            if isinstance(sub, click.Group):
+                yield from groups(sub, [*path, name])
+
+    for path in groups(typer.main.get_command(app), []):
+        text = CliRunner().invoke(app, [*path, "--help"], terminal_width=1000,
+                                  env={"COLUMNS": "1000"}).output
+        panel = text.split("─ Commands ")[1].split("╰")[0].splitlines()[1:]
+        assert panel, path
+        broken = [line for line in panel if not line.startswith("│ ") or line[2] == " "]
+        assert not broken, (path, broken)
