@@ -107,6 +107,20 @@ def test_training_is_deterministic_by_seed(tmp_path):
     assert after < before  # training lowers the validation objective
 
 
+def test_a_fit_draws_from_its_seed_alone_and_leaves_the_global_generator_alone(tmp_path):
+    # module initialisers and dropout draw from torch's global generator: a fit seeds it for
+    # itself (training.loop.seeded) and gives the caller's state back, so whatever ran before
+    # it (another fit, a user's own draws) changes nothing, and nothing after it is steered
+    fits = []
+    for state in (1, 2):
+        torch.manual_seed(state)
+        before = torch.random.get_rng_state()
+        det, _ = fit_gru(domain(), tmp_path / f"g{state}")
+        assert torch.equal(torch.random.get_rng_state(), before)
+        fits.append(det.model.state_dict())
+    assert all(torch.equal(fits[0][k], fits[1][k]) for k in fits[0])
+
+
 def test_checkpoints_are_plain_state_dicts_keyed_by_content(tmp_path):
     det, _ = fit_gru(domain(), tmp_path)
     state = torch.load(det.checkpoint, weights_only=True)

@@ -46,7 +46,7 @@ from regime.core.training.checkpoints import (
     save_state,
 )
 from regime.core.training.data import model_inputs, sequence_data, visible_types
-from regime.core.training.loop import train_model
+from regime.core.training.loop import seeded, train_model
 from regime.core.training.model import HeadOutput, SequenceModel, fresh_parts
 from regime.core.versions import TRAINING_VERSION  # part of every checkpoint key
 
@@ -109,10 +109,10 @@ class LearnedDetector(Detector):
             raise ValueError(problem)
         self.backbone = fit.backbone
         self.seed = derive_seed(fit.seed, self.name, "init")
-        torch.manual_seed(self.seed)
         self.train_domain = fit.train_domain
         self.T = self._window(fit)
-        self.model = self.build_model(fit.train_domain, int(fit.backbone.out_dim))
+        with seeded(self.seed):  # the model's initial weights
+            self.model = self.build_model(fit.train_domain, int(fit.backbone.out_dim))
         self.model.eval()
 
     def _finish(self, fit: FitContext) -> None:
@@ -125,8 +125,8 @@ class LearnedDetector(Detector):
             # zero-shot: the core transfers; per-domain parts come from the trained domain
             # where they carry over, else a seeded init that `fresh_heads` must allow
             # (docs/fidelity.md (detectors))
-            torch.manual_seed(derive_seed(self.seed, self.domain.name))
-            self.model.io.add(self.domain, like=self.train_domain.name)
+            with seeded(derive_seed(self.seed, self.domain.name)):
+                self.model.io.add(self.domain, like=self.train_domain.name)
             eval_backbone = getattr(fit, "eval_backbone", None) or type(self.backbone)(
                 self.backbone.config, self.domain
             )

@@ -7,6 +7,7 @@ from __future__ import annotations
 import copy
 import math
 from collections.abc import Callable, Iterator
+from contextlib import contextmanager
 from typing import Any
 
 import numpy as np
@@ -16,6 +17,16 @@ from torch import Tensor, nn
 
 from regime.core.training.data import SequenceData, batches
 from regime.core.training.model import SequenceModel
+
+
+@contextmanager
+def seeded(seed: int) -> Iterator[None]:
+    """Run the block on torch's global generator seeded with `seed`, then give the caller's
+    state back: module initialisers and dropout draw from the global generator (they take no
+    Generator of their own), so this is how a fit's draws come from its seed alone."""
+    with torch.random.fork_rng(devices=[]):
+        torch.manual_seed(seed)
+        yield
 
 
 def optimise(
@@ -117,8 +128,7 @@ def train_model(
     type, switch, a model's extras, total), averaged over its batches; with `curves`,
     ["val"] holds them on the validation episodes after each epoch (`val_terms`: no random
     number is drawn and nothing of the fitted model changes, so the fit is the same)."""
-    torch.manual_seed(seed)
-    generator = torch.Generator().manual_seed(seed)
+    generator = torch.Generator().manual_seed(seed)  # the batches' draws
     if pos_weight is None:  # balanced: n_neg / n_pos over the training labels
         pos = float(train.switch.sum())
         pos_weight = (train.switch.numel() - pos) / max(pos, 1.0)
@@ -163,17 +173,18 @@ def train_model(
         ]
         return float(torch.stack(losses).mean())
 
-    history = optimise(
-        model,
-        loss_fn,
-        lambda epoch: batches(train, batch_size, generator, window),
-        training,
-        progress,
-        stage,
-        epochs=epochs,
-        val_fn=val_fn if (select_best and val is not None) else None,
-        epoch_end=epoch_end,
-    )
+    with seeded(seed):  # dropout's draws
+        history = optimise(
+            model,
+            loss_fn,
+            lambda epoch: batches(train, batch_size, generator, window),
+            training,
+            progress,
+            stage,
+            epochs=epochs,
+            val_fn=val_fn if (select_best and val is not None) else None,
+            epoch_end=epoch_end,
+        )
     history["terms"] = terms
     history["pos_weight"] = pos_weight
     if val is not None:

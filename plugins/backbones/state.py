@@ -101,34 +101,37 @@ class StateBackbone(Backbone):
     def _train(self, data: EpisodeSet, fit: FitContext) -> None:
         seed = derive_seed(fit.seed, self.name, self.domain.name)
         self.encoder.load_state_dict(self._encoder(seed).state_dict())  # init from the seed
-        torch.manual_seed(seed)
-        obs = torch.from_numpy(data.obs.reshape(-1, data.obs.shape[-1]).astype(np.float32))
-        self.encoder.mean.copy_(obs.mean(0))
-        self.encoder.std.copy_(obs.std(0).clamp_min(1e-3))
-        discrete = self.domain.action_kind == "discrete"
-        flat = (-1,) if discrete else (-1, data.actions.shape[-1])
-        actions = torch.from_numpy(data.actions.reshape(flat))
-        probe = nn.Linear(self.out_dim, self.domain.action_dim)
-        model = nn.ModuleDict({"encoder": self.encoder, "probe": probe})
-        generator = torch.Generator().manual_seed(seed)
+        # the probe's initial weights come from the seed alone, and the caller's global
+        # generator is left as it was (nn.Linear draws from torch's global generator)
+        with torch.random.fork_rng(devices=[]):
+            torch.manual_seed(seed)
+            obs = torch.from_numpy(data.obs.reshape(-1, data.obs.shape[-1]).astype(np.float32))
+            self.encoder.mean.copy_(obs.mean(0))
+            self.encoder.std.copy_(obs.std(0).clamp_min(1e-3))
+            discrete = self.domain.action_kind == "discrete"
+            flat = (-1,) if discrete else (-1, data.actions.shape[-1])
+            actions = torch.from_numpy(data.actions.reshape(flat))
+            probe = nn.Linear(self.out_dim, self.domain.action_dim)
+            model = nn.ModuleDict({"encoder": self.encoder, "probe": probe})
+            generator = torch.Generator().manual_seed(seed)
 
-        def epoch_batches(epoch: int) -> Any:
-            order = torch.randperm(len(obs), generator=generator)
-            for i in range(0, len(obs), self.config.batch_size):
-                idx = order[i : i + self.config.batch_size]
-                yield obs[idx], actions[idx]
+            def epoch_batches(epoch: int) -> Any:
+                order = torch.randperm(len(obs), generator=generator)
+                for i in range(0, len(obs), self.config.batch_size):
+                    idx = order[i : i + self.config.batch_size]
+                    yield obs[idx], actions[idx]
 
-        def loss_fn(batch: tuple[torch.Tensor, torch.Tensor]) -> torch.Tensor:
-            x, a = batch
-            pred = probe(self.encoder(x))
-            return F.cross_entropy(pred, a) if discrete else F.mse_loss(pred, a)
+            def loss_fn(batch: tuple[torch.Tensor, torch.Tensor]) -> torch.Tensor:
+                x, a = batch
+                pred = probe(self.encoder(x))
+                return F.cross_entropy(pred, a) if discrete else F.mse_loss(pred, a)
 
-        optimise(
-            model,
-            loss_fn,
-            epoch_batches,
-            {"lr": self.config.lr, "weight_decay": 0.0},
-            fit.progress,
-            f"backbone {self.name}",
-            epochs=self.config.epochs,
-        )
+            optimise(
+                model,
+                loss_fn,
+                epoch_batches,
+                {"lr": self.config.lr, "weight_decay": 0.0},
+                fit.progress,
+                f"backbone {self.name}",
+                epochs=self.config.epochs,
+            )
