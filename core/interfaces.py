@@ -325,14 +325,18 @@ class Backbone(ABC):
     Config: ClassVar[type[PluginConfig]] = EmptyConfig
     code_version: ClassVar[int] = 1  # bump when behaviour changes: part of every cell's identity
     out_dim: int
+    # True once `fit` has trained it (or loaded its cached weights): the runner fits a
+    # backbone that is not, so one that trains must set it in `fit`
+    fitted: bool = False
 
     def __init__(self, config: PluginConfig | None, domain: DomainInfo) -> None:
         self.config = config or self.Config()
         self.domain = domain
 
     def fit(self, data: Any, fit: Any) -> None:
-        """Train once on an EpisodeSet (no labels), then stay frozen; default: nothing to
-        train. `fit` is the regime.core.fitting.FitContext."""
+        """Train once on an EpisodeSet (no labels), then stay frozen and set `fitted`;
+        default: nothing to train. `fit` is the regime.core.fitting.FitContext."""
+        self.fitted = True
 
     @abstractmethod
     def module(self) -> Any:
@@ -391,6 +395,15 @@ class Detector(ABC):
         self, obs: np.ndarray, partner_action: np.ndarray | int | None, truth: Truth | None = None
     ) -> DetectorOutput:
         """Belief after seeing o_t and a^c_{t-1}. `truth` is None unless privileged."""
+
+    def forward_episodes(
+        self, obs: np.ndarray, prev: np.ndarray, types: np.ndarray | None = None
+    ) -> Any:
+        """Whole episodes (N, H, ...) from t = 0 in one pass, equal to streaming them (a
+        HeadOutput: switch and type logits, internals), for benches that read per-step
+        internals; None (the default): the detector has no such pass. Learned detectors have
+        one (regime.core.training)."""
+        return None
 
     def parameter_count(self) -> int:
         return 0

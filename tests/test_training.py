@@ -215,3 +215,28 @@ def test_cross_domain_evaluation_uses_per_domain_parts(tmp_path):
     in_domain.init_untrained(FitContext(0, dict(TRAINING), backbone, tmp_path, train_info))
     assert det.parameter_count() == in_domain.parameter_count()  # trained domain's parts only
     assert set(det.model.io.domains) == {train_info.name, eval_info.name}
+
+
+def test_a_third_party_backbone_that_trains_is_fitted_once(tmp_path):
+    # a backbone that says nothing about `fitted` must still be trained (it used to be taken
+    # for fitted, its random features silently frozen), and one that sets it is not refitted
+    from regime import Backbone
+    from regime.core.training.checkpoints import prepare_backbone
+
+    class Counting(Backbone):
+        name, out_dim = "counting", 4
+        fits = 0
+
+        def fit(self, data, fit):
+            Counting.fits += 1
+            super().fit(data, fit)
+
+        def module(self):
+            return torch.nn.Linear(12, 4)
+
+    info = domain()
+    backbone = Counting(None, info)
+    context = FitContext(0, dict(TRAINING), backbone, tmp_path, info)
+    for _ in range(2):
+        prepare_backbone(backbone, episodes(info, 2, 30, 0), context)
+    assert Counting.fits == 1 and backbone.fitted

@@ -158,8 +158,8 @@ def validation_report(detector: Any, data: Any, tolerance: int, switch_width: in
             far[i, max(c - 10, 0):c + 30] = False
     far[:, :start] = False
     series = {"switch_prob": scores}
-    if hasattr(detector, "forward_episodes"):  # = streaming (tests); per-step internals
-        out = detector.forward_episodes(data.obs, data.previous_actions(), data.types)
+    out = detector.forward_episodes(data.obs, data.previous_actions(), data.types)
+    if out is not None:  # = streaming (tests); per-step internals
         series.update({k: v.numpy() for k, v in out.internals.items()
                        if tuple(v.shape) == scores.shape})
     profile = {name: {**lag_means(values, data.switch_times), "far": float(values[far].mean())

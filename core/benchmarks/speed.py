@@ -530,9 +530,9 @@ def small_run(
 
 def _type_accuracy(det, data) -> float | None:
     """Argmax type = true type over all test steps (full forward = streaming, by test)."""
-    if not hasattr(det, "forward_episodes"):
-        return None
     out = det.forward_episodes(data.obs, data.previous_actions(), data.types)
+    if out is None:
+        return None
     return round(float((out.type_logits.argmax(-1).numpy() == data.types).mean()), 3)
 
 

@@ -84,7 +84,7 @@ def load_history(path: Path) -> dict[str, Any] | None:
 
 def prepare_backbone(backbone: Backbone, data: EpisodeSet, fit: FitContext) -> nn.Module:
     """Fit a trainable backbone once (it caches itself by content) and return it frozen."""
-    if hasattr(backbone, "fit") and not getattr(backbone, "fitted", True):
+    if not backbone.fitted:
         backbone.fit(data, fit)
     module = backbone.module()
     module.eval()

@@ -127,7 +127,7 @@ class LearnedDetector(Detector):
             # (docs/fidelity.md (detectors))
             with seeded(derive_seed(self.seed, self.domain.name)):
                 self.model.io.add(self.domain, like=self.train_domain.name)
-            eval_backbone = getattr(fit, "eval_backbone", None) or type(self.backbone)(
+            eval_backbone = fit.eval_backbone or type(self.backbone)(
                 self.backbone.config, self.domain
             )
             self.backbones[self.domain.name] = eval_backbone.module()
