@@ -1034,7 +1034,10 @@ def bench_observability(
                                       "on seeds no reported figure uses.")] = 0,
     workers: Annotated[int, typer.Option(min=1, help="Processes playing episodes.")] = 1,
     format: Annotated[str, typer.Option("--format")] = "rich",
-    db: Annotated[Path | None, typer.Option(help="Also store the figures here.")] = None,
+    db: Annotated[Path | None, typer.Option(
+        help="Also store the figures here, one row per domain entry, with the domain spec, "
+        "episode key and code they measured (`regime report` shows a row beside a matrix's "
+        "entry only while they are today's).")] = None,
 ) -> None:
     """What a domain lets any detector see of a switch: per ordered transition, how soon the
     new type's actions depart from a shadow of the old type's, pseudo-switches within types,
@@ -1078,6 +1081,9 @@ def bench_observability(
 
 def _store_observability(store: Any, results: list[dict[str, Any]], matrix: str | None
                          ) -> None:
+    """One row per domain entry: name its label, mode its protocol, and figures that carry
+    what it measured (`domain_hash`, `episode_key`, `code`), matched per entry by
+    `regime.results.match_observability`."""
     import socket
 
     from regime.core.runner import git_state

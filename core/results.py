@@ -2,8 +2,10 @@
 
 Tables, figures and reports read stored results only through this module, never with SQL:
 cells with their episodes (`load_cells`), per-step traces (`read_traces`), open-loop scores
-(`read_openloop`), runs (`load_runs`) and benchmarks (`load_benchmarks`). The write side is
-core/store.py; a `StoredCell` is a cell as read back, not the `Cell` a matrix expands to.
+(`read_openloop`), runs (`load_runs`) and benchmarks (`load_benchmarks`; observability
+benches typed and matched to a domain entry under today's code: `load_observability`,
+`match_observability`). The write side is core/store.py; a `StoredCell` is a cell as read
+back, not the `Cell` a matrix expands to.
 
 Scope of `load_cells`: by default the cells of every matrix's current definition (the cells
 its latest run expanded, with the episodes that definition asks for; core/store.py), or one
@@ -28,6 +30,7 @@ import sqlite_utils
 from regime.core import traces as trace_codec
 from regime.core.detection import Detection, score_episode
 from regime.core.matrix import config_tag
+from regime.core.registry import PluginError
 from regime.core.tables import EmptyResult
 from regime.core.traces import Trace
 
@@ -362,6 +365,113 @@ def load_benchmarks(db: sqlite_utils.Database, kind: str | None = None) -> list[
             for r in db.query(f"select * from benchmarks {where}order by id", args)]
 
 
+@dataclass(frozen=True)
+class ObservabilityBench:
+    """A stored `regime bench observability` of one resolved domain spec on one cell seed,
+    with what it measured (core/benchmarks/observability.py `identity`; None in a row
+    stored before benches recorded it)."""
+
+    id: int
+    label: str  # the domain label (a matrix entry's key)
+    protocol: str | None
+    seed: int | None
+    episodes: int
+    spec: dict[str, Any] | None  # the resolved domain spec it played
+    domain_hash: str | None
+    episode_key: str | None
+    code: dict[str, Any] | None  # environment and partner code identities
+    matrix: str | None
+    figures: dict[str, Any]  # everything the bench reported
+
+
+def load_observability(db: sqlite_utils.Database) -> list[ObservabilityBench]:
+    """Stored observability benches, oldest first."""
+    out = []
+    for b in load_benchmarks(db, "observability"):
+        f = b.figures
+        out.append(ObservabilityBench(
+            id=b.id, label=b.name, protocol=b.mode, seed=f.get("seed"),
+            episodes=int(f.get("episodes") or 0), spec=f.get("spec"),
+            domain_hash=f.get("domain_hash"), episode_key=f.get("episode_key"),
+            code=f.get("code"), matrix=b.matrix, figures=f))
+    return out
+
+
+@dataclass(frozen=True)
+class ObservabilityMatch:
+    """The stored bench that measured a domain's very episodes under today's code; without
+    one, why none is shown (`problem`, a clause) and the newest stored bench of its label
+    (`stale`), if any."""
+
+    bench: ObservabilityBench | None
+    stale: ObservabilityBench | None = None
+    problem: str | None = None
+
+
+def match_observability(benches: Iterable[ObservabilityBench], registry: Any,
+                        domain: dict[str, Any], seeds: Iterable[int]) -> ObservabilityMatch:
+    """The newest bench of `domain` (a resolved domain spec, as a cell's spec holds it) on
+    one of `seeds` whose domain hash, episode key and environment and partner code identity
+    are what today's code (`registry`) gives it; else why the newest of its label is stale."""
+    from regime.core.benchmarks.observability import identity
+
+    seeds = sorted(set(seeds))
+    try:
+        today = {s: identity(registry, domain, s) for s in seeds}
+    except (KeyError, TypeError, PluginError) as exc:  # not a resolved spec, or unregistered
+        return ObservabilityMatch(None, problem="today's code does not resolve its domain "
+                                  f"spec ({type(exc).__name__}: {exc})")
+    if not today:
+        return ObservabilityMatch(None, problem="the matrix has no seeds")
+    keys = {t["episode_key"]: s for s, t in today.items()}
+    want = next(iter(today.values()))
+    benches = list(benches)
+    for b in reversed(benches):
+        if (b.domain_hash == want["domain_hash"] and b.episode_key in keys
+                and b.code == want["code"]):
+            return ObservabilityMatch(b)
+    same = [b for b in benches if b.label == domain.get("label")]
+    if not same:
+        return ObservabilityMatch(None, problem="none is stored")
+    return ObservabilityMatch(None, same[-1],
+                              f"the stored one is stale ({_stale(same[-1], want, seeds)})")
+
+
+def _stale(bench: ObservabilityBench, want: dict[str, Any], seeds: list[int]) -> str:
+    """Why a bench of the same label does not describe the domain today (one clause)."""
+    if bench.domain_hash is None or bench.code is None:
+        return "it records no domain hash or code identity"
+    if bench.domain_hash != want["domain_hash"]:
+        spec, now = bench.spec or {}, want["spec"]
+        diff = [f"{k} {_short(spec.get(k))}, today {_short(now.get(k))}"
+                for k in sorted(set(spec) | set(now)) if spec.get(k) != now.get(k)]
+        return "it measured another domain spec" + (f": {'; '.join(diff)}" if diff else "")
+    if bench.code != want["code"]:
+        return f"it ran other code: {_code_diff(bench.code, want['code'])}"
+    return f"seed {bench.seed} is not one of the matrix's seeds {seeds}"
+
+
+def _short(value: Any) -> str:
+    text = json.dumps(value, sort_keys=True, default=str)
+    return text if len(text) <= 40 else text[:37] + "..."
+
+
+def _code_diff(then: dict[str, Any], now: dict[str, Any]) -> str:
+    parts = []
+    pairs = [("environment", then.get("environment"), now.get("environment"))]
+    names = sorted(set(then.get("partners") or {}) | set(now.get("partners") or {}))
+    pairs += [(f"partner {p}", (then.get("partners") or {}).get(p),
+               (now.get("partners") or {}).get(p)) for p in names]
+    for what, a, b in pairs:
+        if a == b:
+            continue
+        a, b = a or {}, b or {}
+        fields = [f"{k} {a.get(k)}, today {b.get(k)}" for k in ("code_version", "dist", "version")
+                  if a.get(k) != b.get(k)]
+        parts.append(f"{what} {', '.join(fields) or 'absent'}")
+    return "; ".join(parts)
+
+
 # ----------------------------------------------------------------------------- notes
 
 
@@ -412,6 +522,8 @@ __all__ = [
     "PRIVILEGED_NOTE",
     "Benchmark",
     "Membership",
+    "ObservabilityBench",
+    "ObservabilityMatch",
     "OpenLoopScores",
     "Run",
     "StoredCell",
@@ -419,7 +531,9 @@ __all__ = [
     "Trace",
     "load_benchmarks",
     "load_cells",
+    "load_observability",
     "load_runs",
+    "match_observability",
     "memberships",
     "provenance_notes",
     "read_openloop",

@@ -22,6 +22,12 @@ says what the old type would have done. From these records:
 
 Calibration and classifiers are cross-fitted over two halves of the episodes (each half is
 scored by what the other half trained), so every episode is scored and none by what it saw.
+
+The figures carry what they measured (`identity`): the resolved domain spec, its content hash,
+the episode key of the cell seed (the runner's, so the episodes are that seed's cells' test
+episodes) and the code identity of the environment and each partner type, as a cell's spec
+names them; a report shows a stored bench beside a matrix's domain only when all of them are
+what today's code gives that domain (`regime.results.match_observability`).
 """
 
 from __future__ import annotations
@@ -146,6 +152,24 @@ def _watched(index: int, trace: Any, watch: PartnerWatch, discrete: bool,
     )
 
 
+def episode_key(domain: dict[str, Any], seed: int) -> str:
+    """The key of cell seed `seed`'s episodes of a resolved domain spec, as the runner's
+    (core/matrix/expansion.py `Cell.episode_key`)."""
+    from regime.core.matrix import content_hash
+
+    return content_hash({"domain": domain, "seed": seed})
+
+
+def identity(registry: Any, domain: dict[str, Any], seed: int) -> dict[str, Any]:
+    """What identifies the episodes and code a bench of (domain, seed) measures: the resolved
+    domain spec and its content hash, the episode key, and the code of the environment and
+    each partner type (class `code_version`, distribution and version) as a cell names it."""
+    from regime.core.matrix import content_hash, domain_code
+
+    return {"spec": domain, "domain_hash": content_hash(domain),
+            "episode_key": episode_key(domain, seed), "code": domain_code(registry, domain)}
+
+
 _WORKER: dict[str, Any] = {}
 
 
@@ -160,7 +184,7 @@ def _play(job: tuple[dict[str, Any], int, list[int]]) -> tuple[Any, list[Watched
     from regime.core.seeding import derive_seed
 
     domain, seed, indices = job
-    key = content_hash({"domain": domain, "seed": seed})  # a matrix cell's episode_key
+    key = episode_key(domain, seed)  # a matrix cell's episode_key
     env_key = content_hash(domain)
     if _WORKER.get("key") != env_key:
         if "env" in _WORKER:
@@ -570,7 +594,7 @@ def observability(registry: Any, domain: dict[str, Any], seed: int, episodes: in
     return {"domain": domain["label"], "name": domain["name"], "protocol": domain["protocol"],
             "seed": seed, "episodes": len(played), "horizon": domain["horizon"],
             "action_kind": info.action_kind, "change_window": cls.action_change.window,
-            **figures}
+            **identity(registry, domain, seed), **figures}
 
 
 def watched_domains(registry: Any, domain: str | None, protocol: str | None,

@@ -16,6 +16,7 @@ from regime.core.matrix.expansion import (
     chosen,
     config_tag,
     content_hash,
+    domain_code,
     expand,
     resolve_domain,
 )
@@ -34,6 +35,7 @@ __all__ = [
     "chosen",
     "config_tag",
     "content_hash",
+    "domain_code",
     "dump_yaml",
     "expand",
     "format_loc",

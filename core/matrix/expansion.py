@@ -89,6 +89,12 @@ class _Identities:
         return out
 
 
+def domain_code(registry: Registry, domain: dict[str, Any]) -> dict[str, Any]:
+    """The code identity of what plays a resolved domain's episodes (environment and each
+    partner type), as a cell's spec names it under "code"."""
+    return _Identities(registry).domain(domain)
+
+
 def resolve_domain(matrix: Matrix, entry: DomainEntry, registry: Registry) -> dict[str, Any]:
     """The domain part of a cell: everything that fixes which episodes are played."""
     cls = registry.get("domain", entry.name)

@@ -150,7 +150,7 @@ def report(
     try:
         blocks = rep.build(store.db, registry, paper, claims, sources, db_name=str(db),
                            full_cost=_full_cost(store.db, registry) if sources else None,
-                           figures=folder, link=link)
+                           figures=folder, link=link, matrix_files=_matrix_files())
         markdown, page = rep.render(blocks)
         rep.write_atomic({out_path: markdown, html: page})
     except OSError as exc:
@@ -160,6 +160,14 @@ def report(
         import webbrowser
 
         webbrowser.open(html.resolve().as_uri())
+
+
+def _matrix_files() -> dict[str, str]:
+    """Each shipped matrix's YAML by matrix name (files are named after their matrix), as a
+    path from the repository root, for the commands the report names."""
+    experiments = paper_matrices(Scale.full)[0].parent
+    return {p.stem: p.relative_to(experiments.parent).as_posix()
+            for p in sorted(experiments.rglob("*.yaml"))}
 
 
 def _full_cost(db: Any, registry: Any, workers: int = 2) -> dict[str, Any] | None:

@@ -79,7 +79,9 @@ class OurTables:
     def cells(self, matrix: str | None) -> list[results.StoredCell]:
         if matrix is None:
             return []
-        source = self.source(matrix)
+        return self._load(self.source(matrix))
+
+    def _load(self, source: Source) -> list[results.StoredCell]:
         if source not in self._cells:
             try:
                 cells = results.load_cells(self.db, source.matrix)
@@ -87,6 +89,11 @@ class OurTables:
                 cells = []
             self._cells[source] = [c for c in cells if source.condition in (None, c.condition)]
         return self._cells[source]
+
+    def labels(self, matrix: str) -> list[str]:
+        """Every domain label of the stored matrix, whichever condition the report reads."""
+        return list(dict.fromkeys(c.domain_label
+                                  for c in self._load(Source(self.source(matrix).matrix))))
 
     def table(self, name: str, matrix: str | None, tolerance: int,
               **params: Any) -> Table | Missing:
@@ -428,6 +435,122 @@ def transitions_section(tables: OurTables, paper: Paper,
                       "alarms).")] + blocks
 
 
+OBSERVABILITY_COLUMNS = ["Transition", "Episodes", "d ≤ 1", "d ≤ 3", "LLR ≤ 3", "Pseudo / ep",
+                         "Jump ±3", "Acc. w1", "Acc. w5"]
+
+
+def _percent(share: Any) -> str:
+    return DASH if share is None else f"{100 * share:.0f}"
+
+
+def _bench_row(name: str, block: dict[str, Any] | None) -> list[str]:
+    """One transition's figures of a stored bench (shares as %), dashes where it has none."""
+    if block is None:
+        return [name] + [DASH] * (len(OBSERVABILITY_COLUMNS) - 1)
+    d, acc = block["diverged_within"], block["window_accuracy"]
+    pseudo = block["pseudo_switches_per_episode"]
+    return [name, str(block["episodes"]), _percent(d.get("1")), _percent(d.get("3")),
+            _percent(block["evidence_within"].get("3")),
+            DASH if pseudo is None else f"{pseudo:.2f}",
+            _percent(block["jump_rule_detection"].get("3")), _percent(acc.get("1")),
+            _percent(acc.get("5"))]
+
+
+def observability_command(tables: OurTables, matrix: str, label: str, seed: int,
+                          episodes: int, files: dict[str, str], db_name: str) -> str:
+    """The `regime bench observability` that measures one domain entry of a stored matrix."""
+    stored = tables.source(matrix).matrix
+    domain = f" --domain {label}" if len(tables.labels(matrix)) > 1 else ""
+    return (f"regime bench observability --matrix {files.get(stored, f'{stored}.yaml')}"
+            f"{domain} --seed {seed} --episodes {episodes} --db {db_name}")
+
+
+def observability_entry(tables: OurTables, matrix: str, condition: str,
+                        cells: list[results.StoredCell],
+                        benches: list[results.ObservabilityBench], files: dict[str, str],
+                        db_name: str) -> list[Block]:
+    """One evaluated domain entry of a paper matrix: its stored bench's figures per ordered
+    transition, then its ceiling beside each method's hard detection at ±3 (the
+    `transitions` table's numbers), or one line saying no matching bench is stored."""
+    domain = cells[0].spec["domain"]
+    seeds = sorted({c.seed for c in cells})
+    heading = Heading(f"{matrix}: {condition} (protocol {domain.get('protocol')}, "
+                      f"H={domain.get('horizon')})", 3)
+    found = results.match_observability(benches, tables.registry, domain, seeds)
+    if found.bench is None:
+        episodes = max(4, max(len(c.episodes) for c in cells))
+        command = observability_command(tables, matrix, cells[0].domain_label, seeds[0],
+                                        episodes, files, db_name)
+        return [heading, Paragraph(f"No observability bench of this entry is shown: "
+                                   f"{found.problem}; `{command}` measures it.")]
+    bench = found.bench
+    figures = bench.figures
+    command = observability_command(tables, matrix, cells[0].domain_label, int(bench.seed),
+                                    bench.episodes, files, db_name)
+    per_transition = {t["transition"]: t for t in figures.get("transitions", [])}
+    table = tables.table("transitions", matrix, DEFAULT_TOLERANCE)
+    rows = [r for r in table.rows if r.get("Domain") == condition] \
+        if isinstance(table, Table) else []
+    columns = {c.name: c for c in table.columns} if isinstance(table, Table) else {}
+    stored = sorted({e.transition for c in cells for e in c.episodes})
+    names = stored + [t for t in per_transition if t not in stored]
+    bench_rows = [_bench_row(t.replace("->", "→"), per_transition.get(t)) for t in names]
+    bench_rows.append(_bench_row("all", figures.get("overall")))
+    detection = []
+    for t in [*names, "all"]:
+        block = figures.get("overall") if t == "all" else per_transition.get(t)
+        ceiling = _percent(block["diverged_within"].get("3")) if block else DASH
+        column = columns.get("Mean" if t == "all" else t)
+        detection.append([t.replace("->", "→"), ceiling] + [
+            format_value(r.get(column.name), column) if column is not None else DASH
+            for r in rows])
+    source = tables.stored(matrix)
+    ran = [c for c in cells if c.spec.get("code", {}).get("domain") != bench.code]
+    other = (f" Its cells ran other environment or partner code than today's (and the "
+             f"bench's): `regime run {files.get(source, f'{source}.yaml')}` reruns them."
+             if ran else "")
+    return [
+        heading,
+        Paragraph(f"Ours: `{command}`, seed {bench.seed}'s first {bench.episodes} test episodes "
+                  "played open loop; detection: `regime table --table transitions --matrix "
+                  f"{source} --tolerance {DEFAULT_TOLERANCE}`, pooled over seeds "
+                  f"{', '.join(map(str, seeds))}.{other}"),
+        Grid(OBSERVABILITY_COLUMNS, bench_rows,
+             ["Shares in %; pseudo: within-type changes of the mean action as large as 90% of "
+              "the switches'; jump: a threshold on the action change at one false alarm per "
+              "200 steps; acc.: a classifier naming the type from the last w steps."]),
+        Grid(["Transition", "Ceiling (d ≤ 3)", *[str(r["Method"]) for r in rows]], detection,
+             ["Hard detection at ±3 (%); all: the bench's episodes pooled, each method's mean "
+              "over transitions."] + (list(table.notes) if isinstance(table, Table) else [])),
+    ]
+
+
+def observability_section(tables: OurTables, paper: Paper, files: dict[str, str] | None = None,
+                          db_name: str = "results.db") -> list[Block]:
+    """What a switch shows in the partner's actions (`regime bench observability`) beside
+    what each method detects, for every evaluated domain entry of each paper matrix's stored
+    matrix; a bench counts only when it measured that entry's episodes under today's code."""
+    benches = results.load_observability(tables.db)
+    blocks: list[Block] = []
+    for matrix in paper.protocols:
+        by_condition: dict[str, list[results.StoredCell]] = {}
+        for c in tables.cells(matrix):
+            by_condition.setdefault(c.condition, []).append(c)
+        for condition, cells in by_condition.items():
+            blocks += observability_entry(tables, matrix, condition, cells, benches,
+                                          files or {}, db_name)
+    if not blocks:
+        return []
+    return [Heading("Beyond the paper: what a switch shows in the partner's actions"),
+            Paragraph("d is the number of steps from the switch until the new type's mean "
+                      "action departs from what the old type would have done on the same "
+                      "views (2 noise sd; 1 = visible at once), so d ≤ 3, the share of "
+                      "switches visible within 3 steps, is the ceiling of hard detection at "
+                      "±3 for any detector that reads the partner's actions (LLR ≤ 3: an "
+                      "ideal observer's evidence reaches 100:1 within 3 steps; docs/metrics.md, "
+                      "\"Observability\").")] + blocks
+
+
 def _grid(table: Table) -> Grid:
     header = [c.title for c in table.columns]
     body = [[format_value(r.get(c.name), c) for c in table.columns] for r in table.rows]
@@ -577,10 +700,11 @@ def paired_section(paired: dict[str, Table]) -> list[Block]:
 def build(db: sqlite_utils.Database, registry: Registry, paper: Paper, claims: list[Claim],
           sources: dict[str, Source] | None = None, db_name: str = "results.db",
           full_cost: dict[str, Any] | None = None, figures: Path | None = None,
-          link: str = "") -> list[Block]:
+          link: str = "", matrix_files: dict[str, str] | None = None) -> list[Block]:
     """The whole report as a document; `full_cost`: what the full protocol would cost, for a
     report read from other (reduced) matrices; `figures`: the folder the listed figures are
-    written to (none drawn without it), which the Markdown links as `link`."""
+    written to (none drawn without it), which the Markdown links as `link`; `matrix_files`:
+    each stored matrix's YAML, as the commands the report names give it."""
     tables = OurTables(db, registry, sources)
     drawn = None if figures is None else OurFigures(
         db, registry, paper, {m: tables.stored(m) for m in paper.protocols}, figures, link,
@@ -605,6 +729,7 @@ def build(db: sqlite_utils.Database, registry: Registry, paper: Paper, claims: l
     for table_id in paper.all_tables():
         blocks += table_section(tables, paper, table_id, drawn)
     blocks += transitions_section(tables, paper, drawn)
+    blocks += observability_section(tables, paper, matrix_files, db_name)
     blocks += operating_section(tables, paper, drawn)
     paired = paired_matrices(tables, paper)
     blocks += paired_section(paired)
