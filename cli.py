@@ -512,31 +512,6 @@ def _experiments() -> Path:
     return Path(__file__).resolve().parent / "experiments"
 
 
-# The paper's matrices: what the bench commands project by default, and what `regime
-# reproduce` and `regime report` (the paper plugin's) run and read.
-PAPER_MATRICES = ["paper-main.yaml", "paper-extended.yaml", "paper-overcooked.yaml",
-                  "paper-ablation.yaml"]
-REDUCED = "-r"  # experiments/reduced/paper-X-r.yaml: paper-X at reduced scale
-
-
-class Scale(StrEnum):
-    full = "full"
-    reduced = "reduced"
-
-
-ScaleOption = Annotated[Scale, typer.Option(
-    "--scale", help="full: experiments/paper-*.yaml, the paper's protocols; reduced: "
-    "experiments/reduced/paper-*-r.yaml, every method, seed and transition at a scale that "
-    "runs in about 2.5 h on 2 cores (docs/cost.md).")]
-
-
-def paper_matrices(scale: Scale) -> list[Path]:
-    if scale == Scale.reduced:
-        return [_experiments() / "reduced" / name.replace(".yaml", f"{REDUCED}.yaml")
-                for name in PAPER_MATRICES]
-    return [_experiments() / name for name in PAPER_MATRICES]
-
-
 # Helpers for commands, the core ones here and those plugins register
 # (regime_register_commands; docs/plugins.md).
 
@@ -549,6 +524,32 @@ def open_store(db: Path, create: bool = True) -> Any:
         return Store.open(db, create=create)
     except StoreError as exc:
         fail(str(exc))
+
+
+MatrixSetOption = Annotated[str | None, typer.Option(
+    "--matrix-set", help="A registered matrix set (`regime plugins`) instead of MATRICES. "
+    "Default: the default matrix set.")]
+
+
+def matrix_set(registry: Any, name: str | None = None, option: str = "--matrix-set"
+               ) -> list[Path]:
+    """The files of the matrix set `name` a plugin registers (`regime_register_matrices`),
+    or of the default set; an unknown or broken set is a one-line error on `option`."""
+    from regime.core.registry import PluginError
+
+    name = name or _default_of(registry, "matrix-set", option)
+    try:
+        return [Path(p) for p in registry.get("matrix-set", name)]
+    except PluginError as exc:
+        fail(f"{option}: {exc}")
+
+
+def _matrices_or_set(matrices: list[Path] | None, name: str | None, registry: Any
+                     ) -> list[Path]:
+    """A bench command's MATRICES, else the files of --matrix-set or the default set."""
+    if matrices and name is not None:
+        fail("--matrix-set: chooses the matrices; expected no MATRICES with it")
+    return list(matrices) if matrices else matrix_set(registry, name)
 
 
 def store_matrix_latency(store: Any, registry: Any, spec: Any, steps: int) -> None:
@@ -1149,8 +1150,10 @@ def bench_latency(
 def bench_store(
     db: Annotated[Path, typer.Option(help="Measure the rows stored here.")] = Path("results.db"),
     matrices: Annotated[list[Path] | None, typer.Argument(
-        help="Matrices to project (default: experiments/paper-*.yaml).")] = None,
+        help="Matrices to project. Default: the default matrix set (`regime plugins`).")]
+    = None,
     limit_mb: Annotated[float, typer.Option(help="Exit 1 above this projection.")] = 150.0,
+    matrix_set_name: MatrixSetOption = None,
     format: Annotated[str, typer.Option("--format")] = "rich",
 ) -> None:
     """Bytes per stored cell, episode and traced step (measured on DB's rows), and the
@@ -1160,7 +1163,7 @@ def bench_store(
     from regime.core.store import StoreError
 
     registry = _registry()
-    paths = matrices or paper_matrices(Scale.full)
+    paths = _matrices_or_set(matrices, matrix_set_name, registry)
     try:
         specs = [load_matrix(p, registry) for p in paths]
     except MatrixError as exc:
@@ -1247,14 +1250,14 @@ def load_matrices(paths: list[Path], registry: Any, max_episodes: int | None = N
 
 @bench_app.command("cost")
 def bench_cost(
-    matrices: Annotated[list[Path] | None, typer.Argument(help="Default: experiments/paper-*.")]
-    = None,
+    matrices: Annotated[list[Path] | None, typer.Argument(
+        help="Default: the default matrix set (`regime plugins`).")] = None,
     db: Annotated[Path, typer.Option(help="Results db whose times price the work.")]
     = Path("results.db"),
     machines: Annotated[list[int] | None, typer.Option("--machines", min=1,
                                                        help="Repeatable.")] = None,
     cores: Annotated[int, typer.Option(min=1, help="Worker cores per machine.")] = 2,
-    scale: ScaleOption = Scale.full,
+    matrix_set_name: MatrixSetOption = None,
     format: Annotated[str, typer.Option("--format")] = "rich",
 ) -> None:
     """Estimate what running MATRICES costs on N machines, from the per-step and per-fit
@@ -1268,7 +1271,7 @@ def bench_cost(
         prices = measured_prices(Store.open(db, create=False).db)
     except StoreError as exc:
         fail(str(exc))
-    specs = load_matrices(matrices or paper_matrices(scale), registry)
+    specs = load_matrices(_matrices_or_set(matrices, matrix_set_name, registry), registry)
     workers = [n * cores for n in machines or [1, 4, 16]]
     rows = [cost_row(p.name, estimate(m, registry, prices, workers)) for p, m in specs]
     rows.append(cost_row("all", estimate([m for _, m in specs], registry, prices, workers)))
@@ -1295,8 +1298,8 @@ def _matrix_domain(matrix: Path, domain: str | None, registry: Any,
 
 @bench_app.command("matrix")
 def bench_matrix(
-    matrices: Annotated[list[Path] | None, typer.Argument(help="Default: experiments/paper-*.")]
-    = None,
+    matrices: Annotated[list[Path] | None, typer.Argument(
+        help="Default: the default matrix set (`regime plugins`).")] = None,
     episodes: Annotated[int, typer.Option(min=1, help="Sample: test episodes per cell.")] = 4,
     train: Annotated[int, typer.Option(min=1, help="Sample: training episodes.")] = 16,
     val: Annotated[int, typer.Option(min=1, help="Sample: validation episodes.")] = 8,
@@ -1304,7 +1307,7 @@ def bench_matrix(
     workers: Annotated[int, typer.Option(min=1, help="Sample: worker processes.")] = 1,
     project: Annotated[list[int] | None, typer.Option(
         "--project", min=1, help="Project onto this many workers (repeatable).")] = None,
-    scale: ScaleOption = Scale.full,
+    matrix_set_name: MatrixSetOption = None,
     format: Annotated[str, typer.Option("--format")] = "rich",
     overrides: SetOption = None,
 ) -> None:
@@ -1317,7 +1320,8 @@ def bench_matrix(
     from regime.core.matrix import expand
 
     registry = _registry()
-    specs = load_matrices(matrices or paper_matrices(scale), registry, overrides=overrides)
+    specs = load_matrices(_matrices_or_set(matrices, matrix_set_name, registry), registry,
+                          overrides=overrides)
     targets = project or [2]
     rows, detector_rows, all_prices, all_floors = [], [], [], {}
     for path, matrix in specs:

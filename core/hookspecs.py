@@ -6,7 +6,8 @@ a component name and either the class itself or a lazy ``"package.module:Class"`
 imported only when a matrix uses it (so `regime plugins` stays fast with torch-heavy plugins);
 `register(Class)` takes the name from the class. `extra="x"` marks a component that needs
 its distribution's optional extra `x` (core/registry.py); `default=True` makes it its kind's
-default, used where a matrix or command names none (`Registry.default`).
+default, used where a matrix or command names none (`Registry.default`). A matrix set's
+target is a list of matrix files instead of a class (`regime_register_matrices`).
 New keyword arguments may be added to these hooks; pluggy passes each implementation only
 the arguments it names, so old plugins keep working.
 """
@@ -69,3 +70,13 @@ def regime_register_commands(register):
     options), or a ``typer.Typer`` whose commands become `regime NAME COMMAND`. Listing the
     commands (`regime --help`) imports every target's module, so keep heavy imports inside
     the command's body."""
+
+
+@hookspec
+def regime_register_matrices(register):
+    """Register named sets of matrix files, e.g. ``register("protocols", [path, ...],
+    default=True)``: the target is a non-empty list of paths to matrix YAML files (absolute,
+    e.g. from the plugin's ``__file__``), or a lazy ``"pkg.mod:NAME"`` naming such a list.
+    The default set is what the bench commands that project whole matrices (`regime bench
+    cost`, `bench matrix`, `bench store`) read when given no MATRICES; `--matrix-set NAME`
+    picks another."""

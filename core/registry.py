@@ -5,8 +5,9 @@ same path as a third party's. A plugin that fails to import, or whose hook raise
 recorded with its distribution, version and cause; the rest keep working. Two components of
 one kind with one name are an error naming both providers. A component is registered as a
 class or a lazy "module:Class" string; either way it must be of its kind (a detector is a
-Detector subclass) and carry the name it is registered under: class targets are checked at
-registration, lazy ones when first loaded, and a failed check is the component's status.
+Detector subclass, a matrix set a list of matrix files) and carry the name it is registered
+under: class targets are checked at registration, lazy ones when first loaded, and a failed
+check is the component's status.
 A component that needs an optional extra of its distribution (`register(..., extra="x")`)
 is `unavailable` until that extra is installed, with the pip command in its status.
 """
@@ -41,10 +42,12 @@ KINDS: dict[str, str] = {
     "table": "regime_register_tables",
     "plot": "regime_register_plots",
     "command": "regime_register_commands",
+    "matrix-set": "regime_register_matrices",
 }
 
 
-# kind -> the base class its components subclass (tables, plots and commands are callables)
+# kind -> the base class its components subclass (tables, plots and commands are callables;
+# a matrix set is a list of matrix files: PATH_LISTS)
 BASES: dict[str, type] = {
     "domain": interfaces.Environment,
     "partner": interfaces.PartnerPolicy,
@@ -54,6 +57,8 @@ BASES: dict[str, type] = {
     "metric": interfaces.Metric,
 }
 
+PATH_LISTS = {"matrix-set"}
+
 
 class PluginError(Exception):
     """A plugin problem a user can act on (unknown name, duplicate, failed import)."""
@@ -61,6 +66,8 @@ class PluginError(Exception):
 
 def check_target(kind: str, name: str, obj: Any, domain: str | None = None) -> str | None:
     """Why `obj` cannot be the `kind` component `name` (None when it can)."""
+    if kind in PATH_LISTS:
+        return _not_paths(kind, obj)
     base = BASES.get(kind)
     if base is None:
         return None if callable(obj) else f"{_qualname(obj)} is not callable (a {kind} is)"
@@ -74,6 +81,24 @@ def check_target(kind: str, name: str, obj: Any, domain: str | None = None) -> s
         return (f"registered for domain {domain!r} but {_qualname(obj)} has domain = "
                 f"{getattr(obj, 'domain', None)!r}")
     return None
+
+
+def _not_paths(kind: str, obj: Any) -> str | None:
+    """Why `obj` is not a non-empty list of file paths (None when it is)."""
+    if isinstance(obj, list | tuple) and obj and all(isinstance(p, str | os.PathLike)
+                                                     for p in obj):
+        return None
+    return f"expected a non-empty list of matrix file paths (a {kind}); got {obj!r}"
+
+
+def _describe(target: Any) -> str:
+    """A target as `regime plugins --json` shows it: a lazy string as is, a list of paths
+    joined, a class or function by its qualified name."""
+    if isinstance(target, str):
+        return target
+    if isinstance(target, list | tuple):
+        return ", ".join(str(p) for p in target)
+    return _qualname(target)
 
 
 @dataclass
@@ -118,14 +143,13 @@ class Component:
         return self._loaded
 
     def as_dict(self) -> dict[str, Any]:
-        target = self.target if isinstance(self.target, str) else _qualname(self.target)
         return {
             "kind": self.kind,
             "name": self.name,
             "provider": self.provider,
             "version": self.version,
             "plugin": self.plugin,
-            "target": target,
+            "target": _describe(self.target),
             "status": self.status,
             **({"domain": self.meta["domain"]} if "domain" in self.meta else {}),
             **({"default": True} if self.meta.get("default") else {}),

@@ -290,12 +290,12 @@ def test_every_builtin_component_loads_and_passes_its_checks():
 def test_defaults_are_registered_by_plugins_not_named_by_core():
     registry = load_registry()
     assert {kind: registry.default(kind) for kind in ("domain", "detector", "adapter",
-                                                      "backbone")} == {
+                                                      "backbone", "matrix-set")} == {
         "domain": "maniskill", "detector": "ua-tom", "adapter": "belief",
-        "backbone": "state-mlp"}
+        "backbone": "state-mlp", "matrix-set": "paper"}
     marked = {(r["kind"], r["name"]) for r in registry.rows() if r.get("default")}
     assert marked == {("domain", "maniskill"), ("detector", "ua-tom"), ("adapter", "belief"),
-                      ("backbone", "state-mlp")}
+                      ("backbone", "state-mlp"), ("matrix-set", "paper")}
     with pytest.raises(PluginError, match="no default metric is registered"):
         registry.default("metric")
 
@@ -345,5 +345,5 @@ def test_hookspecs_kinds_and_the_docs_table_of_hooks_agree():
     specs = {name for name in dir(hookspecs) if name.startswith("regime_")}
     assert specs == set(KINDS.values())
     docs = (Path(__file__).resolve().parents[1] / "docs" / "plugins.md").read_text()
-    rows = dict(re.findall(r"^\| (\w+) \| `(regime_\w+)`", docs, re.M))
+    rows = dict(re.findall(r"^\| ([\w-]+) \| `(regime_\w+)`", docs, re.M))
     assert rows == KINDS

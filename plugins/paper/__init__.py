@@ -5,6 +5,8 @@ report`). The generic metrics, tables and figures they read are the core-metrics
 
 from regime import hookimpl
 
+from . import matrices
+
 _P = "regime.plugins.paper"
 
 
@@ -12,3 +14,9 @@ _P = "regime.plugins.paper"
 def regime_register_commands(register):
     register("reproduce", f"{_P}.commands:reproduce")
     register("report", f"{_P}.commands:report")
+
+
+@hookimpl
+def regime_register_matrices(register):
+    register(matrices.FULL_SET, matrices.full(), default=True)
+    register(matrices.REDUCED_SET, matrices.reduced())

@@ -1,13 +1,14 @@
 """`regime report` and `regime reproduce`: the paper's matrices run, their tables and figures
 built, and the paper's tables and claims set beside ours.
 
-Listing the commands imports this module, so it imports only typer and the CLI's helpers;
-each command imports the rest when it runs.
+Listing the commands imports this module, so it imports only typer, the CLI's helpers and
+the plugin's matrix list; each command imports the rest when it runs.
 """
 
 from __future__ import annotations
 
 import os
+from enum import StrEnum
 from pathlib import Path
 from typing import Annotated, Any
 
@@ -16,13 +17,10 @@ import typer
 from regime import load_registry
 from regime.cli import (
     EPISODE_BUDGET,
-    REDUCED,
     AddressOption,
     BudgetOption,
     ExecutorName,
     ExecutorOption,
-    Scale,
-    ScaleOption,
     UserError,
     YesOption,
     budget,
@@ -30,14 +28,30 @@ from regime.cli import (
     err,
     fail,
     load_matrices,
+    matrix_set,
     measured_cost,
     open_store,
     out,
-    paper_matrices,
     report_failures,
     run_with_progress,
     store_matrix_latency,
 )
+
+from .matrices import EXPERIMENTS, FULL_SET, REDUCED, REDUCED_SET
+
+
+class Scale(StrEnum):
+    full = "full"
+    reduced = "reduced"
+
+
+# each scale is a matrix set this plugin registers (regime_register_matrices)
+SETS = {Scale.full: FULL_SET, Scale.reduced: REDUCED_SET}
+
+ScaleOption = Annotated[Scale, typer.Option(
+    "--scale", help="full: experiments/paper-*.yaml, the paper's protocols; reduced: "
+    "experiments/reduced/paper-*-r.yaml, every method, seed and transition at a scale that "
+    "runs in about 2.5 h on 2 cores (docs/cost.md).")]
 
 
 def reproduce(
@@ -62,8 +76,8 @@ def reproduce(
     (the rest is stored and reported) or a listed table or figure could not be built."""
     if matrices and scale != Scale.full:
         fail("--scale: chooses the paper matrices; expected no MATRICES with it")
-    paths = matrices or paper_matrices(scale)
     registry = load_registry()
+    paths = matrices or matrix_set(registry, SETS[scale], "--scale")
     specs = [spec for _, spec in load_matrices(paths, registry, budget(yes, max_episodes))]
     failed = False
     for path in paths:
@@ -165,16 +179,15 @@ def report(
 def _matrix_files() -> dict[str, str]:
     """Each shipped matrix's YAML by matrix name (files are named after their matrix), as a
     path from the repository root, for the commands the report names."""
-    experiments = paper_matrices(Scale.full)[0].parent
-    return {p.stem: p.relative_to(experiments.parent).as_posix()
-            for p in sorted(experiments.rglob("*.yaml"))}
+    return {p.stem: p.relative_to(EXPERIMENTS.parent).as_posix()
+            for p in sorted(EXPERIMENTS.rglob("*.yaml"))}
 
 
 def _full_cost(db: Any, registry: Any, workers: int = 2) -> dict[str, Any] | None:
     """What the paper's full-size matrices would cost on one machine with `workers`, priced
     from the times `db` stores (`regime bench cost --db DB --machines 1`); None without
     stored times."""
-    paths = paper_matrices(Scale.full)
+    paths = matrix_set(registry, FULL_SET, "--scale")
     cost = measured_cost(db, registry, paths, workers)
     if cost is None:
         return None
