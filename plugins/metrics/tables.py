@@ -62,6 +62,19 @@ def _lead(conditions: dict[str, list[results.StoredCell]]) -> list[Column]:
     return cols
 
 
+def _method_table(db: sqlite_utils.Database, conditions: dict[str, list[results.StoredCell]],
+                  row: Callable[[str, list[results.StoredCell]], dict[str, Any]],
+                  columns: list[Column], *, title: str, label: str, note: str = "",
+                  sort: Callable[[dict[str, Any]], Any] | None = None,
+                  lead: list[Column] | None = None, caption: str | None = None) -> Table:
+    """One row per (condition, method) (`_method_rows`) under the lead columns (default:
+    Domain when there are several, Method) and `columns`, with the notes every table has."""
+    rows, rules, privileged = _method_rows(conditions, row, sort)
+    return Table(title=title, columns=(_lead(conditions) if lead is None else lead) + columns,
+                 rows=rows, rules=rules, label=label, caption=caption,
+                 notes=_notes(db, conditions, privileged, note))
+
+
 def _notes(db: sqlite_utils.Database, cells: Any, privileged: bool, *extra: str) -> list[str]:
     """The table's own notes, the privileged mark's, then provenance footnotes."""
     if isinstance(cells, dict):
@@ -91,20 +104,14 @@ def perseed(db: sqlite_utils.Database, tolerance: int = 3, ci: bool = False,
         out["R"] = stats.reliability(list(rates.values()))
         return out
 
-    rows, rules, privileged = _method_rows(conditions, row, sort=lambda r: _desc(r["Mean"]))
-    cols = _lead(conditions) + [Column(f"S{s}", digits=1) for s in seeds]
+    cols = [Column(f"S{s}", digits=1) for s in seeds]
     cols += [Column("Mean", digits=1), Column("R", digits=2)]
-    return Table(
-        title=f"Hard detection rate (%) per seed at ±{tolerance}",
-        columns=cols,
-        rows=rows,
-        rules=rules,
-        label="tab:perseed",
+    return _method_table(
+        db, conditions, row, cols, sort=lambda r: _desc(r["Mean"]),
+        title=f"Hard detection rate (%) per seed at ±{tolerance}", label="tab:perseed",
         caption=f"Hard detection rate (%) per seed at ±{tolerance} step tolerance. "
         "R = min/max over seeds.",
-        notes=_notes(db, conditions, privileged,
-                     "CI: 95% bootstrap over episodes, stratified by seed." if ci else ""),
-    )
+        note="CI: 95% bootstrap over episodes, stratified by seed." if ci else "")
 
 
 # ----------------------------------------------------------------------------- transitions
@@ -129,19 +136,12 @@ def transitions(db: sqlite_utils.Database, tolerance: int = 3, ci: bool = False,
         return {**{t: got.get(t) for t in names},
                 "Mean": float(np.mean(values)) if values else None}
 
-    rows, rules, privileged = _method_rows(detecting, row, sort=lambda r: -(r["Mean"] or 0))
-    cols = _lead(detecting) + [Column(t, header=t.replace("->", "→"), digits=0, align="c")
-                               for t in names] + [Column("Mean", digits=1)]
-    return Table(
-        title=f"Hard detection rate (%) per transition at ±{tolerance}",
-        columns=cols,
-        rows=rows,
-        rules=rules,
-        label="tab:transitions",
-        notes=_notes(db, detecting, privileged,
-                     "Pooled over the episodes of every seed; Mean: over transitions; the "
-                     "no-detection control is left out (it never alarms)."),
-    )
+    cols = [Column(t, header=t.replace("->", "→"), digits=0, align="c") for t in names]
+    return _method_table(
+        db, detecting, row, cols + [Column("Mean", digits=1)], sort=lambda r: -(r["Mean"] or 0),
+        title=f"Hard detection rate (%) per transition at ±{tolerance}", label="tab:transitions",
+        note="Pooled over the episodes of every seed; Mean: over transitions; the "
+        "no-detection control is left out (it never alarms).")
 
 
 # ----------------------------------------------------------------------------- benefit
@@ -232,8 +232,7 @@ def full(db: sqlite_utils.Database, tolerance: int = 3, ci: bool = False,
             ),
         }
 
-    rows, rules, privileged = _method_rows(conditions, row)
-    cols = _lead(conditions) + [
+    cols = [
         Column("Latency", header="Latency ↓", digits=1, align="c"),
         Column("Median", digits=1),
         Column("P75", digits=1),
@@ -244,22 +243,14 @@ def full(db: sqlite_utils.Database, tolerance: int = 3, ci: bool = False,
         Column("Type acc.", header="Type acc. ↑", align="c"),
         Column("Right strat.", header="Right strat. % ↑", digits=1, align="c"),
     ]
-    return Table(
-        title=f"Closed-loop performance (latency at ±{tolerance})",
-        columns=cols,
-        rows=rows,
-        rules=rules,
-        label="tab:full",
-        notes=_notes(
-            db,
-            conditions,
-            privileged,
-            "Latency = t_det - t_s; an episode without detection is censored at the horizon "
-            "(horizon - t_s). Median and P75 over all episodes; 'detected' excludes censored "
-            "ones. FA/ep = false alarms per episode. Type acc. = argmax type belief correct "
-            f"after t_s. Right strat. = % of episodes whose ego is on the strategy that suits "
-            f"the partner's type {STRATEGY_WITHIN} steps after t_s.",
-        ),
+    return _method_table(
+        db, conditions, row, cols,
+        title=f"Closed-loop performance (latency at ±{tolerance})", label="tab:full",
+        note="Latency = t_det - t_s; an episode without detection is censored at the horizon "
+        "(horizon - t_s). Median and P75 over all episodes; 'detected' excludes censored "
+        "ones. FA/ep = false alarms per episode. Type acc. = argmax type belief correct "
+        f"after t_s. Right strat. = % of episodes whose ego is on the strategy that suits "
+        f"the partner's type {STRATEGY_WITHIN} steps after t_s.",
     )
 
 
@@ -283,22 +274,16 @@ def adaptation(db: sqlite_utils.Database, tolerance: int = 3, ci: bool = False,
             "Total Coll.": agg.metric_stat(cells, "total_collisions", ci),
         }
 
-    rows, rules, privileged = _method_rows(conditions, row)
-    cols = _lead(conditions) + [
+    cols = [
         Column("Det%", header="Det% ↑", digits=1, align="c"),
         Column("Post-Coll.", header="Post-Coll. ↓", digits=1, align="c"),
         Column("CRT", header="CRT ↓", digits=1, align="c"),
         Column("Total Coll.", header="Total Coll. ↓", digits=1, align="c"),
     ]
-    return Table(
-        title=f"Adaptation quality (detection at ±{tolerance})",
-        columns=cols,
-        rows=rows,
-        rules=rules,
-        label="tab:adaptation",
-        notes=_notes(db, conditions, privileged,
-                     "CRT = close-range time (post-switch steps at < 0.15 m)."),
-    )
+    return _method_table(
+        db, conditions, row, cols,
+        title=f"Adaptation quality (detection at ±{tolerance})", label="tab:adaptation",
+        note="CRT = close-range time (post-switch steps at < 0.15 m).")
 
 
 # ----------------------------------------------------------------------------- overcooked
@@ -374,19 +359,13 @@ def cooking(db: sqlite_utils.Database, tolerance: int = 3, ci: bool = False,
             "Reward": agg.metric_stat(cells, "reward_total", ci),
         }
 
-    rows, rules, privileged = _method_rows(conditions, row)
-    cols = [Column("Domain", header="Layout / variant", align="l"), Column("Method", align="l"),
-            Column("Det%", digits=1, align="c"), Column("Soups before", digits=2, align="c"),
+    lead = [Column("Domain", header="Layout / variant", align="l"), Column("Method", align="l")]
+    cols = [Column("Det%", digits=1, align="c"), Column("Soups before", digits=2, align="c"),
             Column("Soups after", digits=2, align="c"), Column("Reward", digits=1, align="c")]
-    return Table(
+    return _method_table(
+        db, conditions, row, cols, lead=lead,
         title=f"Detection (±{tolerance}) and soups delivered around the change",
-        columns=cols,
-        rows=rows,
-        rules=rules,
-        label="tab:cooking",
-        notes=_notes(db, conditions, privileged,
-                     "Before: t <= t_s; after: t > t_s (t_s = the scored change)."),
-    )
+        label="tab:cooking", note="Before: t <= t_s; after: t > t_s (t_s = the scored change).")
 
 
 # ----------------------------------------------------------------------------- separability
@@ -598,31 +577,25 @@ def operating(db: sqlite_utils.Database, tolerance: int = 3, ci: bool = False,
             "Episodes": sum(v.curve.episodes for v in views),
         }
 
-    rows, rules, privileged = _method_rows(conditions, row)
-    cols = _lead(conditions) + [
+    cols = [
         Column("Area", header=f"Area (FA ≤ {max_false_alarms:g}) ↑", digits=3, align="c"),
         Column("Det. budget", header=f"Det% (FA ≤ {budget:g}) ↑", digits=1, align="c"),
         Column("Det. cal.", header="Det% (cal.)", digits=1, align="c"),
         Column("FA cal.", header="FA/ep (cal.)", digits=2, align="c"),
         Column("Episodes", digits=0),
     ]
-    return Table(
+    return _method_table(
+        db, conditions, row, cols,
         title=f"Threshold-free detection at ±{tolerance} on open-loop episodes",
-        columns=cols,
-        rows=rows,
-        rules=rules,
         label="tab:operating",
-        notes=_notes(
-            db, [f.cell for f in found], privileged,
-            f"Open-loop scoring episodes (the ego never adapts; seeds disjoint from training, "
-            f"validation and test), one curve per seed: hard detection at ±{tolerance} against "
-            "false alarms per episode as the threshold sweeps every score (the one alarm "
-            "rule and detection definition). Det% at a budget = the best detection of any "
-            f"threshold with at most that many false alarms per episode; Area = its mean over "
-            f"budgets 0 to {max_false_alarms:g} (1 = every switch, no false alarm). 'cal.' = "
-            "at the threshold calibrated on validation episodes. Mean ± sd over seeds"
-            + ("; no bootstrap CI (the area is not a mean over episodes)." if ci else "."),
-        ),
+        note=f"Open-loop scoring episodes (the ego never adapts; seeds disjoint from training, "
+        f"validation and test), one curve per seed: hard detection at ±{tolerance} against "
+        "false alarms per episode as the threshold sweeps every score (the one alarm "
+        "rule and detection definition). Det% at a budget = the best detection of any "
+        f"threshold with at most that many false alarms per episode; Area = its mean over "
+        f"budgets 0 to {max_false_alarms:g} (1 = every switch, no false alarm). 'cal.' = "
+        "at the threshold calibrated on validation episodes. Mean ± sd over seeds"
+        + ("; no bootstrap CI (the area is not a mean over episodes)." if ci else "."),
     )
 
 
