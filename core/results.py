@@ -380,6 +380,7 @@ class ObservabilityBench:
     domain_hash: str | None
     episode_key: str | None
     code: dict[str, Any] | None  # environment and partner code identities
+    bench_version: int | None  # the bench's own version (what it computes)
     matrix: str | None
     figures: dict[str, Any]  # everything the bench reported
 
@@ -393,7 +394,8 @@ def load_observability(db: sqlite_utils.Database) -> list[ObservabilityBench]:
             id=b.id, label=b.name, protocol=b.mode, seed=f.get("seed"),
             episodes=int(f.get("episodes") or 0), spec=f.get("spec"),
             domain_hash=f.get("domain_hash"), episode_key=f.get("episode_key"),
-            code=f.get("code"), matrix=b.matrix, figures=f))
+            code=f.get("code"), bench_version=f.get("bench_version"), matrix=b.matrix,
+            figures=f))
     return out
 
 
@@ -428,7 +430,7 @@ def match_observability(benches: Iterable[ObservabilityBench], registry: Any,
     benches = list(benches)
     for b in reversed(benches):
         if (b.domain_hash == want["domain_hash"] and b.episode_key in keys
-                and b.code == want["code"]):
+                and b.code == want["code"] and b.bench_version == want["bench_version"]):
             return ObservabilityMatch(b)
     same = [b for b in benches if b.label == domain.get("label")]
     if not same:
@@ -448,6 +450,9 @@ def _stale(bench: ObservabilityBench, want: dict[str, Any], seeds: list[int]) ->
         return "it measured another domain spec" + (f": {'; '.join(diff)}" if diff else "")
     if bench.code != want["code"]:
         return f"it ran other code: {_code_diff(bench.code, want['code'])}"
+    if bench.bench_version != want["bench_version"]:
+        return (f"it measured with bench version {bench.bench_version}, today "
+                f"{want['bench_version']}")
     return f"seed {bench.seed} is not one of the matrix's seeds {seeds}"
 
 

@@ -11,6 +11,7 @@ import pytest
 from test_report import grid, invoke
 
 from regime import content_hash, results
+from regime.core.benchmarks import observability as obs
 from regime.core.matrix import expand, load_matrix
 from regime.core.registry import load_registry
 from regime.core.store import Store
@@ -116,6 +117,10 @@ def test_a_bench_matches_its_entry_only_under_todays_code(benched, monkeypatch):
                                             "domain_hash": None, "episode_key": None})]
     found = results.match_observability(legacy, registry, domain, seeds)
     assert found.bench is None and "records no domain hash" in found.problem
+    monkeypatch.setattr(obs, "BENCH_VERSION", obs.BENCH_VERSION + 1)
+    assert problem(domain) == (f"the stored one is stale (it measured with bench version "
+                               f"{obs.BENCH_VERSION - 1}, today {obs.BENCH_VERSION})")
+    monkeypatch.setattr(obs, "BENCH_VERSION", obs.BENCH_VERSION - 1)
     monkeypatch.setattr(Reliable, "code_version", Reliable.code_version + 1)
     assert problem(domain) == (f"the stored one is stale (it ran other code: partner reliable "
                                f"code_version {Reliable.code_version - 1}, today "

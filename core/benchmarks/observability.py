@@ -34,6 +34,7 @@ from __future__ import annotations
 
 import copy
 import math
+import warnings
 from collections import defaultdict
 from collections.abc import Sequence
 from concurrent.futures import ProcessPoolExecutor
@@ -45,6 +46,9 @@ import numpy as np
 from regime.core.detection import onset_mask, score_episode
 from regime.core.interfaces import ActionChange, ActionDistribution, PartnerPolicy
 
+# what the bench computes: bump it when a measure changes, so stored benches of the old
+# measures turn stale (part of `identity`)
+BENCH_VERSION = 1
 DIVERGENCE_SD = 2.0  # mean actions this many noise sd apart have diverged
 DIVERGENCE_TV = 0.5  # discrete: total variation at which two action distributions diverged
 EVIDENCE = math.log(100.0)  # log-likelihood ratio an ideal observer needs
@@ -167,7 +171,8 @@ def identity(registry: Any, domain: dict[str, Any], seed: int) -> dict[str, Any]
     from regime.core.matrix import content_hash, domain_code
 
     return {"spec": domain, "domain_hash": content_hash(domain),
-            "episode_key": episode_key(domain, seed), "code": domain_code(registry, domain)}
+            "episode_key": episode_key(domain, seed), "code": domain_code(registry, domain),
+            "bench_version": BENCH_VERSION}
 
 
 _WORKER: dict[str, Any] = {}
@@ -446,6 +451,7 @@ def window_accuracy(episodes: list[Watched], types: Sequence[str], seed: int
     """Cross-fitted accuracy of two classifiers at each window, with each scored step's
     episode, label and phase, so any grouping can be read off `correct`."""
     from sklearn.ensemble import RandomForestClassifier
+    from sklearn.exceptions import ConvergenceWarning
     from sklearn.linear_model import LogisticRegression
     from sklearn.pipeline import make_pipeline
     from sklearn.preprocessing import StandardScaler
@@ -474,7 +480,9 @@ def window_accuracy(episodes: list[Watched], types: Sequence[str], seed: int
                 if len(set(y_fit)) < 2:
                     pred = np.full(len(y_test), y_fit[0] if len(y_fit) else -1)
                 else:
-                    pred = model.fit(x_fit, y_fit).predict(x_test)
+                    with warnings.catch_warnings():  # the better of the two is reported
+                        warnings.simplefilter("ignore", ConvergenceWarning)
+                        pred = model.fit(x_fit, y_fit).predict(x_test)
                 result[name] += (pred == y_test).tolist()
             for i in scored:
                 result["episode"] += [i] * len(per_ep[i][2])
