@@ -848,18 +848,31 @@ def audit(
 ) -> None:
     """Run the conformance probes on DETECTOR, untrained and briefly fitted on random
     episodes, probing it on fresh ones; exit 1 on any violation."""
-    import tempfile
-
     from regime.core import conformance
-    from regime.core.registry import PluginError
 
     registry = _registry()
     params = _params(param)
     cls = _detector_class(registry, detector, params, "audit")
     if horizon is not None and horizon < conformance.MIN_HORIZON:
         fail(f"--horizon: expected at least {conformance.MIN_HORIZON} steps; got {horizon}")
+    infos = _audit_domains(registry, domain or list(conformance.SYNTHETIC))
+    rows = _audit_rows(registry, detector, params, cls.learned, infos, horizon)
+    if format == "json":
+        print(json.dumps(rows, indent=2))
+    else:
+        _print_audit(detector, rows)
+    if any(row["result"] == "fail" for row in rows):
+        raise typer.Exit(1)
+
+
+def _audit_domains(registry: Any, names: list[str]) -> dict[str, Any]:
+    """The DomainInfo of each --domain: a synthetic one by its name, a registered domain's
+    without starting its simulator; an unknown name exits 2."""
+    from regime.core import conformance
+    from regime.core.registry import PluginError
+
     infos = {}
-    for name in domain or list(conformance.SYNTHETIC):
+    for name in names:
         if name in conformance.SYNTHETIC:
             infos[name] = conformance.SYNTHETIC[name]
             continue
@@ -869,9 +882,20 @@ def audit(
             infos[name] = resolve_info(registry, name)
         except PluginError as exc:
             fail(f"--domain: {exc}")
+    return infos
+
+
+def _audit_rows(registry: Any, detector: str, params: dict[str, Any], learned: bool,
+                infos: dict[str, Any], horizon: int | None) -> list[dict[str, Any]]:
+    """One row per probe, domain and state (a learned detector untrained and fitted, others
+    as fitted: fit() ran), each subject in a scratch directory removed afterwards."""
+    import tempfile
+
+    from regime.core import conformance
+
     rows = []
     with tempfile.TemporaryDirectory(prefix="regime-audit-") as tmp:
-        states = conformance.STATES if cls.learned else ("fitted",)  # fitted: fit() ran
+        states = conformance.STATES if learned else ("fitted",)  # fitted: fit() ran
         for name, info in infos.items():
             for state in states:
                 workdir = Path(tmp) / f"{name}-{state}"
@@ -883,21 +907,21 @@ def audit(
                                  "result": result.status,
                                  "deviation": dev if dev is None or dev < float("inf") else "inf",
                                  "detail": result.detail})
-    if format == "json":
-        print(json.dumps(rows, indent=2))
-    else:
-        grid = RichTable(title=f"regime audit {detector}")
-        for column in ("probe", "domain", "state", "result", "largest deviation", "detail"):
-            grid.add_column(column, overflow="fold")
-        for row in rows:
-            style = {"pass": "green", "fail": "red"}.get(row["result"], "yellow")
-            dev = row["deviation"]
-            dev = "" if dev is None else dev if isinstance(dev, str) else f"{dev:.3g}"
-            grid.add_row(row["probe"], row["domain"], row["state"],
-                         f"[{style}]{row['result']}[/{style}]", dev, escape(row["detail"]))
-        out.print(grid)
-    if any(row["result"] == "fail" for row in rows):
-        raise typer.Exit(1)
+    return rows
+
+
+def _print_audit(detector: str, rows: list[dict[str, Any]]) -> None:
+    """The audit's rows as a rich table, results coloured (pass, fail, anything else)."""
+    grid = RichTable(title=f"regime audit {detector}")
+    for column in ("probe", "domain", "state", "result", "largest deviation", "detail"):
+        grid.add_column(column, overflow="fold")
+    for row in rows:
+        style = {"pass": "green", "fail": "red"}.get(row["result"], "yellow")
+        dev = row["deviation"]
+        dev = "" if dev is None else dev if isinstance(dev, str) else f"{dev:.3g}"
+        grid.add_row(row["probe"], row["domain"], row["state"],
+                     f"[{style}]{row['result']}[/{style}]", dev, escape(row["detail"]))
+    out.print(grid)
 
 
 def _cell(value: Any) -> str:

@@ -391,14 +391,32 @@ def load_registry(
     """
     pm = pm or get_plugin_manager()
     registry = Registry()
-    providers: dict[str, tuple[str, str]] = {}
     eps = entry_points if entry_points is not None else _selected(
         md.entry_points(group=ENTRY_POINT_GROUP))
+    providers = _register_entry_points(pm, eps, registry.failures)
+    for name, plugin in extra_plugins:
+        pm.register(plugin, name=name)
+        providers[name] = (getattr(plugin, "__name__", name), "")
+    try:
+        pm.check_pending()
+    except pluggy.PluginValidationError as exc:
+        registry.failures.append(PluginFailure(str(exc.plugin), "?", str(exc), "register"))
+    _collect_components(pm, providers, registry)
+    return registry
+
+
+def _register_entry_points(
+    pm: pluggy.PluginManager, eps: Iterable[md.EntryPoint], failures: list[PluginFailure]
+) -> dict[str, tuple[str, str]]:
+    """Load and register each entry point on its own, so one broken plugin (or a second
+    distribution reusing an entry-point name) is a reported failure, not a dead CLI.
+    Returns the provider (distribution, version) of each registered plugin name."""
+    providers: dict[str, tuple[str, str]] = {}
     seen: dict[str, str] = {}
     for ep in sorted(eps, key=lambda e: e.name):
         provider, version = _provider_of(ep)
         if ep.name in seen and seen[ep.name] != provider:
-            registry.failures.append(
+            failures.append(
                 PluginFailure(
                     ep.name,
                     provider,
@@ -412,43 +430,50 @@ def load_registry(
             plugin = ep.load()
             pm.register(plugin, name=ep.name)
         except (Exception, SystemExit) as exc:  # a plugin that exits ends only itself
-            registry.failures.append(
-                PluginFailure(ep.name, provider, _short_cause(exc), version=version)
-            )
+            failures.append(PluginFailure(ep.name, provider, _short_cause(exc), version=version))
             continue
         providers[ep.name] = (provider, version)
-    for name, plugin in extra_plugins:
-        pm.register(plugin, name=name)
-        providers[name] = (getattr(plugin, "__name__", name), "")
-    try:
-        pm.check_pending()
-    except pluggy.PluginValidationError as exc:
-        registry.failures.append(PluginFailure(str(exc.plugin), "?", str(exc), "register"))
+    return providers
 
+
+def _collect_components(
+    pm: pluggy.PluginManager, providers: dict[str, tuple[str, str]], registry: Registry
+) -> None:
+    """Call every registration hook of every kind, in registration order."""
     extras: dict[str, dict[str, str]] = {}  # provider -> extra -> availability
     for kind, hook_name in KINDS.items():
         hook = getattr(pm.hook, hook_name)
         for impl in reversed(hook.get_hookimpls()):  # registration order
-            plugin_name = pm.get_name(impl.plugin) or "?"
-            provider, version = providers.get(plugin_name, ("?", ""))
+            _call_registration(pm, impl, kind, providers, extras, registry)
 
-            made: list[Component] = []  # added only once the whole hook succeeds
 
-            def register(name: Any, target: Any = None, _kind=kind, _pn=plugin_name,
-                         _pv=provider, _v=version, _made=made, **meta):
-                _made.append(_component(_kind, name, target, _pv, _v, _pn, meta,
-                                        extras.setdefault(_pv, {})))
+def _call_registration(
+    pm: pluggy.PluginManager,
+    impl: pluggy.HookImpl,
+    kind: str,
+    providers: dict[str, tuple[str, str]],
+    extras: dict[str, dict[str, str]],
+    registry: Registry,
+) -> None:
+    """Run one plugin's hook with a `register` callback. Its components are added only once
+    the whole hook succeeds, so nothing half-registered stays usable."""
+    plugin_name = pm.get_name(impl.plugin) or "?"
+    provider, version = providers.get(plugin_name, ("?", ""))
+    made: list[Component] = []
 
-            try:
-                impl.function(**{arg: register for arg in impl.argnames})
-            except (Exception, SystemExit) as exc:  # nothing half-registered stays usable
-                registry.failures.append(
-                    PluginFailure(plugin_name, provider, _short_cause(exc), "register", version)
-                )
-                continue
-            for component in made:
-                registry.add(component)
-    return registry
+    def register(name: Any, target: Any = None, **meta: Any) -> None:
+        made.append(_component(kind, name, target, provider, version, plugin_name, meta,
+                               extras.setdefault(provider, {})))
+
+    try:
+        impl.function(**{arg: register for arg in impl.argnames})
+    except (Exception, SystemExit) as exc:
+        registry.failures.append(
+            PluginFailure(plugin_name, provider, _short_cause(exc), "register", version)
+        )
+        return
+    for component in made:
+        registry.add(component)
 
 
 def _component(kind: str, name: Any, target: Any, provider: str, version: str, plugin: str,

@@ -66,6 +66,18 @@ def _plain(value: Any) -> Any:
 
 @MIGRATIONS()
 def m001_initial(db: sqlite_utils.Database) -> None:
+    """The first schema. Tables are created in this order, and the indexes last, so that a
+    fresh store's schema (its sqlite_master order included) matches one created before this
+    migration was split into helpers."""
+    _create_runs_and_cells(db)
+    _create_episode_tables(db)
+    _create_benchmarks(db)
+    db["episodes"].create_index(["cell_hash"])
+    db["episode_metrics"].create_index(["name"])
+
+
+def _create_runs_and_cells(db: sqlite_utils.Database) -> None:
+    """m001: one row per `regime run` and one per cell it computes."""
     db["runs"].create(
         {
             "id": int,
@@ -107,6 +119,11 @@ def m001_initial(db: sqlite_utils.Database) -> None:
         pk="hash",
         foreign_keys=[("run_id", "runs", "id")],
     )
+
+
+def _create_episode_tables(db: sqlite_utils.Database) -> None:
+    """m001: each cell's episodes, their metrics and their per-step traces (one row per step
+    until m002 packs them into one record per episode)."""
     db["episodes"].create(
         {
             "cell_hash": str,
@@ -152,6 +169,10 @@ def m001_initial(db: sqlite_utils.Database) -> None:
         pk=("cell_hash", "idx", "t"),
         foreign_keys=[("cell_hash", "cells", "hash")],
     )
+
+
+def _create_benchmarks(db: sqlite_utils.Database) -> None:
+    """m001: the figures `regime bench` stores, one row per measurement."""
     db["benchmarks"].create(
         {
             "id": int,
@@ -167,8 +188,6 @@ def m001_initial(db: sqlite_utils.Database) -> None:
         },
         pk="id",
     )
-    db["episodes"].create_index(["cell_hash"])
-    db["episode_metrics"].create_index(["name"])
 
 
 LEGACY_ROLES = {"oracle": "oracle", "no-detect": "no-detection"}  # before m002: by plugin name

@@ -243,24 +243,7 @@ def diagnose(
             history = detector.history
             report = validation_report(detector, splits.val, tolerance,
                                        detector.config.switch_width, history.get("pos_weight"))
-            terms = history.get("terms", {})
-            last_train = terms.get("train", [{}])[-1]
-            val_curve = terms.get("val", [])
-            val_totals = [v["total"] for v in val_curve]
-            row = {
-                "variant": variant.label, "family": variant.family, "change": variant.change,
-                "params": int(detector.parameter_count()),
-                "pos_weight": history.get("pos_weight"),
-                "epochs": len(val_curve),
-                "train_switch": last_train.get("switch"),
-                "val_switch": val_curve[-1].get("switch") if val_curve else None,
-                "val_switch_min_epoch": (int(np.argmin([v.get("switch", np.inf)
-                                                        for v in val_curve])) + 1
-                                         if val_curve else None),
-                "val_total_min_epoch": int(np.argmin(val_totals)) + 1 if val_totals else None,
-                **{k: v for k, v in report.items() if k not in ("profile", "reliability")},
-                "seconds": round(time.perf_counter() - started, 1),
-            }
+            row = _variant_row(variant, detector, report, started)
             out["variants"].append(row)
             out["curves"] += curve_rows(variant.label, history)
             out["reliability"] += [{"variant": variant.label, **r}
@@ -272,3 +255,29 @@ def diagnose(
     finally:
         torch.set_num_threads(threads)
     return out
+
+
+def _variant_row(variant: Variant, detector: Any, report: dict[str, Any],
+                 started: float) -> dict[str, Any]:
+    """One `variants` row: the fit's size and switch weight, the switch term at the end of
+    training and where the validation curves bottom out, then the validation report's
+    scalar figures and the seconds since `started` (fit and report together)."""
+    history = detector.history
+    terms = history.get("terms", {})
+    last_train = terms.get("train", [{}])[-1]
+    val_curve = terms.get("val", [])
+    val_totals = [v["total"] for v in val_curve]
+    return {
+        "variant": variant.label, "family": variant.family, "change": variant.change,
+        "params": int(detector.parameter_count()),
+        "pos_weight": history.get("pos_weight"),
+        "epochs": len(val_curve),
+        "train_switch": last_train.get("switch"),
+        "val_switch": val_curve[-1].get("switch") if val_curve else None,
+        "val_switch_min_epoch": (int(np.argmin([v.get("switch", np.inf)
+                                                for v in val_curve])) + 1
+                                 if val_curve else None),
+        "val_total_min_epoch": int(np.argmin(val_totals)) + 1 if val_totals else None,
+        **{k: v for k, v in report.items() if k not in ("profile", "reliability")},
+        "seconds": round(time.perf_counter() - started, 1),
+    }

@@ -333,29 +333,52 @@ def _latency(registry: Registry, timed: list[tuple[str, str, dict[str, Any]]],
                                  training, setup)
             ref = _Subject({"detector": REFERENCE, "mode": "stream"}, _Reference())
             everyone = [*subjects, ref] if reference else subjects
-            for subject in everyone:  # warm-ups before the rounds; the reference's episode
-                if subject.error is None:  # is timed beside every row's
-                    length = per_round * rounds * (len(everyone) if subject is ref else 1)
-                    try:
-                        subject.episode = _Episode(subject.det, info, length, warmup)
-                    except Exception as exc:
-                        subject.error = repr(exc)
-            for _ in range(rounds):
-                for subject in everyone:
-                    if subject.error is not None:
-                        continue
-                    beside = None if not reference or subject is ref else np.median(
-                        ref.episode.take(per_round, networks=False)[0])
-                    try:
-                        step, network = subject.episode.take(per_round)
-                    except Exception as exc:
-                        subject.error = repr(exc)
-                        continue
-                    subject.steps.append(step)
-                    subject.networks.append(network)
-                    subject.beside.append(float(np.median(step) if beside is None else beside))
+            _start_episodes(everyone, ref, info, per_round * rounds, warmup)
+            _time_rounds(everyone, ref if reference else None, rounds, per_round)
     finally:
         torch.set_num_threads(threads)
+    return _latency_rows(everyone, info, rounds, reference)
+
+
+def _start_episodes(everyone: list[_Subject], ref: _Subject, info: DomainInfo, length: int,
+                    warmup: int) -> None:
+    """Each subject's episode with its warm-up steps, before any round is timed; the
+    reference's is long enough to be timed beside every row's. A subject that fails here
+    becomes an `error` row."""
+    for subject in everyone:
+        if subject.error is None:
+            try:
+                subject.episode = _Episode(subject.det, info,
+                                           length * (len(everyone) if subject is ref else 1),
+                                           warmup)
+            except Exception as exc:
+                subject.error = repr(exc)
+
+
+def _time_rounds(everyone: list[_Subject], ref: _Subject | None, rounds: int,
+                 per_round: int) -> None:
+    """The interleaved rounds: each subject's next `per_round` steps, each just after as
+    many of the reference's (`ref`; None: no reference), so machine load moves both."""
+    for _ in range(rounds):
+        for subject in everyone:
+            if subject.error is not None:
+                continue
+            beside = None if ref is None or subject is ref else np.median(
+                ref.episode.take(per_round, networks=False)[0])
+            try:
+                step, network = subject.episode.take(per_round)
+            except Exception as exc:
+                subject.error = repr(exc)
+                continue
+            subject.steps.append(step)
+            subject.networks.append(network)
+            subject.beside.append(float(np.median(step) if beside is None else beside))
+
+
+def _latency_rows(everyone: list[_Subject], info: DomainInfo, rounds: int,
+                  reference: bool) -> list[dict[str, Any]]:
+    """One row per subject: its figures and the ratios to the reference and between a
+    detector's window and stream modes, or its error."""
     timed_ok = {(s.row["detector"], s.row["mode"]): s for s in everyone if s.error is None}
     rows = []
     for subject in everyone:
@@ -481,51 +504,59 @@ def small_run(
     its threshold on validation episodes and score open-loop test episodes (disjoint seeds):
     fit seconds, validation F1, test switch F1 and hard detection at +-tolerance, and type
     accuracy. `domain` is a resolved domain spec (regime.core.matrix.resolve_domain)."""
-    from regime.core.calibration import calibrate, stream_scores
     from regime.core.dataset import Splits, generate
-    from regime.core.detection import alarm_onsets, score_episode, switch_f1
 
     env = make_environment(domain, registry)
     splits = Splits(generate(env, domain, seed, "train", train),
                     generate(env, domain, seed, "val", val))
     held_out = generate(env, domain, seed, "test", test)
     env.close()
-    info = splits.train.domain
     threads = torch.get_num_threads()
     torch.set_num_threads(1)
     rows = []
     try:
         with tempfile.TemporaryDirectory() as tmp:
             for name in detectors:
-                cls = registry.get("detector", name)
-                params = {"epochs": epochs} if "epochs" in cls.Config.model_fields else {}
-                det = cls(cls.Config(**params), info)
-                backbone = make_plugin("backbone", _default_backbone(registry), registry, info)
-                fit = FitContext(seed, _default_training(), backbone, cache or Path(tmp), info)
-                start = time.thread_time()
-                det.fit(splits, fit)
-                fit_s = time.thread_time() - start
-                cal = calibrate(det, splits.val, tolerance) if cls.calibrated else {
-                    "threshold": 0.5, "f1": float("nan")}
-                scores = stream_scores(det, held_out)
-                alarms = [alarm_onsets(s, cal["threshold"], det.warmup) for s in scores]
-                changes = [[int(c) for c in row if c >= 0] for row in held_out.change_times]
-                f1 = switch_f1(alarms, changes, tolerance, det.warmup)
-                hits = [score_episode(a, int(ts), held_out.horizon, tolerance, det.warmup, ch)
-                        for a, ts, ch in zip(alarms, held_out.switch_times, changes, strict=True)]
-                rows.append({
-                    "detector": name, "domain": info.name, "params": det.parameter_count(),
-                    "epochs": epochs, "fit_s": round(fit_s, 1),
-                    "threshold": round(cal["threshold"], 4), "val_f1": round(cal["f1"], 3),
-                    "test_f1": round(f1["f1"], 3),
-                    f"test_detect_pm{tolerance}": round(float(np.mean([h.detected for h in hits])),
-                                                        3),
-                    "test_false_alarms": round(float(np.mean([h.false_alarms for h in hits])), 2),
-                    "type_acc": _type_accuracy(det, held_out),
-                })
+                rows.append(_small_run_row(registry, name, splits, held_out, epochs, seed,
+                                           tolerance, cache or Path(tmp)))
     finally:
         torch.set_num_threads(threads)
     return rows
+
+
+def _small_run_row(registry: Registry, name: str, splits: Any, held_out: Any, epochs: int,
+                   seed: int, tolerance: int, cache: Path) -> dict[str, Any]:
+    """One detector of `small_run`: fitted (thread CPU seconds, so others' load does not
+    count), calibrated on the validation episodes, scored on the held-out ones."""
+    from regime.core.calibration import calibrate, stream_scores
+    from regime.core.detection import alarm_onsets, score_episode, switch_f1
+
+    info = splits.train.domain
+    cls = registry.get("detector", name)
+    params = {"epochs": epochs} if "epochs" in cls.Config.model_fields else {}
+    det = cls(cls.Config(**params), info)
+    backbone = make_plugin("backbone", _default_backbone(registry), registry, info)
+    fit = FitContext(seed, _default_training(), backbone, cache, info)
+    start = time.thread_time()
+    det.fit(splits, fit)
+    fit_s = time.thread_time() - start
+    cal = calibrate(det, splits.val, tolerance) if cls.calibrated else {
+        "threshold": 0.5, "f1": float("nan")}
+    scores = stream_scores(det, held_out)
+    alarms = [alarm_onsets(s, cal["threshold"], det.warmup) for s in scores]
+    changes = [[int(c) for c in row if c >= 0] for row in held_out.change_times]
+    f1 = switch_f1(alarms, changes, tolerance, det.warmup)
+    hits = [score_episode(a, int(ts), held_out.horizon, tolerance, det.warmup, ch)
+            for a, ts, ch in zip(alarms, held_out.switch_times, changes, strict=True)]
+    return {
+        "detector": name, "domain": info.name, "params": det.parameter_count(),
+        "epochs": epochs, "fit_s": round(fit_s, 1),
+        "threshold": round(cal["threshold"], 4), "val_f1": round(cal["f1"], 3),
+        "test_f1": round(f1["f1"], 3),
+        f"test_detect_pm{tolerance}": round(float(np.mean([h.detected for h in hits])), 3),
+        "test_false_alarms": round(float(np.mean([h.false_alarms for h in hits])), 2),
+        "type_acc": _type_accuracy(det, held_out),
+    }
 
 
 def _type_accuracy(det, data) -> float | None:
@@ -556,22 +587,10 @@ def sweep(
     `selected`. No test episode is generated. Checkpoints are cached like the runner's."""
     from itertools import product
 
-    from regime.core.calibration import choose_threshold, stream_scores
-    from regime.core.dataset import Splits, cache_dir, generate
-    from regime.core.detection import alarm_onsets, score_episode
+    from regime.core.dataset import cache_dir
 
-    entry = next(d for d in matrix.domains if d.key == domain_label)
-    domain = resolve_domain(matrix, entry, registry)
-    training = matrix.training.model_dump(mode="json")
-    training.update({k: v for k, v in (("train_episodes", train), ("val_episodes", val),
-                                       ("epochs", epochs)) if v is not None})
+    splits, training = _sweep_data(registry, matrix, domain_label, seed, train, val, epochs)
     tolerance = matrix.calibration.tolerance
-    env = make_environment(domain, registry)
-    try:
-        splits = Splits(generate(env, domain, seed, "train", training["train_episodes"]),
-                        generate(env, domain, seed, "val", training["val_episodes"]))
-    finally:
-        env.close()
     info, data = splits.train.domain, splits.val
     cls = registry.get("detector", detector)
     chosen_backbone = chosen(matrix, "backbone", registry)
@@ -582,32 +601,61 @@ def sweep(
     torch.set_num_threads(1)
     try:
         for values in product(*grid.values()):
-            params = {**(base or {}), **dict(zip(grid, values, strict=True))}
-            det = cls(cls.Config.model_validate(params), info)
+            point = dict(zip(grid, values, strict=True))
+            det = cls(cls.Config.model_validate({**(base or {}), **point}), info)
             backbone = bcls(bcls.Config.model_validate(chosen_backbone.params), info)
             fit = FitContext(seed, training, backbone, cache_dir() / "checkpoints", info)
-            fit.cache_dir.mkdir(parents=True, exist_ok=True)
-            start = time.thread_time()
-            det.fit(splits, fit)
-            fit_s = time.thread_time() - start
-            scores = stream_scores(det, data)
-            cal = choose_threshold(scores, changes, det.warmup, tolerance)
-            alarms = [alarm_onsets(s, cal["threshold"], det.warmup) for s in scores]
-            hits = [score_episode(a, int(ts), data.horizon, tolerance, det.warmup, ch)
-                    for a, ts, ch in zip(alarms, data.switch_times, changes, strict=True)]
-            rows.append({**dict(zip(grid, values, strict=True)),
-                         "val_f1": round(cal["f1"], 3), "threshold": round(cal["threshold"], 4),
-                         f"val_detect_pm{tolerance}": round(float(np.mean([h.detected
-                                                                           for h in hits])), 3),
-                         "val_false_alarms": round(float(np.mean([h.false_alarms
-                                                                  for h in hits])), 2),
-                         "fit_s": round(fit_s, 1)})
+            rows.append({**point, **_sweep_figures(det, splits, fit, changes, tolerance)})
     finally:
         torch.set_num_threads(threads)
     best = max(range(len(rows)), key=lambda i: (rows[i]["val_f1"], -i))
     for i, row in enumerate(rows):
         row["selected"] = i == best
     return rows
+
+
+def _sweep_data(registry: Registry, matrix: Any, domain_label: str, seed: int,
+                train: int | None, val: int | None,
+                epochs: int | None) -> tuple[Any, dict[str, Any]]:
+    """The matrix domain's training and validation episodes of `seed` (no test episode),
+    and the matrix's training options with the sweep's overrides."""
+    from regime.core.dataset import Splits, generate
+
+    entry = next(d for d in matrix.domains if d.key == domain_label)
+    domain = resolve_domain(matrix, entry, registry)
+    training = matrix.training.model_dump(mode="json")
+    training.update({k: v for k, v in (("train_episodes", train), ("val_episodes", val),
+                                       ("epochs", epochs)) if v is not None})
+    env = make_environment(domain, registry)
+    try:
+        splits = Splits(generate(env, domain, seed, "train", training["train_episodes"]),
+                        generate(env, domain, seed, "val", training["val_episodes"]))
+    finally:
+        env.close()
+    return splits, training
+
+
+def _sweep_figures(det: Any, splits: Any, fit: FitContext, changes: list[list[int]],
+                   tolerance: int) -> dict[str, Any]:
+    """Fit one sweep point (cached like the runner's fits) and score it on the validation
+    episodes at the threshold the runner's rule calibrates there."""
+    from regime.core.calibration import choose_threshold, stream_scores
+    from regime.core.detection import alarm_onsets, score_episode
+
+    data = splits.val
+    fit.cache_dir.mkdir(parents=True, exist_ok=True)
+    start = time.thread_time()
+    det.fit(splits, fit)
+    fit_s = time.thread_time() - start
+    scores = stream_scores(det, data)
+    cal = choose_threshold(scores, changes, det.warmup, tolerance)
+    alarms = [alarm_onsets(s, cal["threshold"], det.warmup) for s in scores]
+    hits = [score_episode(a, int(ts), data.horizon, tolerance, det.warmup, ch)
+            for a, ts, ch in zip(alarms, data.switch_times, changes, strict=True)]
+    return {"val_f1": round(cal["f1"], 3), "threshold": round(cal["threshold"], 4),
+            f"val_detect_pm{tolerance}": round(float(np.mean([h.detected for h in hits])), 3),
+            "val_false_alarms": round(float(np.mean([h.false_alarms for h in hits])), 2),
+            "fit_s": round(fit_s, 1)}
 
 
 def adaptation(

@@ -126,69 +126,92 @@ def train_model(
     """Fit `model` on `train` with the paper's objective; deterministic by `seed` on CPU.
     history["terms"]["train"] holds each epoch's loss terms (the objective's parts: act,
     type, switch, a model's extras, total), averaged over its batches; with `curves`,
-    ["val"] holds them on the validation episodes after each epoch (`val_terms`: no random
-    number is drawn and nothing of the fitted model changes, so the fit is the same)."""
+    ["val"] holds them on the validation episodes after each epoch (`_TrackedObjective.
+    val_terms`: no random number is drawn and nothing of the fitted model changes, so the fit
+    is the same)."""
     generator = torch.Generator().manual_seed(seed)  # the batches' draws
-    if pos_weight is None:  # balanced: n_neg / n_pos over the training labels
-        pos = float(train.switch.sum())
-        pos_weight = (train.switch.numel() - pos) / max(pos, 1.0)
+    if pos_weight is None:
+        pos_weight = _balanced_pos_weight(train)
     batch_size = int(training.get("batch_size", 64))
-
-    sums: dict[str, list[float]] = {}  # this epoch's batch values of each term
-    terms: dict[str, list[dict[str, float]]] = {"train": [], "val": []}
-
-    def loss_fn(batch: dict) -> Tensor:
-        loss, parts = objective(model, batch, training, pos_weight)
-        for name, value in parts.items():
-            sums.setdefault(name, []).append(value)
-        return loss
-
-    def val_terms() -> dict[str, float]:
-        """The training objective's terms on the validation episodes: in training mode (so a
-        model's own terms, e.g. UA-ToM's prototype loss, exist) on a copy of the model, so no
-        weight or buffer of the model being fitted changes."""
-        assert val is not None
-        probe = copy.deepcopy(model).train()
-        totals: dict[str, float] = {}
-        with torch.no_grad():
-            for i in range(0, len(val), batch_size):
-                index = torch.arange(i, min(i + batch_size, len(val)))
-                for name, value in objective(probe, val.take(index), training,
-                                             pos_weight)[1].items():
-                    totals[name] = totals.get(name, 0.0) + value * len(index)
-        return {name: value / len(val) for name, value in totals.items()}
-
-    def epoch_end(epoch: int) -> None:
-        terms["train"].append({name: float(np.mean(v)) for name, v in sums.items()})
-        sums.clear()
-        if curves and val is not None:
-            terms["val"].append(val_terms())
-
-    def val_fn() -> float:
-        assert val is not None
-        losses = [
-            objective(model, val.take(torch.arange(i, min(i + batch_size, len(val)))),
-                      training, pos_weight)[0]
-            for i in range(0, len(val), batch_size)
-        ]
-        return float(torch.stack(losses).mean())
-
+    fit = _TrackedObjective(model, val, training, pos_weight, batch_size, curves)
     with seeded(seed):  # dropout's draws
         history = optimise(
             model,
-            loss_fn,
+            fit.loss,
             lambda epoch: batches(train, batch_size, generator, window),
             training,
             progress,
             stage,
             epochs=epochs,
-            val_fn=val_fn if (select_best and val is not None) else None,
-            epoch_end=epoch_end,
+            val_fn=fit.val_loss if (select_best and val is not None) else None,
+            epoch_end=fit.epoch_end,
         )
-    history["terms"] = terms
+    history["terms"] = fit.terms
     history["pos_weight"] = pos_weight
     if val is not None:
         model.eval()
         with torch.no_grad():
-            history["final_val_loss"] = val_fn()
+            history["final_val_loss"] = fit.val_loss()
     return history
+
+
+def _balanced_pos_weight(train: SequenceData) -> float:
+    """n_neg / n_pos over the training switch labels, so the rare switch steps weigh as
+    much in the switch CE as the many steps without one."""
+    pos = float(train.switch.sum())
+    return (train.switch.numel() - pos) / max(pos, 1.0)
+
+
+def _val_indices(n: int, batch_size: int) -> Iterator[Tensor]:
+    """The validation episodes in order, `batch_size` at a time (no shuffling: no draws)."""
+    for i in range(0, n, batch_size):
+        yield torch.arange(i, min(i + batch_size, n))
+
+
+class _TrackedObjective:
+    """The objective of one fit as `optimise` calls it (loss, validation loss, end of
+    epoch), recording each epoch's loss terms on the way for history["terms"]."""
+
+    def __init__(self, model: SequenceModel, val: SequenceData | None,
+                 training: dict[str, Any], pos_weight: float, batch_size: int,
+                 curves: bool) -> None:
+        self.model, self.val, self.training = model, val, training
+        self.pos_weight, self.batch_size, self.curves = pos_weight, batch_size, curves
+        self.sums: dict[str, list[float]] = {}  # this epoch's batch values of each term
+        self.terms: dict[str, list[dict[str, float]]] = {"train": [], "val": []}
+
+    def loss(self, batch: dict) -> Tensor:
+        loss, parts = objective(self.model, batch, self.training, self.pos_weight)
+        for name, value in parts.items():
+            self.sums.setdefault(name, []).append(value)
+        return loss
+
+    def epoch_end(self, epoch: int) -> None:
+        self.terms["train"].append({name: float(np.mean(v)) for name, v in self.sums.items()})
+        self.sums.clear()
+        if self.curves and self.val is not None:
+            self.terms["val"].append(self.val_terms())
+
+    def val_loss(self) -> float:
+        val = self.val
+        assert val is not None
+        losses = [
+            objective(self.model, val.take(index), self.training, self.pos_weight)[0]
+            for index in _val_indices(len(val), self.batch_size)
+        ]
+        return float(torch.stack(losses).mean())
+
+    def val_terms(self) -> dict[str, float]:
+        """The training objective's terms on the validation episodes: in training mode (so a
+        model's own terms, e.g. UA-ToM's prototype loss, exist) on a copy of the model, so no
+        weight or buffer of the model being fitted changes."""
+        val = self.val
+        assert val is not None
+        probe = copy.deepcopy(self.model).train()
+        totals: dict[str, float] = {}
+        with torch.no_grad():
+            for index in _val_indices(len(val), self.batch_size):
+                for name, value in objective(probe, val.take(index), self.training,
+                                             self.pos_weight)[1].items():
+                    totals[name] = totals.get(name, 0.0) + value * len(index)
+        return {name: value / len(val) for name, value in totals.items()}
