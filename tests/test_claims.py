@@ -149,11 +149,16 @@ def test_largest_change_in_each_direction():
                           ("-a", "f1"): 0.412}) == FAILS
     assert verdict(drop, {("full", "f1"): 0.0, ("-e", "f1"): 0.0,
                           ("-a", "f1"): 0.0}) == NOT_COMPARABLE
+    # every removal raises F1: the smallest rise is no "largest decrease"
+    assert verdict(drop, {("full", "f1"): 0.506, ("-e", "f1"): 0.516,
+                          ("-a", "f1"): 0.55}) == FAILS
     rise = {**drop, "column": "lat", "direction": "increase", "expected": "-a"}
     assert verdict(rise, {("full", "lat"): 13.3, ("-e", "lat"): 14.9,
                           ("-a", "lat"): 26.4}) == HOLDS
     assert verdict(rise, {("full", "lat"): 13.3, ("-e", "lat"): 30.0,
                           ("-a", "lat"): 26.4}) == FAILS
+    assert verdict(rise, {("full", "lat"): 13.3, ("-e", "lat"): 12.0,
+                          ("-a", "lat"): 13.0}) == FAILS  # nothing rises
 
 
 def test_near_compares_with_the_papers_cell():

@@ -298,6 +298,10 @@ class LargestChange(Strict):
                   for r in self.rows}
         largest = max(change, key=lambda r: sign * change[r])
         shown = ", ".join(f"{r} {100 * c:+.0f}%" for r, c in change.items())
+        if sign * change[largest] <= 0:  # the least rise is no decrease (nor the reverse)
+            moves = "lowers" if sign < 0 else "raises"
+            return _verdict(False, f"no {self.direction}: none of them {moves} {self.column} "
+                            f"({self.reference} {ref.text}; {shown})")
         return _verdict(largest == self.expected,
                         f"largest: {largest} ({self.reference} {ref.text}; {shown})")
 
